@@ -1,0 +1,109 @@
+"""Topology-only helpers on triangle index arrays: edges, components, hashes, breadth-first orders."""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse import csgraph
+
+
+def faces_hash(faces: np.ndarray) -> str:
+    """Stable hex digest of a face array (independent of dtype, platform and memory layout).
+
+    Args:
+        faces: (m, 3) integer array.
+    Returns:
+        64-character sha256 hex string.
+    """
+    arr = np.ascontiguousarray(np.asarray(faces), dtype="<i8")
+    h = hashlib.sha256()
+    h.update(f"faces:{arr.shape[0]}x{arr.shape[1]}:".encode())
+    h.update(arr.tobytes())
+    return h.hexdigest()
+
+
+def array_hash(*arrays: np.ndarray) -> str:
+    """sha256 hex digest of several arrays (shape, dtype and bytes), for cache keys."""
+    h = hashlib.sha256()
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def unique_edges(faces: np.ndarray) -> np.ndarray:
+    """Undirected edges of a triangle mesh, each once with ``i < j``, sorted lexicographically.
+
+    Args:
+        faces: (m, 3) int64.
+    Returns:
+        (E, 2) int64.
+    """
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=0)
+    e = np.sort(e, axis=1)
+    return np.unique(e, axis=0)
+
+
+def adjacency(n: int, edges: np.ndarray) -> sp.csr_matrix:
+    """Symmetric 0/1 vertex adjacency matrix (n, n) from undirected edges (E, 2)."""
+    ones = np.ones(len(edges), dtype=np.float64)
+    a = sp.coo_matrix((ones, (edges[:, 0], edges[:, 1])), shape=(n, n))
+    return (a + a.T).tocsr()
+
+
+def connected_components(n: int, faces: np.ndarray) -> tuple[int, np.ndarray]:
+    """Connected components of the vertex graph.
+
+    Returns:
+        (count, labels (n,) int64); vertices in no face form their own components.
+    """
+    count, labels = csgraph.connected_components(adjacency(n, unique_edges(faces)), directed=False)
+    return int(count), labels.astype(np.int64)
+
+
+def largest_component(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Keep the connected component with the most vertices.
+
+    Args:
+        vertices: (n, 3); faces: (m, 3).
+    Returns:
+        (vertices (k, 3), faces (m', 3) re-indexed, index_map (k,) int64) where
+        ``vertices_out = vertices[index_map]``; vertex order is preserved.
+    """
+    _, labels = connected_components(len(vertices), faces)
+    biggest = np.bincount(labels).argmax()
+    index_map = np.flatnonzero(labels == biggest).astype(np.int64)
+    remap = np.full(len(vertices), -1, dtype=np.int64)
+    remap[index_map] = np.arange(len(index_map))
+    keep = (remap[faces] >= 0).all(axis=1)
+    return vertices[index_map], remap[faces[keep]], index_map
+
+
+def bfs_levels(n: int, edges: np.ndarray, roots: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+    """Breadth-first levels from one root per connected component.
+
+    Args:
+        n: vertex count; edges: (E, 2); roots: (c,) one vertex in each component.
+    Returns:
+        (levels, parent): ``levels[0]`` holds the roots, ``levels[d]`` the vertices at graph distance d
+        from their root; ``parent`` (n,) int64 is the BFS-tree parent (-1 for roots).
+    """
+    adj = adjacency(n, edges)
+    parent = np.full(n, -1, dtype=np.int64)
+    depth = np.full(n, -1, dtype=np.int64)
+    for r in roots:
+        order, pred = csgraph.breadth_first_order(adj, int(r), directed=False, return_predecessors=True)
+        depth[r] = 0
+        for v in order[1:]:  # BFS order guarantees the parent is finished first
+            p = pred[v]
+            parent[v] = p
+            depth[v] = depth[p] + 1
+    if (depth < 0).any():
+        raise ValueError("bfs_levels: some vertices are not reachable from the given roots")
+    sorter = np.argsort(depth, kind="stable")
+    bounds = np.searchsorted(depth[sorter], np.arange(depth.max() + 2))
+    levels = [sorter[bounds[d] : bounds[d + 1]] for d in range(depth.max() + 1)]
+    return levels, parent

@@ -1,0 +1,1 @@
+"""mgt: topology-consistent clothed-human reconstruction."""

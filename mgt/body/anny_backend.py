@@ -1,0 +1,65 @@
+"""Anny body model (Apache-2.0; model data ships inside the ``anny`` wheel)."""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import torch
+
+from mesh_ops.topology import largest_component
+from mgt.body.base import BodyModel, BodyParams
+
+log = logging.getLogger(__name__)
+
+
+def _import_anny():
+    try:
+        import warp
+
+        warp.config.log_level = 40  # keep Warp's start-up banner off stdout
+    except ImportError:  # pragma: no cover - anny depends on warp
+        pass
+    import anny
+
+    return anny
+
+
+class AnnyBody(BodyModel):
+    """Anny restricted to its body surface: the largest connected component (13348 vertices).
+
+    Anny's eyes and mouth parts are separate components and are dropped; ``index_map`` maps template
+    vertex k to Anny vertex ``index_map[k]``. Z is up, units are metres. The first construction on a
+    machine compiles Anny's kernels (about a minute); later ones take well under a second.
+    """
+
+    name = "anny"
+
+    def __init__(self):
+        anny = _import_anny()
+        log.info("building the Anny body model (the first run on a machine compiles kernels)")
+        self._model = anny.Anny()
+        full_faces = self._model.get_triangular_faces().cpu().numpy().astype(np.int64)
+        full_verts = self._model.template_vertices.detach().cpu().numpy().astype(np.float64)
+        _, faces, index_map = largest_component(full_verts, full_faces)
+        self.faces = faces
+        self.index_map = index_map
+        self._index = torch.from_numpy(index_map)
+        self.phenotype_labels = tuple(self._model.phenotype_labels)
+        self.bone_labels = tuple(self._model.bone_labels)
+        self.template_vertices = self.rest_vertices(self.default_params().phenotype)[0].numpy()
+
+    def rest_vertices(self, phenotype: torch.Tensor) -> torch.Tensor:
+        """Rest-pose vertices for phenotypes (B, P): (B, n, 3) float64."""
+        params = self.default_params(int(phenotype.shape[0]))
+        params.phenotype = phenotype.to(torch.float64)
+        return self.pose(params)
+
+    def _pose(self, params: BodyParams) -> torch.Tensor:
+        from roma import rotvec_to_rotmat
+
+        b, j = params.bone_rotations.shape[:2]
+        transforms = torch.eye(4, dtype=torch.float64).repeat(b, j, 1, 1)
+        transforms[:, :, :3, :3] = rotvec_to_rotmat(params.bone_rotations.reshape(-1, 3)).reshape(b, j, 3, 3)
+        out = self._model(pose_parameters=transforms, phenotype_kwargs=params.phenotype)
+        return out["vertices"][:, self._index]

@@ -1,0 +1,120 @@
+"""The body-model interface: a fixed template topology posed by parameters."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, fields
+
+import numpy as np
+import torch
+
+from mesh_ops.topology import faces_hash
+
+
+@dataclass
+class BodyParams:
+    """Parameters of a batch of bodies (torch tensors, float64 by default).
+
+    Attributes:
+        phenotype: (B, P) shape values in [0, 1], ordered as ``BodyModel.phenotype_labels``.
+        bone_rotations: (B, J, 3) local bone rotations as axis-angle vectors (radians), ordered as
+            ``BodyModel.bone_labels``; zeros = rest pose.
+        global_orient: (B, 3) axis-angle rotation of the whole body about the model origin.
+        translation: (B, 3) translation in metres, applied after ``global_orient``.
+    """
+
+    phenotype: torch.Tensor
+    bone_rotations: torch.Tensor
+    global_orient: torch.Tensor
+    translation: torch.Tensor
+
+    @property
+    def batch_size(self) -> int:
+        return int(self.phenotype.shape[0])
+
+    def to(self, dtype: torch.dtype) -> BodyParams:
+        return BodyParams(**{f.name: getattr(self, f.name).to(dtype) for f in fields(self)})
+
+    def index(self, i) -> BodyParams:
+        """Select samples (int, slice or index tensor) keeping the batch dimension."""
+        if isinstance(i, int):
+            i = slice(i, i + 1)
+        return BodyParams(**{f.name: getattr(self, f.name)[i] for f in fields(self)})
+
+    def to_dict(self) -> dict:
+        """JSON-ready nested lists."""
+        return {f.name: getattr(self, f.name).detach().cpu().tolist() for f in fields(self)}
+
+    @staticmethod
+    def from_dict(d: dict, dtype: torch.dtype = torch.float64) -> BodyParams:
+        missing = [f.name for f in fields(BodyParams) if f.name not in d]
+        if missing:
+            raise ValueError(f"body parameters: missing keys {missing}")
+        try:
+            return BodyParams(**{f.name: torch.as_tensor(d[f.name], dtype=dtype) for f in fields(BodyParams)})
+        except (TypeError, ValueError, RuntimeError) as exc:
+            raise ValueError(f"body parameters: cannot read values ({exc})") from exc
+
+
+class BodyModel(ABC):
+    """A parametric body with a template topology that never changes.
+
+    Subclasses set ``name``, ``faces`` (m, 3) int64, ``template_vertices`` (n, 3) float64 (canonical:
+    default phenotype, rest pose, metres), ``phenotype_labels``, ``bone_labels``, ``index_map`` (n,)
+    (template vertex -> the backend's own vertex index) and implement ``_pose``.
+    """
+
+    name: str
+    faces: np.ndarray
+    template_vertices: np.ndarray
+    phenotype_labels: tuple[str, ...]
+    bone_labels: tuple[str, ...]
+    index_map: np.ndarray
+    up_axis: int = 2
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.template_vertices.shape[0])
+
+    def template_hash(self) -> str:
+        """Stable hash of the template faces (and vertex count); keys caches and topology tests."""
+        return faces_hash(self.faces)[:16] + f"-{self.n_vertices}"
+
+    def default_params(self, batch: int = 1, dtype: torch.dtype = torch.float64) -> BodyParams:
+        """Default phenotype (0.5 everywhere), rest pose, identity orientation, zero translation."""
+        return BodyParams(
+            phenotype=torch.full((batch, len(self.phenotype_labels)), 0.5, dtype=dtype),
+            bone_rotations=torch.zeros(batch, len(self.bone_labels), 3, dtype=dtype),
+            global_orient=torch.zeros(batch, 3, dtype=dtype),
+            translation=torch.zeros(batch, 3, dtype=dtype),
+        )
+
+    def check_params(self, params: BodyParams) -> None:
+        """Raise ``ValueError`` naming the field whose shape or values are wrong."""
+        b = params.batch_size
+        want = {
+            "phenotype": (b, len(self.phenotype_labels)),
+            "bone_rotations": (b, len(self.bone_labels), 3),
+            "global_orient": (b, 3),
+            "translation": (b, 3),
+        }
+        for key, shape in want.items():
+            value = getattr(params, key)
+            if not isinstance(value, torch.Tensor) or tuple(value.shape) != shape:
+                got = tuple(value.shape) if hasattr(value, "shape") else type(value).__name__
+                raise ValueError(f"body parameters: {key} must have shape {shape}, got {got}")
+            if not torch.isfinite(value).all():
+                raise ValueError(f"body parameters: {key} contains NaN or inf")
+
+    def pose(self, params: BodyParams) -> torch.Tensor:
+        """Posed vertices in the template topology: (B, n, 3) float64, metres; differentiable."""
+        self.check_params(params)
+        verts = self._pose(params.to(torch.float64))
+        from mesh_ops.rotations import exp_so3
+
+        rot = exp_so3(params.global_orient.to(torch.float64))  # (B, 3, 3)
+        return verts @ rot.transpose(1, 2) + params.translation.to(torch.float64)[:, None]
+
+    @abstractmethod
+    def _pose(self, params: BodyParams) -> torch.Tensor:
+        """Vertices (B, n, 3) before the global rotation and translation."""

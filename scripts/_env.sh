@@ -1,0 +1,19 @@
+# Sourced by the other scripts: create .venv if missing and (re)install the project when pyproject.toml changed.
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+PYTHON="${PYTHON:-python3}"
+if [ ! -x .venv/bin/python ]; then
+  echo "[mgt] creating virtual environment in .venv" >&2
+  "$PYTHON" -m venv .venv
+fi
+STAMP=".venv/.mgt-install-stamp"
+WANT="$(sha256sum pyproject.toml | cut -d' ' -f1)"
+if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$WANT" ]; then
+  echo "[mgt] installing the project and its dependencies into .venv (first run takes a few minutes)" >&2
+  .venv/bin/python -m pip install --quiet --upgrade pip
+  # torch is pinned in pyproject.toml to the CPU build that lies on this machine class's disk.
+  .venv/bin/python -m pip install --quiet -e ".[dev]"
+  echo "$WANT" > "$STAMP"
+fi
+export PATH="$ROOT/.venv/bin:$PATH"

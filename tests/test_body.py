@@ -1,0 +1,102 @@
+import numpy as np
+import pytest
+import torch
+
+from mesh_ops import Reconstructor, encode
+from mesh_ops.topology import connected_components, faces_hash
+from mgt.body import BodyParams, get_body_model
+
+# Pinned template topology: a change here means every cache, weight file and user mesh is invalid.
+ANNY_N_VERTICES = 13348
+ANNY_N_FACES = 26692
+ANNY_TEMPLATE_HASH = "9ff7658671deb303-13348"
+
+
+def test_template_topology_is_pinned(body):
+    assert body.n_vertices == ANNY_N_VERTICES, f"template vertex count changed: {body.n_vertices}"
+    assert body.faces.shape == (ANNY_N_FACES, 3), f"template face count changed: {body.faces.shape}"
+    assert body.template_hash() == ANNY_TEMPLATE_HASH, (
+        f"template faces changed: hash {body.template_hash()} != pinned {ANNY_TEMPLATE_HASH}"
+    )
+    assert body.template_hash().startswith(faces_hash(body.faces)[:16])
+    assert connected_components(body.n_vertices, body.faces)[0] == 1
+
+
+def test_index_map_points_into_the_full_anny_mesh(body):
+    full = body._model.template_vertices.detach().numpy()
+    assert len(full) == 13718 and len(body.index_map) == ANNY_N_VERTICES
+    rest = body._model()["vertices"][0].detach().numpy()
+    np.testing.assert_allclose(body.template_vertices, rest[body.index_map], atol=1e-12)
+
+
+def test_default_params_give_the_template_and_global_transform_applies(body):
+    p = body.default_params(2)
+    v = body.pose(p)
+    assert v.shape == (2, ANNY_N_VERTICES, 3) and v.dtype == torch.float64
+    np.testing.assert_allclose(v[0].numpy(), body.template_vertices, atol=1e-12)
+    height = body.template_vertices[:, 2].max() - body.template_vertices[:, 2].min()
+    assert 1.4 < height < 2.0  # metres, Z up
+    p.global_orient[1] = torch.tensor([0.0, 0.0, np.pi / 2], dtype=torch.float64)
+    p.translation[1] = torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64)
+    v = body.pose(p)
+    t = body.template_vertices
+    np.testing.assert_allclose(v[1].numpy(), np.stack([-t[:, 1], t[:, 0], t[:, 2]], 1) + [1, 2, 3], atol=1e-12)
+
+
+def test_phenotype_and_bone_rotations_change_the_body(body):
+    p = body.default_params(1)
+    base = body.pose(p)
+    p.phenotype[0, body.phenotype_labels.index("height")] = 1.0
+    taller = body.pose(p)
+    assert np.ptp(taller[0, :, 2].numpy()) > np.ptp(base[0, :, 2].numpy()) + 0.05
+    p = body.default_params(1)
+    p.bone_rotations[0, body.bone_labels.index("lowerleg01.L")] = torch.tensor([1.0, 0.0, 0.0])
+    bent = body.pose(p)
+    moved = np.linalg.norm((bent - base)[0].numpy(), axis=1)
+    assert moved.max() > 0.1 and (moved < 1e-9).mean() > 0.5  # only the lower leg moves
+
+
+def test_bad_params_raise(body):
+    p = body.default_params(1)
+    p.bone_rotations = torch.zeros(1, 3, 3)
+    with pytest.raises(ValueError, match="bone_rotations must have shape"):
+        body.pose(p)
+    p = body.default_params(1)
+    p.translation[0, 0] = float("nan")
+    with pytest.raises(ValueError, match="translation contains NaN"):
+        body.pose(p)
+    with pytest.raises(ValueError, match="missing keys"):
+        BodyParams.from_dict({"phenotype": [[0.5] * 6]})
+    with pytest.raises(ValueError, match="unknown body model"):
+        get_body_model("nope")
+
+
+def test_params_dict_round_trip(body):
+    p = body.default_params(2)
+    p.bone_rotations.normal_()
+    q = BodyParams.from_dict(p.to_dict())
+    for key in ("phenotype", "bone_rotations", "global_orient", "translation"):
+        assert torch.equal(getattr(p, key), getattr(q, key))
+
+
+def random_bodies(body, count: int, seed: int, bone_sigma: float = 0.3) -> np.ndarray:
+    """Random phenotypes, per-bone rotation noise (per-axis sigma in rad) and random global rotations."""
+    g = torch.Generator().manual_seed(seed)
+    p = body.default_params(count)
+    p.phenotype = torch.rand(count, len(body.phenotype_labels), generator=g, dtype=torch.float64)
+    p.bone_rotations = bone_sigma * torch.randn(count, len(body.bone_labels), 3, generator=g, dtype=torch.float64)
+    p.global_orient = np.pi * (2 * torch.rand(count, 3, generator=g, dtype=torch.float64) - 1)
+    return body.pose(p).numpy()
+
+
+def test_dr_round_trip_on_50_posed_bodies(body):
+    """Acceptance: mean vertex error <= 1 mm and max <= 1 cm over 50 bodies in random large poses."""
+    verts = random_bodies(body, 50, seed=7)
+    ref, faces = body.template_vertices, body.faces
+    rec = Reconstructor(ref, faces)
+    errors = []
+    for chunk in np.array_split(verts, 5):
+        out = rec.decode(encode(ref, faces, chunk), translation=chunk.mean(1))
+        errors.append(np.linalg.norm(out - chunk, axis=-1))
+    err = np.concatenate(errors)
+    assert err.mean() <= 1e-3 and err.max() <= 1e-2, (err.mean(), err.max())

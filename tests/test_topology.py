@@ -1,0 +1,59 @@
+import numpy as np
+import pytest
+import trimesh
+
+from mesh_ops.topology import (
+    adjacency,
+    bfs_levels,
+    connected_components,
+    faces_hash,
+    largest_component,
+    unique_edges,
+)
+
+TET = np.array([[0, 1, 2], [0, 3, 1], [1, 3, 2], [0, 2, 3]])
+
+
+def test_unique_edges_of_a_tetrahedron():
+    e = unique_edges(TET)
+    assert e.tolist() == [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]]
+
+
+def test_faces_hash_is_stable_and_sensitive():
+    h = faces_hash(TET)
+    assert h == faces_hash(TET.astype(np.int32)) == faces_hash(np.asfortranarray(TET))
+    assert h != faces_hash(TET[[1, 0, 2, 3]])
+    assert h != faces_hash(TET[:, [1, 0, 2]])
+
+
+def test_components_and_largest_component():
+    faces = np.vstack([TET, TET + 4, [[8, 9, 10], [8, 10, 11], [8, 11, 9], [9, 11, 10]], TET + 12])
+    faces = np.vstack([faces, [[12, 16, 13]]])  # join the last tet to an extra vertex 16
+    verts = np.random.default_rng(0).normal(size=(17, 3))
+    count, labels = connected_components(17, faces)
+    assert count == 4
+    assert len(set(labels[:4])) == 1 and labels[0] != labels[4]
+    v, f, index_map = largest_component(verts, faces)
+    assert index_map.tolist() == [12, 13, 14, 15, 16]
+    np.testing.assert_array_equal(v, verts[index_map])
+    np.testing.assert_array_equal(index_map[f], faces[-5:])
+
+
+def test_bfs_levels_parents_are_adjacent_and_one_level_up():
+    mesh = trimesh.creation.icosphere(2)
+    edges = unique_edges(mesh.faces)
+    levels, parent = bfs_levels(len(mesh.vertices), edges, np.array([5]))
+    adj = adjacency(len(mesh.vertices), edges)
+    depth = np.empty(len(mesh.vertices), int)
+    for d, lv in enumerate(levels):
+        depth[lv] = d
+    assert levels[0].tolist() == [5] and parent[5] == -1
+    assert sum(len(lv) for lv in levels) == len(mesh.vertices)
+    for v in range(len(mesh.vertices)):
+        if v != 5:
+            assert adj[v, parent[v]] == 1 and depth[parent[v]] == depth[v] - 1
+
+
+def test_bfs_levels_rejects_unreachable_vertices():
+    with pytest.raises(ValueError, match="not reachable"):
+        bfs_levels(8, unique_edges(np.vstack([TET, TET + 4])), np.array([0]))
