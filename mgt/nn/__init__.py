@@ -1,0 +1,1 @@
+"""Neural-network modules of MGTNet (image features, projection, graph layers)."""
