@@ -100,3 +100,18 @@ def test_dr_round_trip_on_50_posed_bodies(body):
         errors.append(np.linalg.norm(out - chunk, axis=-1))
     err = np.concatenate(errors)
     assert err.mean() <= 1e-3 and err.max() <= 1e-2, (err.mean(), err.max())
+
+
+def test_skinning_weights_and_regions(body):
+    w = body.skinning_weights()
+    assert w.shape == (ANNY_N_VERTICES, len(body.bone_labels))
+    np.testing.assert_allclose(w.sum(1), 1.0, atol=1e-9)
+    assert (w >= 0).all()
+    regions = body.regions()
+    parts = ["head", "neck", "torso", "pelvis", "upper_arm", "lower_arm", "hand", "upper_leg", "lower_leg", "foot"]
+    cover = np.sum([regions[p] for p in parts], axis=0)
+    assert (cover == 1).all(), "every template vertex belongs to exactly one body part"
+    np.testing.assert_array_equal(regions["hand.L"] | regions["hand.R"], regions["hand"])
+    t = body.template_vertices
+    assert t[regions["head"], 2].mean() > t[regions["torso"], 2].mean() > t[regions["foot"], 2].mean()
+    assert t[regions["hand.L"], 0].mean() * t[regions["hand.R"], 0].mean() < 0  # opposite sides

@@ -49,6 +49,16 @@ class AnnyBody(BodyModel):
         self.bone_labels = tuple(self._model.bone_labels)
         self.template_vertices = self.rest_vertices(self.default_params().phenotype)[0].numpy()
 
+    def skinning_weights(self) -> np.ndarray:
+        """Dense (n, J) skinning weights of the template vertices (Anny's sparse 9-bone weights)."""
+        if getattr(self, "_weights", None) is None:
+            idx = self._model.vertex_bone_indices.detach().cpu().numpy()[self.index_map]
+            w = self._model.vertex_bone_weights.detach().cpu().numpy().astype(np.float64)[self.index_map]
+            dense = np.zeros((len(idx), len(self.bone_labels)))
+            np.add.at(dense, (np.repeat(np.arange(len(idx)), idx.shape[1]), idx.ravel()), w.ravel())
+            self._weights = dense / dense.sum(axis=1, keepdims=True)
+        return self._weights
+
     def rest_vertices(self, phenotype: torch.Tensor) -> torch.Tensor:
         """Rest-pose vertices for phenotypes (B, P): (B, n, 3) float64."""
         params = self.default_params(int(phenotype.shape[0]))

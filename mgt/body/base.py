@@ -11,6 +11,21 @@ import torch
 from mesh_ops.topology import faces_hash
 
 
+# Body parts by bone-name stem (the name before the side suffix, digits and dashes stripped).
+REGION_PREFIXES = {
+    "head": ("head", "eye", "jaw", "tongue"),
+    "neck": ("neck",),
+    "torso": ("spine", "root", "clavicle", "breast"),
+    "pelvis": ("pelvis",),
+    "upper_arm": ("shoulder", "upperarm"),
+    "lower_arm": ("lowerarm",),
+    "hand": ("wrist", "finger", "metacarpal", "thumb"),
+    "upper_leg": ("upperleg",),
+    "lower_leg": ("lowerleg",),
+    "foot": ("foot", "toe"),
+}
+
+
 @dataclass
 class BodyParams:
     """Parameters of a batch of bodies (torch tensors, float64 by default).
@@ -114,6 +129,29 @@ class BodyModel(ABC):
 
         rot = exp_so3(params.global_orient.to(torch.float64))  # (B, 3, 3)
         return verts @ rot.transpose(1, 2) + params.translation.to(torch.float64)[:, None]
+
+    def skinning_weights(self) -> np.ndarray:
+        """Dense linear-blend skinning weights (n, J) float64 in the template topology (rows sum to 1)."""
+        raise NotImplementedError(f"{type(self).__name__} does not expose skinning weights")
+
+    def regions(self) -> dict[str, np.ndarray]:
+        """Body-part masks over template vertices, by each vertex's dominant bone.
+
+        Returns:
+            dict part name -> (n,) bool, for the parts in ``REGION_PREFIXES`` (left/right merged and also
+            split with ``.L`` / ``.R`` suffixes where the bones are sided).
+        """
+        w = self.skinning_weights()
+        dominant = np.asarray(self.bone_labels, dtype=object)[w.argmax(axis=1)]
+        out: dict[str, np.ndarray] = {}
+        for part, prefixes in REGION_PREFIXES.items():
+            base = np.array([str(b).split(".")[0].rstrip("0123456789-") in prefixes for b in dominant])
+            out[part] = base
+            for side in ("L", "R"):
+                sided = base & np.array([str(b).endswith("." + side) for b in dominant])
+                if sided.any():
+                    out[f"{part}.{side}"] = sided
+        return out
 
     @abstractmethod
     def _pose(self, params: BodyParams) -> torch.Tensor:
