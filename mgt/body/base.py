@@ -10,7 +10,6 @@ import torch
 
 from mesh_ops.topology import faces_hash
 
-
 # Body parts by bone-name stem (the name before the side suffix, digits and dashes stripped).
 REGION_PREFIXES = {
     "head": ("head", "eye", "jaw", "tongue"),
