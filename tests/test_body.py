@@ -115,3 +115,22 @@ def test_skinning_weights_and_regions(body):
     t = body.template_vertices
     assert t[regions["head"], 2].mean() > t[regions["torso"], 2].mean() > t[regions["foot"], 2].mean()
     assert t[regions["hand.L"], 0].mean() * t[regions["hand.R"], 0].mean() < 0  # opposite sides
+
+
+def test_rest_offsets_are_skinned_and_joints_returned(body):
+    p = body.default_params(2)
+    p.bone_rotations[1, body.bone_labels.index("lowerarm01.L")] = torch.tensor([0.0, 0.0, 1.2])
+    base, joints = body.pose_with_joints(p)
+    assert joints.shape == (2, len(body.bone_labels), 3)
+    offsets = torch.zeros(body.n_vertices, 3, dtype=torch.float64)
+    offsets[:, 0] = 0.01
+    shifted = body.pose(p, rest_offsets=offsets)
+    # Anny's rest pose has small bone rotations relative to its bind pose, so offsets turn a little
+    np.testing.assert_allclose((shifted - base)[0].numpy(), offsets.numpy(), atol=1e-3)
+    moved = np.linalg.norm((shifted - base).numpy(), axis=2)
+    assert np.abs(moved - 0.01).max() < 1e-3 and np.median(np.abs(moved - 0.01)) < 1e-6  # LBS blends shorten a few
+    elbow = body.regions()["lower_arm.L"]
+    turned = (shifted - base)[1].numpy()[elbow] @ np.array([1.0, 0.0, 0.0]) / 0.01
+    assert turned.min() < 0.9  # the bent forearm carries its offsets round
+    with pytest.raises(ValueError, match="rest_offsets: expected"):
+        body.pose(p, rest_offsets=torch.zeros(5, 3))

@@ -65,11 +65,19 @@ class AnnyBody(BodyModel):
         params.phenotype = phenotype.to(torch.float64)
         return self.pose(params)
 
-    def _pose(self, params: BodyParams) -> torch.Tensor:
+    def _pose(self, params: BodyParams, rest_offsets: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         from roma import rotvec_to_rotmat
 
+        m = self._model
         b, j = params.bone_rotations.shape[:2]
         transforms = torch.eye(4, dtype=torch.float64).repeat(b, j, 1, 1)
         transforms[:, :, :3, :3] = rotvec_to_rotmat(params.bone_rotations.reshape(-1, 3)).reshape(b, j, 3, 3)
-        out = self._model(pose_parameters=transforms, phenotype_kwargs=params.phenotype)
-        return out["vertices"][:, self._index]
+        # The steps of anny.Anny.forward, with the rest vertices exposed so offsets can be skinned too.
+        pose, phenotype, local, facial = m.get_tensor_inputs(transforms, params.phenotype, None, None)
+        rest = m.get_rest_model(m._get_phenotype_blendshape_coefficients(phenotype, local, facial))
+        bone_transforms, bone_poses = m.get_bone_transforms(pose, rest["rest_bone_poses"])
+        rest_vertices = rest["rest_vertices"].expand(bone_transforms.shape[0], -1, -1)
+        if rest_offsets is not None:
+            rest_vertices = rest_vertices.index_add(1, self._index, rest_offsets.to(rest_vertices.dtype))
+        verts = m.get_skinned_vertices(rest_vertices=rest_vertices, bone_transforms=bone_transforms)
+        return verts[:, self._index], bone_poses[:, :, :3, 3]

@@ -120,14 +120,36 @@ class BodyModel(ABC):
             if not torch.isfinite(value).all():
                 raise ValueError(f"body parameters: {key} contains NaN or inf")
 
-    def pose(self, params: BodyParams) -> torch.Tensor:
-        """Posed vertices in the template topology: (B, n, 3) float64, metres; differentiable."""
+    def pose(self, params: BodyParams, rest_offsets: torch.Tensor | None = None) -> torch.Tensor:
+        """Posed vertices in the template topology: (B, n, 3) float64, metres; differentiable.
+
+        Args:
+            params: ``BodyParams`` with batch B.
+            rest_offsets: optional (B, n, 3) or (n, 3) displacements added to the rest-pose vertices before
+                skinning (e.g. garments defined in the canonical pose), so they follow the pose.
+        """
+        return self.pose_with_joints(params, rest_offsets)[0]
+
+    def pose_with_joints(self, params: BodyParams, rest_offsets: torch.Tensor | None = None):
+        """Like ``pose`` and also the posed joint (bone head) positions: ((B, n, 3), (B, J, 3))."""
         self.check_params(params)
-        verts = self._pose(params.to(torch.float64))
+        if rest_offsets is not None:
+            rest_offsets = torch.as_tensor(rest_offsets, dtype=torch.float64)
+            if rest_offsets.dim() == 2:
+                rest_offsets = rest_offsets.expand(params.batch_size, -1, -1)
+            if tuple(rest_offsets.shape) != (params.batch_size, self.n_vertices, 3):
+                raise ValueError(
+                    f"rest_offsets: expected ({params.batch_size}, {self.n_vertices}, 3), "
+                    f"got {tuple(rest_offsets.shape)}"
+                )
+            if not torch.isfinite(rest_offsets).all():
+                raise ValueError("rest_offsets: contains NaN or inf")
+        verts, joints = self._pose(params.to(torch.float64), rest_offsets)
         from mesh_ops.rotations import exp_so3
 
-        rot = exp_so3(params.global_orient.to(torch.float64))  # (B, 3, 3)
-        return verts @ rot.transpose(1, 2) + params.translation.to(torch.float64)[:, None]
+        rot = exp_so3(params.global_orient.to(torch.float64)).transpose(1, 2)  # (B, 3, 3), row-vector form
+        shift = params.translation.to(torch.float64)[:, None]
+        return verts @ rot + shift, joints @ rot + shift
 
     def skinning_weights(self) -> np.ndarray:
         """Dense linear-blend skinning weights (n, J) float64 in the template topology (rows sum to 1)."""
@@ -153,5 +175,5 @@ class BodyModel(ABC):
         return out
 
     @abstractmethod
-    def _pose(self, params: BodyParams) -> torch.Tensor:
-        """Vertices (B, n, 3) before the global rotation and translation."""
+    def _pose(self, params: BodyParams, rest_offsets: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Vertices (B, n, 3) and joints (B, J, 3) before the global rotation and translation."""
