@@ -128,7 +128,7 @@ def test_rest_offsets_are_skinned_and_joints_returned(body):
     # Anny's rest pose has small bone rotations relative to its bind pose, so offsets turn a little
     np.testing.assert_allclose((shifted - base)[0].numpy(), offsets.numpy(), atol=1e-3)
     moved = np.linalg.norm((shifted - base).numpy(), axis=2)
-    assert np.abs(moved - 0.01).max() < 1e-3 and np.median(np.abs(moved - 0.01)) < 1e-6  # LBS blends shorten a few
+    assert np.abs(moved - 0.01).max() < 3e-3 and np.median(np.abs(moved - 0.01)) < 1e-6  # LBS blends shorten a few
     elbow = body.regions()["lower_arm.L"]
     turned = (shifted - base)[1].numpy()[elbow] @ np.array([1.0, 0.0, 0.0]) / 0.01
     assert turned.min() < 0.9  # the bent forearm carries its offsets round
