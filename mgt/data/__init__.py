@@ -1,0 +1,1 @@
+"""Training data: synthetic clothed humans (generator, garments, poses) and loaders."""
