@@ -1,0 +1,313 @@
+"""Pinhole camera in the OpenCV convention, and a sampler of realistic cameras framing a body.
+
+Conventions: ``x_cam = R @ x_world + t``; the camera looks along +z, x points right and y down in the image.
+Pixel (row ``i``, column ``j``) has its centre at ``u = j``, ``v = i``; ``u = fx * x / z + s * y / z + cx``,
+``v = fy * y / z + cy`` with ``K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]]``. The image centre is therefore at
+``((width - 1) / 2, (height - 1) / 2)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+SENSOR_WIDTH_MM = 36.0  # full-frame sensor width, for focal lengths "equivalent to ... mm"
+
+
+def _as_array(x, shape: tuple, name: str) -> np.ndarray:
+    try:
+        a = np.array(x, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{name}: expected a float array of shape {shape}, got {type(x).__name__}") from e
+    if a.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name}: contains NaN or inf")
+    return a
+
+
+def _as_size(x, name: str) -> int:
+    if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or int(x) < 1:
+        raise ValueError(f"{name}: expected a positive integer, got {x!r}")
+    return int(x)
+
+
+def _points(points, name: str = "points") -> np.ndarray:
+    """(N, 3) float64 finite copy of ``points`` (a single (3,) point becomes (1, 3))."""
+    try:
+        p = np.asarray(points, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{name}: expected an (N, 3) float array") from e
+    if p.ndim == 1 and p.shape == (3,):
+        p = p[None]
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"{name}: expected shape (N, 3), got {p.shape}")
+    if not np.isfinite(p).all():
+        raise ValueError(f"{name}: contains NaN or inf")
+    return p
+
+
+def _unit(v: np.ndarray, name: str) -> np.ndarray:
+    n = float(np.linalg.norm(v))
+    if n < 1e-12:
+        raise ValueError(f"{name}: zero-length vector")
+    return v / n
+
+
+@dataclass
+class Camera:
+    """Pinhole camera. ``K`` (3, 3), ``R`` (3, 3) rotation world -> camera, ``t`` (3,), image ``width`` x ``height``.
+
+    ``__post_init__`` converts the arrays to float64 and checks them (ValueError naming the argument).
+    """
+
+    K: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    width: int
+    height: int
+
+    def __post_init__(self):
+        self.K = _as_array(self.K, (3, 3), "K")
+        self.R = _as_array(self.R, (3, 3), "R")
+        self.t = _as_array(self.t, (3,), "t")
+        self.width = _as_size(self.width, "width")
+        self.height = _as_size(self.height, "height")
+        if not np.allclose(self.K[2], [0.0, 0.0, 1.0]) or self.K[1, 0] != 0.0:
+            raise ValueError(f"K: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]], got {self.K.tolist()}")
+        if self.K[0, 0] <= 0 or self.K[1, 1] <= 0:
+            raise ValueError(f"K: focal lengths must be positive, got fx={self.K[0, 0]}, fy={self.K[1, 1]}")
+        if not np.allclose(self.R @ self.R.T, np.eye(3), atol=1e-6) or np.linalg.det(self.R) < 0:
+            raise ValueError("R: expected a rotation matrix (orthonormal, det +1)")
+
+    # ------------------------------------------------------------------ geometry
+    @property
+    def center(self) -> np.ndarray:
+        """(3,) camera centre in world coordinates (``-R^T t``)."""
+        return -self.R.T @ self.t
+
+    @property
+    def fov_deg(self) -> tuple[float, float]:
+        """(horizontal, vertical) field of view in degrees (of the full image, principal point ignored)."""
+        return (math.degrees(2 * math.atan(self.width / (2 * self.K[0, 0]))),
+                math.degrees(2 * math.atan(self.height / (2 * self.K[1, 1]))))
+
+    def to_camera(self, points) -> np.ndarray:
+        """World points (N, 3) -> camera-space points (N, 3)."""
+        return _points(points) @ self.R.T + self.t
+
+    def project(self, points) -> tuple[np.ndarray, np.ndarray]:
+        """Project world points.
+
+        Args:
+            points: (N, 3) world coordinates.
+        Returns:
+            uv (N, 2) pixel coordinates (u = column, v = row), depth (N,) camera-space z. Points with
+            z <= 0 (behind the camera) get meaningless uv (inf at z == 0); check ``depth > 0``.
+        """
+        pc = self.to_camera(points)
+        z = pc[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xn, yn = pc[:, 0] / z, pc[:, 1] / z
+        K = self.K
+        uv = np.stack([K[0, 0] * xn + K[0, 1] * yn + K[0, 2], K[1, 1] * yn + K[1, 2]], axis=1)
+        return uv, z
+
+    def pixel_uv(self, supersample: int = 1) -> np.ndarray:
+        """(H*s, W*s, 2) sample positions (u, v) of the s x s sub-pixel grid (s = 1: the pixel centres).
+
+        Sub-sample (a, b) of pixel (i, j) sits at row index ``i*s + a``, column ``j*s + b`` and at
+        ``u = j + (b + 0.5) / s - 0.5``, ``v = i + (a + 0.5) / s - 0.5``.
+        """
+        s = _as_size(supersample, "supersample")
+        u = (np.arange(self.width * s) + 0.5) / s - 0.5
+        v = (np.arange(self.height * s) + 0.5) / s - 0.5
+        uu, vv = np.meshgrid(u, v)
+        return np.stack([uu, vv], axis=-1)
+
+    def directions_for_uv(self, uv) -> np.ndarray:
+        """Unit world-space ray directions (..., 3) through pixel positions ``uv`` (..., 2)."""
+        uv = np.asarray(uv, dtype=np.float64)
+        if uv.shape[-1:] != (2,):
+            raise ValueError(f"uv: expected shape (..., 2), got {uv.shape}")
+        K = self.K
+        y = (uv[..., 1] - K[1, 2]) / K[1, 1]
+        x = (uv[..., 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+        inv = 1.0 / np.sqrt(x * x + y * y + 1.0)  # R is orthonormal: |R^T d_cam| = |d_cam|
+        R = self.R
+        return (x * inv)[..., None] * R[0] + (y * inv)[..., None] * R[1] + inv[..., None] * R[2]
+
+    def rays(self, supersample: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """World-space rays through the pixel centres (or the s x s sub-pixel samples, see ``pixel_uv``).
+
+        Returns:
+            origins (H*s, W*s, 3) (all the camera centre), directions (H*s, W*s, 3) unit vectors, float64.
+            Average s x s blocks (``x.reshape(H, s, W, s, ...).mean((1, 3))``) to get per-pixel values.
+        """
+        d = self.directions_for_uv(self.pixel_uv(supersample))
+        return np.broadcast_to(self.center, d.shape).copy(), d
+
+    # ------------------------------------------------------------------ (de)serialisation
+    def to_dict(self) -> dict:
+        """JSON-ready dict (nested lists of floats)."""
+        return {"K": self.K.tolist(), "R": self.R.tolist(), "t": self.t.tolist(),
+                "width": int(self.width), "height": int(self.height)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Camera:
+        """Inverse of ``to_dict``."""
+        missing = {"K", "R", "t", "width", "height"} - set(d)
+        if missing:
+            raise ValueError(f"d: missing keys {sorted(missing)}")
+        return cls(K=d["K"], R=d["R"], t=d["t"], width=int(d["width"]), height=int(d["height"]))
+
+    # ------------------------------------------------------------------ constructors
+    @classmethod
+    def look_at(cls, eye, target, up=(0.0, 0.0, 1.0), focal_px: float | None = None, fov_deg: float | None = None,
+                width: int | None = None, height: int | None = None) -> Camera:
+        """Camera at ``eye`` looking at ``target`` with ``up`` (world) pointing up in the image.
+
+        Args:
+            eye, target, up: (3,) world vectors (``up`` must not be parallel to the viewing direction).
+            focal_px: focal length in pixels (fx = fy), or
+            fov_deg: horizontal field of view in degrees (exactly one of the two; neither: 40 degrees).
+            width, height: image size in pixels (required).
+        Returns:
+            Camera with square pixels, no skew and the principal point at the image centre, so that
+            ``target`` projects to ``((width - 1) / 2, (height - 1) / 2)``.
+        """
+        if width is None or height is None:
+            raise ValueError("width/height: required")
+        width, height = _as_size(width, "width"), _as_size(height, "height")
+        eye = _as_array(eye, (3,), "eye")
+        target = _as_array(target, (3,), "target")
+        up = _unit(_as_array(up, (3,), "up"), "up")
+        if focal_px is not None and fov_deg is not None:
+            raise ValueError("focal_px/fov_deg: give at most one of them")
+        if focal_px is None:
+            fov = 40.0 if fov_deg is None else float(fov_deg)
+            if not (0.0 < fov < 180.0):
+                raise ValueError(f"fov_deg: expected a value in (0, 180), got {fov_deg}")
+            focal_px = width / (2.0 * math.tan(math.radians(fov) / 2.0))
+        focal_px = float(focal_px)
+        if not (math.isfinite(focal_px) and focal_px > 0):
+            raise ValueError(f"focal_px: expected a positive finite value, got {focal_px}")
+        R = _look_rotation(target - eye, up)
+        K = np.array([[focal_px, 0.0, (width - 1) / 2.0], [0.0, focal_px, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
+        return cls(K=K, R=R, t=-R @ eye, width=width, height=height)
+
+
+def _look_rotation(forward: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """World -> camera rotation whose rows are (right, down, forward)."""
+    f = _unit(np.asarray(forward, dtype=np.float64), "target - eye")
+    right = np.cross(f, up)
+    if np.linalg.norm(right) < 1e-9:
+        raise ValueError("up: parallel to the viewing direction")
+    right /= np.linalg.norm(right)
+    down = np.cross(f, right)
+    return np.stack([right, down, f])
+
+
+def _roll(R: np.ndarray, roll_rad: float) -> np.ndarray:
+    """Rotate the camera about its optical axis by ``roll_rad`` (the image turns by the same angle)."""
+    c, s = math.cos(roll_rad), math.sin(roll_rad)
+    Rz = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    return Rz @ R
+
+
+def _check_range(r, name: str, lo: float = -math.inf, hi: float = math.inf) -> tuple[float, float]:
+    try:
+        a, b = (float(x) for x in r)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{name}: expected a (low, high) pair, got {r!r}") from e
+    if not (math.isfinite(a) and math.isfinite(b) and lo <= a <= b <= hi):
+        raise ValueError(f"{name}: expected {lo} <= low <= high <= {hi}, got {r!r}")
+    return a, b
+
+
+def sample_camera(rng: np.random.Generator, target_points, width: int, height: int, *,
+                  azimuth: float | None = None, focal_mm: tuple[float, float] = (35.0, 85.0),
+                  elevation_deg: tuple[float, float] = (-15.0, 25.0), roll_deg: tuple[float, float] = (-5.0, 5.0),
+                  margin: tuple[float, float] = (0.10, 0.20), offset: float = 0.5,
+                  up=(0.0, 0.0, 1.0)) -> Camera:
+    """A realistic camera that frames ``target_points`` (e.g. the clothed body vertices).
+
+    Draws a focal length log-uniformly in ``focal_mm`` (full-frame equivalent, 36 mm sensor width:
+    35-85 mm is a horizontal FOV of about 54-24 degrees), an elevation (camera above the body's centre for
+    positive values), a roll about the optical axis, and a margin: the points' projection fills
+    ``1 - margin`` of the limiting image dimension (10-20 % free, split over both sides). The camera then
+    moves sideways so that the body's image shifts by up to ``offset`` times the free space on each side
+    (it always stays inside the image).
+
+    Args:
+        rng: numpy Generator (the only source of randomness).
+        target_points: (n, 3) world points to frame (Z up with the default ``up``).
+        width, height: image size in pixels.
+        azimuth: camera direction around ``up`` in radians: for Z up the camera sits in the direction
+            (sin az, -cos az, .) from the body (0: on the -Y side looking along +Y, pi / 2: on the +X side);
+            None draws it uniformly.
+        focal_mm, elevation_deg, roll_deg, margin: (low, high) ranges.
+        offset: in [0, 1], the largest off-centre shift as a fraction of the free space on each side.
+        up: world up vector.
+    Returns:
+        Camera (principal point at the image centre, square pixels).
+    """
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
+    pts = _points(target_points, "target_points")
+    width, height = _as_size(width, "width"), _as_size(height, "height")
+    f_lo, f_hi = _check_range(focal_mm, "focal_mm", 1e-3)
+    e_lo, e_hi = _check_range(elevation_deg, "elevation_deg", -89.0, 89.0)
+    r_lo, r_hi = _check_range(roll_deg, "roll_deg", -180.0, 180.0)
+    m_lo, m_hi = _check_range(margin, "margin", 0.0, 0.95)
+    if not (0.0 <= float(offset) <= 1.0):
+        raise ValueError(f"offset: expected a value in [0, 1], got {offset}")
+    if azimuth is not None and not math.isfinite(float(azimuth)):
+        raise ValueError(f"azimuth: expected a finite angle in radians, got {azimuth}")
+    up = _unit(_as_array(up, (3,), "up"), "up")
+
+    f_mm = math.exp(rng.uniform(math.log(f_lo), math.log(f_hi)))
+    focal = f_mm / SENSOR_WIDTH_MM * width
+    az = rng.uniform(0.0, 2.0 * math.pi)  # always drawn: the stream does not depend on ``azimuth``
+    az = az if azimuth is None else float(azimuth)
+    el = math.radians(rng.uniform(e_lo, e_hi))
+    roll = math.radians(rng.uniform(r_lo, r_hi))
+    m = rng.uniform(m_lo, m_hi)
+    shift = rng.uniform(-1.0, 1.0, size=2) * float(offset)
+
+    # horizontal basis (e1, e2) orthogonal to up; azimuth 0 puts the camera at -e2 (-Y for up = +Z)
+    e1 = np.cross(np.array([0.0, 1.0, 0.0]), up)
+    if np.linalg.norm(e1) < 1e-6:
+        e1 = np.cross(np.array([0.0, 0.0, 1.0]), up)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(up, e1)
+    horiz = math.cos(az) * e2 - math.sin(az) * e1  # viewing direction projected on the ground
+    forward = math.cos(el) * horiz - math.sin(el) * up  # positive elevation: looking down
+    center = 0.5 * (pts.min(0) + pts.max(0))
+    R = _roll(_look_rotation(forward, up), roll)
+
+    # distance: every point inside the (1 - m) central part of the image, |x| <= a (z + d)
+    rel = (pts - center) @ R.T
+    ax = (1.0 - m) * 0.5 * width / focal
+    ay = (1.0 - m) * 0.5 * height / focal
+    d = float(np.max(np.maximum(np.abs(rel[:, 0]) / ax, np.abs(rel[:, 1]) / ay) - rel[:, 2]))
+    d = max(d, float(np.max(-rel[:, 2])) + 0.05, 1e-3)  # keep everything in front of the camera
+    K = np.array([[focal, 0.0, (width - 1) / 2.0], [0.0, focal, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
+
+    def make(s: np.ndarray) -> Camera:
+        # moving the camera by -dx (camera x) moves the image of the centre by +focal * dx / d pixels
+        free = 0.5 * m * np.array([width, height])
+        dx = s * free * d / focal
+        eye = center - d * R[2] - dx[0] * R[0] - dx[1] * R[1]
+        return Camera(K=K, R=R, t=-R @ eye, width=width, height=height)
+
+    for _ in range(8):
+        cam = make(shift)
+        uv, z = cam.project(pts)
+        if (z > 0).all() and (uv >= -0.5).all() and (uv[:, 0] <= width - 0.5).all() and \
+                (uv[:, 1] <= height - 0.5).all():
+            return cam
+        shift = shift * 0.5
+    return make(np.zeros(2))
