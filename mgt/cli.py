@@ -14,6 +14,63 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_generate(args: argparse.Namespace) -> int:
+    from mgt.config import load_config
+    from mgt.data.generate import GenerateConfig, generate_split
+
+    cfg = load_config(GenerateConfig, args.config, args.set)
+    m = generate_split(args.data, args.split, args.count, args.seed, cfg, workers=args.workers,
+                       progress=not args.no_progress)
+    total = sum(s["count"] for s in m["shards"])
+    run = m["last_run"]
+    rate = run["generated"] / run["seconds"] if run["seconds"] > 0 else float("nan")
+    print(f"{args.split}: {total} samples in {len(m['shards'])} shards, {m['bytes'] / 2**20:.0f} MiB; "
+          f"this run made {run['generated']} in {run['seconds']:.1f} s ({rate:.2f} samples/s)")
+    return 0
+
+
+def _cmd_preview(args: argparse.Namespace) -> int:
+    from mgt.data.preview import contact_sheet
+
+    out = contact_sheet(args.data, args.split, args.out, count=args.count, columns=args.columns, size=args.size)
+    print(f"wrote {out}")
+    return 0
+
+
+def _cmd_export_registered(args: argparse.Namespace) -> int:
+    from mgt.body import get_body_model
+    from mgt.data.dataset import ShardDataset
+    from mgt.data.registered import export_registered
+
+    ds = ShardDataset(args.data, args.split)
+    samples = [ds.raw(i) for i in range(min(args.count, len(ds)))]
+    faces = get_body_model(ds.manifest["body_model"] if ds.manifest else "anny").faces
+    print(f"wrote {len(samples)} samples to {export_registered(samples, args.out, faces)}")
+    return 0
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from mgt.config import load_config
+    from mgt.train import TrainConfig, train
+
+    if args.resume:
+        run_dir = Path(args.resume)
+        cfg_path = run_dir / "config.yaml"
+        if not cfg_path.is_file():
+            raise FileNotFoundError(f"{cfg_path}: not a run folder (no config.yaml)")
+        cfg = load_config(TrainConfig, cfg_path, args.overrides)
+    else:
+        cfg = load_config(TrainConfig, args.config, args.overrides)
+        run_dir = Path(args.run_dir)
+    summary = train(cfg, run_dir, resume=bool(args.resume), progress=not args.no_progress,
+                    stop_after=args.stop_after)
+    print(f"trained to step {summary['steps']}; best validation loss {summary['best_val_loss']:.5g}; "
+          f"run folder {summary['run_dir']}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mgt",
@@ -32,6 +89,53 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--bone-sigma", type=float, default=0.3,
                       help="per-axis std of the random bone rotations in radians (default: %(default)s)")
     demo.set_defaults(func=_cmd_demo)
+
+    gen = sub.add_parser(
+        "generate",
+        help="generate synthetic clothed-human training data",
+        description="Render synthetic clothed humans (template topology) with body estimates, into shards under "
+        "DATA/SPLIT. Resumable: finished shards are kept; rerun the same command to continue.",
+    )
+    gen.add_argument("data", help="output data folder")
+    gen.add_argument("--split", default="train", help="split name (default: %(default)s)")
+    gen.add_argument("--count", type=int, default=2000, help="number of samples (default: %(default)s)")
+    gen.add_argument("--seed", type=int, default=0, help="base random seed (default: %(default)s)")
+    gen.add_argument("--workers", type=int, default=2, help="worker processes (default: %(default)s)")
+    gen.add_argument("--config", default=None, help="YAML file over the generator defaults")
+    gen.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                     help="config overrides, e.g. width=512 clothing.fold_max=0.01")
+    gen.add_argument("--no-progress", action="store_true", help="no progress bar")
+    gen.set_defaults(func=_cmd_generate)
+
+    prev = sub.add_parser("preview", help="contact sheet of generated samples",
+                          description="Write a PNG grid: image | mask | normal map | ground-truth mesh per sample.")
+    prev.add_argument("data", help="data folder given to `mgt generate`")
+    prev.add_argument("--split", default="train")
+    prev.add_argument("--out", required=True, help="output PNG path")
+    prev.add_argument("--count", type=int, default=16)
+    prev.add_argument("--columns", type=int, default=2, help="samples per row")
+    prev.add_argument("--size", type=int, default=128, help="panel size in pixels")
+    prev.set_defaults(func=_cmd_preview)
+
+    tr = sub.add_parser("train", help="train MGTNet",
+                        description="Train MGTNet on data made by `mgt generate`. Multi-process: "
+                        "`torchrun --nproc_per_node 2 -m mgt.cli train ...` (gloo backend on CPU).")
+    tr.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. steps=500 model.blocks=1")
+    tr.add_argument("--config", default=None, help="YAML file over the defaults of mgt.train.TrainConfig")
+    tr.add_argument("--run-dir", default="runs/default", help="output folder of a new run (default: %(default)s)")
+    tr.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue the run in RUN_DIR exactly")
+    tr.add_argument("--stop-after", type=int, default=None, metavar="N", help="stop after N steps of this run")
+    tr.add_argument("--no-progress", action="store_true")
+    tr.set_defaults(func=_cmd_train)
+
+    exp = sub.add_parser("export-registered", help="write generated samples in the registered-data folder layout",
+                         description="Export samples as images/, masks/, meshes/, bodies/ and cameras.json "
+                         "(the layout `RegisteredDataset` reads; see datasets/README.md).")
+    exp.add_argument("data")
+    exp.add_argument("--split", default="test")
+    exp.add_argument("--count", type=int, default=2)
+    exp.add_argument("--out", required=True)
+    exp.set_defaults(func=_cmd_export_registered)
     return parser
 
 
@@ -40,6 +144,9 @@ def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="[mgt] %(message)s")
     try:
         return args.func(args)
+    except KeyboardInterrupt:
+        print(f"mgt {args.command}: interrupted (finished outputs are kept; rerun to resume)", file=sys.stderr)
+        return 130
     except (ValueError, FileNotFoundError, OSError) as exc:
         print(f"mgt {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -1,0 +1,161 @@
+"""Torch datasets over generated shards, with augmentation hooks that keep the camera consistent."""
+
+from __future__ import annotations
+
+import bisect
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from mgt.data.shards import Shard, list_shards
+
+# Fields returned by ShardDataset (tensor dtype after conversion).
+VERTEX_FIELDS = ("gt_vertices", "gt_body_vertices", "est_body_vertices", "dr_gt", "dr_est")
+
+
+@dataclass
+class Augment:
+    """Training-time augmentation of a sample; all off by default.
+
+    Attributes:
+        brightness, contrast, saturation: maximum relative change (uniform in [-x, x]).
+        hue: maximum channel-mixing rotation in radians about the grey axis.
+        crop_scale: maximum zoom factor change (crop of size ``side / s`` for s in [1, 1 + crop_scale]),
+            resized back; ``K`` is updated so that projections stay exact.
+        shift: maximum crop-centre offset as a fraction of the image side.
+    """
+
+    brightness: float = 0.0
+    contrast: float = 0.0
+    saturation: float = 0.0
+    hue: float = 0.0
+    crop_scale: float = 0.0
+    shift: float = 0.0
+
+    def __call__(self, sample: dict, rng: np.random.Generator) -> dict:
+        sample = colour_jitter(sample, rng, self)
+        if self.crop_scale > 0 or self.shift > 0:
+            sample = crop_and_scale(sample, rng, self.crop_scale, self.shift)
+        return sample
+
+
+def colour_jitter(sample: dict, rng: np.random.Generator, aug: Augment) -> dict:
+    """Brightness / contrast / saturation / hue changes of ``sample["image"]`` (H, W, 3) uint8."""
+    if not (aug.brightness or aug.contrast or aug.saturation or aug.hue):
+        return sample
+    img = sample["image"].astype(np.float32) / 255.0
+    img = img * (1 + rng.uniform(-aug.brightness, aug.brightness))
+    mean = img.mean()
+    img = (img - mean) * (1 + rng.uniform(-aug.contrast, aug.contrast)) + mean
+    grey = img.mean(axis=2, keepdims=True)
+    img = (img - grey) * (1 + rng.uniform(-aug.saturation, aug.saturation)) + grey
+    if aug.hue:
+        a = rng.uniform(-aug.hue, aug.hue)
+        axis = np.ones(3) / np.sqrt(3.0)
+        k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+        rot = np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * k @ k
+        img = img @ rot.T.astype(np.float32)
+    out = dict(sample)
+    out["image"] = (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
+    return out
+
+
+def crop_and_scale(sample: dict, rng: np.random.Generator, crop_scale: float, shift: float) -> dict:
+    """Crop a window of ``side / s`` pixels, resize it back to the image size, and update ``K``.
+
+    Pixel centres are at integer coordinates, so the image spans ``[-0.5, w - 0.5]``. With the window's left
+    edge at ``ex`` (top edge ``ey``), an input coordinate maps to ``u' = s (u - ex) - 0.5``; the same affine
+    map applied to ``K`` keeps every projection exact: ``K' = A K`` with ``A = [[s, 0, -s ex - 0.5],
+    [0, s, -s ey - 0.5], [0, 0, 1]]``.
+    """
+    import cv2
+
+    h, w = sample["image"].shape[:2]
+    s = 1.0 + rng.uniform(0.0, crop_scale)
+    ex = -0.5 + (w - w / s) / 2 + rng.uniform(-shift, shift) * w
+    ey = -0.5 + (h - h / s) / 2 + rng.uniform(-shift, shift) * h
+    a = np.array([[s, 0.0, -s * ex - 0.5], [0.0, s, -s * ey - 0.5]])
+    out = dict(sample)
+    out["image"] = cv2.warpAffine(sample["image"], a, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    for key in ("mask", "normal", "depth"):
+        if key in sample:
+            src = sample[key]
+            warped = cv2.warpAffine(src.astype(np.float32), a, (w, h), flags=cv2.INTER_NEAREST,
+                                    borderMode=cv2.BORDER_CONSTANT)
+            out[key] = warped.astype(src.dtype)
+    out["K"] = np.vstack([a, [0.0, 0.0, 1.0]]) @ sample["K"]
+    return out
+
+
+class ShardDataset(Dataset):
+    """Samples of one generated split, read lazily from memory-mapped shards.
+
+    Args:
+        root: data folder given to ``mgt generate``; split: e.g. "train".
+        augment: optional ``Augment`` (or any callable (sample, rng) -> sample) applied on the fly.
+        seed: base seed of the augmentation random numbers (sample i uses SeedSequence([seed, i, epoch])).
+    Each item is a dict of tensors: ``image`` (3, H, W) float in [0, 1], ``mask`` (1, H, W), ``normal``
+    (3, H, W) in [-1, 1], ``depth`` (1, H, W), ``K``/``R`` (3, 3), ``t`` (3,), the vertex fields
+    ``VERTEX_FIELDS`` (n, 3) / (n, 9) float32, ``labels`` (n,), body parameters, and ``index``.
+    """
+
+    def __init__(self, root: str | Path, split: str, augment=None, seed: int = 0):
+        self.root, self.split = Path(root), split
+        split_dir = self.root / split
+        if not split_dir.is_dir():
+            raise FileNotFoundError(f"no split folder {split_dir} (run `mgt generate {root} --split {split}`)")
+        self.shards = [Shard(p) for p in list_shards(split_dir)]
+        if not self.shards:
+            raise ValueError(f"{split_dir}: no complete shards")
+        self.offsets = np.cumsum([0] + [len(s) for s in self.shards])
+        manifest = split_dir / "manifest.json"
+        self.manifest = json.loads(manifest.read_text()) if manifest.exists() else None
+        self.augment = augment
+        self.seed = seed
+        self.epoch = 0
+
+    def __len__(self) -> int:
+        return int(self.offsets[-1])
+
+    def raw(self, i: int) -> dict:
+        """Sample ``i`` as numpy arrays (no augmentation), with ``meta``."""
+        if not 0 <= i < len(self):
+            raise IndexError(f"index {i} out of range [0, {len(self)})")
+        s = bisect.bisect_right(self.offsets, i) - 1
+        return self.shards[s].get(i - int(self.offsets[s]))
+
+    def __getitem__(self, i: int) -> dict:
+        return self.item(i, self.epoch)
+
+    def item(self, i: int, epoch: int = 0) -> dict:
+        """Sample ``i`` as tensors, augmented with random numbers seeded by (seed, i, epoch)."""
+        sample = self.raw(i)
+        meta = sample.pop("meta")
+        if self.augment is not None:
+            rng = np.random.default_rng(np.random.SeedSequence([self.seed, i, epoch]))
+            sample = self.augment(sample, rng)
+        return to_tensors(sample, index=meta.get("index", i))
+
+
+def to_tensors(sample: dict, index: int = 0) -> dict:
+    """Convert a numpy sample to the tensors described in ``ShardDataset``."""
+    out = {"index": torch.tensor(index)}
+    for key, val in sample.items():
+        if key == "image":
+            out[key] = torch.from_numpy(np.ascontiguousarray(val)).permute(2, 0, 1).float() / 255.0
+        elif key == "mask":
+            out[key] = torch.from_numpy(np.ascontiguousarray(val)).float()[None]
+        elif key == "normal":
+            out[key] = torch.from_numpy(np.ascontiguousarray(val)).permute(2, 0, 1).float() / 127.0
+        elif key == "depth":
+            out[key] = torch.from_numpy(np.ascontiguousarray(val).astype(np.float32))[None]
+        elif key == "labels":
+            out[key] = torch.from_numpy(np.ascontiguousarray(val)).long()
+        else:
+            arr = np.ascontiguousarray(val)
+            out[key] = torch.from_numpy(arr.astype(np.float32) if arr.dtype == np.float16 else arr)
+    return out

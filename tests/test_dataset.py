@@ -1,0 +1,53 @@
+import numpy as np
+
+from mgt.data.dataset import Augment, colour_jitter, crop_and_scale, to_tensors
+
+
+def _sample(h=64, w=80):
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    image = np.stack([u * 3 % 256, v * 3 % 256, (u + v) % 256], axis=2).astype(np.uint8)
+    K = np.array([[100.0, 0.0, 40.0], [0.0, 100.0, 30.0], [0.0, 0.0, 1.0]])
+    mask = np.zeros((h, w), np.uint8)
+    mask[20:40, 30:50] = 1
+    return {"image": image, "mask": mask, "K": K}
+
+
+def test_crop_and_scale_keeps_projections_exact():
+    s = _sample()
+    rng = np.random.default_rng(3)
+    out = crop_and_scale(s, rng, crop_scale=0.5, shift=0.05)
+    # a 3D point projects to pixel p with K and to p' with K'; the image content moved the same way
+    points = np.array([[0.05, 0.02, 1.0], [-0.1, 0.08, 1.5], [0.0, 0.0, 2.0]])
+    for x in points:
+        p = s["K"] @ x
+        p = p[:2] / p[2]
+        q = out["K"] @ x
+        q = q[:2] / q[2]
+        a = out["K"] @ np.linalg.inv(s["K"])
+        np.testing.assert_allclose(a[:2] @ np.array([*p, 1.0]), q, atol=1e-9)
+    # content check: the red channel encodes 3u; at output pixel q it must equal 3 u(q) of the input
+    a = out["K"] @ np.linalg.inv(s["K"])
+    inv = np.linalg.inv(a)
+    for j, i in [(10, 12), (40, 30), (60, 50)]:
+        u_in = (inv @ np.array([j, i, 1.0]))[0]
+        assert abs(float(out["image"][i, j, 0]) - 3 * u_in) < 2.0
+    # the mask moved with the image
+    assert out["mask"].sum() > s["mask"].sum()
+
+
+def test_colour_jitter_changes_only_colours_and_is_seeded():
+    s = _sample()
+    aug = Augment(brightness=0.3, contrast=0.3, saturation=0.3, hue=0.2)
+    a = colour_jitter(s, np.random.default_rng(1), aug)
+    b = colour_jitter(s, np.random.default_rng(1), aug)
+    np.testing.assert_array_equal(a["image"], b["image"])
+    assert not np.array_equal(a["image"], s["image"])
+    assert a["K"] is s["K"] and a["mask"] is s["mask"]
+
+
+def test_to_tensors_layout():
+    s = _sample()
+    s["normal"] = np.full((64, 80, 3), 127, np.int8)
+    t = to_tensors(s, index=5)
+    assert t["image"].shape == (3, 64, 80) and float(t["image"].max()) <= 1.0
+    assert t["mask"].shape == (1, 64, 80) and t["normal"].max() == 1.0 and int(t["index"]) == 5

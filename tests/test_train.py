@@ -1,0 +1,103 @@
+import csv
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from mesh_ops import encode
+from mgt.data.shards import write_shard
+from mgt.model import ModelConfig
+from mgt.train import TrainConfig, batch_indices, load_checkpoint, train
+
+SMALL = dict(width=4, latent=8, heads=2, norm="instance", afen_width=4)
+
+
+def fake_split(body, root: Path, split: str, count: int, seed: int, size: int = 24) -> None:
+    """Tiny stand-in data: random images, bodies in random poses, 'clothes' as smooth offsets."""
+    rng = np.random.default_rng(seed)
+    p = body.default_params(count)
+    p.bone_rotations = torch.from_numpy(0.2 * rng.normal(size=p.bone_rotations.shape))
+    est = body.pose(p).numpy()
+    gt = est + 0.01 * np.sin(4 * est[..., [1, 2, 0]])
+    dr_est = encode(body.template_vertices, body.faces, est)
+    dr_gt = encode(body.template_vertices, body.faces, gt, guide=dr_est)
+    K = np.array([[size * 0.9, 0, size / 2], [0, size * 0.9, size / 2], [0, 0, 1.0]])
+    R = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])
+    samples = [{
+        "image": rng.integers(0, 255, (size, size, 3), dtype=np.uint8), "mask": np.ones((size, size), np.uint8),
+        "K": K, "R": R, "t": np.array([0.0, 0.0, 2.5]), "dr_est": dr_est[k].astype(np.float32),
+        "dr_gt": dr_gt[k].astype(np.float32), "est_body_vertices": est[k].astype(np.float32),
+        "gt_vertices": gt[k].astype(np.float32),
+    } for k in range(count)]
+    write_shard(root / split / "shard_00000", samples, [{"index": k} for k in range(count)])
+
+
+@pytest.fixture(scope="module")
+def data(body, tmp_path_factory):
+    root = tmp_path_factory.mktemp("data")
+    fake_split(body, root, "train", 6, 0)
+    fake_split(body, root, "val", 2, 1)
+    return root
+
+
+def _cfg(data, **kw):
+    base = dict(data=str(data), model=ModelConfig(**SMALL), batch_size=2, steps=6, val_every=3, log_every=1,
+                warmup_steps=2, val_samples=2, lr=3e-3)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_batch_schedule_is_a_permutation_per_epoch():
+    seen = np.concatenate([batch_indices(s, 10, 5, seed=3)[0] for s in range(2)])
+    assert sorted(seen.tolist()) == list(range(10))
+    idx, ep = batch_indices(1, 4, 3, seed=0)  # samples 3..5 straddle epochs 0 and 1
+    assert ep.tolist() == [0, 1, 1]
+    np.testing.assert_array_equal(idx, batch_indices(1, 4, 3, seed=0)[0])
+
+
+def test_training_runs_logs_and_checkpoints(data, tmp_path):
+    summary = train(_cfg(data), tmp_path / "run", progress=False)
+    assert summary["steps"] == 6 and np.isfinite(summary["train_losses"]).all()
+    assert (tmp_path / "run" / "config.yaml").is_file()
+    ckpt = load_checkpoint(tmp_path / "run" / "checkpoints" / "last.pt")
+    assert ckpt["step"] == 6 and ckpt["config"]["model"]["width"] == 4
+    assert (tmp_path / "run" / "checkpoints" / "best.pt").is_file()
+    rows = list(csv.DictReader(open(tmp_path / "run" / "metrics.csv")))
+    assert {r["split"] for r in rows} == {"train", "val"}
+    with pytest.raises(ValueError, match="already holds a run"):
+        train(_cfg(data), tmp_path / "run", progress=False)
+
+
+def test_resume_continues_the_same_loss_curve(data, tmp_path):
+    full = train(_cfg(data), tmp_path / "a", progress=False)["train_losses"]
+    first = train(_cfg(data), tmp_path / "b", progress=False, stop_after=3)["train_losses"]
+    rest = train(_cfg(data), tmp_path / "b", resume=True, progress=False)["train_losses"]
+    np.testing.assert_allclose(first + rest, full, rtol=1e-6)
+
+
+def test_two_process_ddp_matches_one_process(data, tmp_path, body):
+    """torchrun with 2 gloo processes of batch 1 follows the curve of one process with batch 2."""
+    single = train(_cfg(data, steps=4), tmp_path / "single", progress=False)["train_losses"]
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    torchrun = Path(sys.executable).with_name("torchrun")
+    overrides = [f"data={data}", "batch_size=1", "steps=4", "val_every=2", "log_every=1", "warmup_steps=2",
+                 "val_samples=2", "lr=0.003"] + [f"model.{k}={v}" for k, v in SMALL.items()]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(
+        [str(torchrun), "--nproc_per_node", "2", "--master_addr", "127.0.0.1", "--master_port", str(port),
+         "-m", "mgt.cli", "train", *overrides, "--run-dir", str(tmp_path / "ddp"), "--no-progress"],
+        capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    rows = [r for r in csv.DictReader(open(tmp_path / "ddp" / "metrics.csv")) if r["split"] == "train"
+            and r["key"] == "loss"]
+    ddp = [float(r["value"]) for r in rows]  # mean over both ranks = the loss of the global batch
+    assert len(ddp) == 4
+    np.testing.assert_allclose(ddp[0], single[0], rtol=2e-3)  # same weights and samples (float32 round-off)
+    np.testing.assert_allclose(ddp, single, rtol=2e-2)  # then the same curve (Adam amplifies round-off)
