@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 
@@ -50,3 +51,19 @@ def bend(verts: np.ndarray, total: float, length: float = 1.0) -> np.ndarray:
     out[:, 0] = radius - rr * np.cos(theta)
     out[:, 2] = rr * np.sin(theta)
     return out
+
+
+def fillpoly_silhouette(camera, V, F, factor):
+    """Independent silhouette: every projected triangle filled with cv2.fillPoly on a grid ``factor`` times finer.
+
+    ``factor`` is odd, so that pixel centre j maps to the fine pixel ``factor * j + (factor - 1) / 2``, which is
+    read back (fillPoly rounds vertices to its grid and fills inclusively, i.e. it dilates by half a fine pixel).
+    """
+    uv, z = camera.project(V)
+    assert (z > 0).all()
+    fine = np.zeros((camera.height * factor, camera.width * factor), np.uint8)
+    pts = np.round((uv * factor + (factor - 1) / 2) * 256).astype(np.int32)[F]  # 8 fractional bits
+    for tri in pts:
+        cv2.fillPoly(fine, [tri], 1, lineType=cv2.LINE_8, shift=8)
+    c = (factor - 1) // 2
+    return fine[c::factor, c::factor].astype(bool)

@@ -9,6 +9,7 @@ import cv2
 import numpy as np
 import pytest
 import trimesh
+from shapes import fillpoly_silhouette
 
 from mgt.data.labels import SURFACE_LABELS
 from mgt.render.camera import Camera, sample_camera
@@ -35,22 +36,6 @@ def _labels(body):
 
 def _front_camera(size=256):
     return Camera.look_at([0.0, -4.5, 0.0], [0.0, 0.0, -0.05], fov_deg=30.0, width=size, height=size)
-
-
-def _fillpoly_silhouette(camera, V, F, factor):
-    """Independent silhouette: every projected triangle filled with cv2.fillPoly on a grid ``factor`` times finer.
-
-    ``factor`` is odd, so that pixel centre j maps to the fine pixel ``factor * j + (factor - 1) / 2``, which is
-    read back (fillPoly rounds vertices to its grid and fills inclusively, i.e. it dilates by half a fine pixel).
-    """
-    uv, z = camera.project(V)
-    assert (z > 0).all()
-    fine = np.zeros((camera.height * factor, camera.width * factor), np.uint8)
-    pts = np.round((uv * factor + (factor - 1) / 2) * 256).astype(np.int32)[F]  # 8 fractional bits
-    for tri in pts:
-        cv2.fillPoly(fine, [tri], 1, lineType=cv2.LINE_8, shift=8)
-    c = (factor - 1) // 2
-    return fine[c::factor, c::factor].astype(bool)
 
 
 # ---------------------------------------------------------------------------- camera
@@ -219,13 +204,13 @@ def test_back_faces_get_normals_towards_the_camera():
     assert (out.normal[out.mask][:, 2] < 0.05).all()
 
 
-def test_mask_iou_against_fillpoly_silhouette(body):
+def test_mask_iou_againstfillpoly_silhouette(body):
     """Acceptance test of the data pipeline: IoU >= 0.98 with an independent cv2.fillPoly silhouette, 256x256."""
     V, F = body.template_vertices, body.faces
     cams = [_front_camera(256), sample_camera(np.random.default_rng(11), V, 256, 256)]
     for cam in cams:
         mask = render(V, F, cam, supersample=1).mask
-        ref = _fillpoly_silhouette(cam, V, F, factor=15)
+        ref = fillpoly_silhouette(cam, V, F, factor=15)
         iou = (mask & ref).sum() / (mask | ref).sum()
         assert iou >= 0.98, iou
         assert (mask & ~ref).sum() <= 3  # the remaining gap is fillPoly's inclusive rule, not missed rays

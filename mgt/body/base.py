@@ -61,13 +61,19 @@ class BodyParams:
 
     @staticmethod
     def from_dict(d: dict, dtype: torch.dtype = torch.float64) -> BodyParams:
+        """Read ``to_dict`` output, batched or for one body (then a batch dimension of 1 is added)."""
+        if not isinstance(d, dict):
+            raise ValueError(f"body parameters: expected a JSON object, got {type(d).__name__}")
         missing = [f.name for f in fields(BodyParams) if f.name not in d]
         if missing:
             raise ValueError(f"body parameters: missing keys {missing}")
         try:
-            return BodyParams(**{f.name: torch.as_tensor(d[f.name], dtype=dtype) for f in fields(BodyParams)})
+            values = {f.name: torch.as_tensor(d[f.name], dtype=dtype) for f in fields(BodyParams)}
         except (TypeError, ValueError, RuntimeError) as exc:
             raise ValueError(f"body parameters: cannot read values ({exc})") from exc
+        if values["phenotype"].dim() == 1:  # one body without the batch dimension
+            values = {k: v[None] for k, v in values.items()}
+        return BodyParams(**values)
 
 
 class BodyModel(ABC):

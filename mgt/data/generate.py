@@ -1,0 +1,211 @@
+"""``mgt generate``: synthetic clothed humans in the template topology, rendered on the CPU.
+
+Each sample: a body (phenotype, pose, yaw) -> garments as canonical-pose displacements posed by skinning
+(the ground-truth clothed mesh, template faces) -> a camera -> a simulated body *estimate* (what an
+HMR-style estimator would return) -> a ray-cast render (RGB, mask, normal map, depth) -> the DRs of the
+estimate (network input) and of the clothed mesh (target, branch-consistent with the estimate).
+
+Sample ``i`` of split ``s`` with seed ``k`` is drawn from ``SeedSequence([k, split_id(s), i])``: it is the
+same whatever the number of workers, the shard size, or an interruption and resume.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mgt.config import to_dict
+from mgt.data.clothing import ClothingConfig, outfit_offsets, sample_outfit
+from mgt.data.poses import EstimatorErrorConfig, estimator_error, sample_global, sample_phenotype, sample_pose
+from mgt.data.shards import list_shards, remove_partial_shards, shard_name, write_shard
+from mgt.io import atomic_write
+
+log = logging.getLogger(__name__)
+
+DATA_VERSION = 1
+
+
+@dataclass
+class GenerateConfig:
+    """Settings of the synthetic data generator (defaults: the project's training set)."""
+
+    width: int = 256  # image size in pixels (up to 512)
+    height: int = 256
+    supersample: int = 2  # s x s rays per pixel for the RGB image (anti-aliasing)
+    shard_size: int = 32  # samples per shard folder
+    body_model: str = "anny"
+    category_weights: dict = field(default_factory=dict)  # pose category -> weight ({} = uniform)
+    clothing: ClothingConfig = field(default_factory=ClothingConfig)
+    estimator: EstimatorErrorConfig = field(default_factory=EstimatorErrorConfig)
+
+    def __post_init__(self):
+        if not (16 <= self.width <= 1024 and 16 <= self.height <= 1024):
+            raise ValueError(f"width/height must be in [16, 1024], got {self.width}x{self.height}")
+        if self.supersample < 1 or self.shard_size < 1:
+            raise ValueError("supersample and shard_size must be >= 1")
+
+
+def split_id(split: str) -> int:
+    """Stable integer of a split name (for seeding)."""
+    return zlib.crc32(split.encode())
+
+
+def sample_rng(seed: int, split: str, index: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([int(seed), split_id(split), int(index)]))
+
+
+def _category(rng: np.random.Generator, weights: dict) -> str | None:
+    if not weights:
+        return None
+    names = sorted(weights)
+    p = np.array([float(weights[k]) for k in names])
+    if (p < 0).any() or p.sum() <= 0:
+        raise ValueError(f"category_weights must be non-negative with a positive sum, got {weights}")
+    return names[int(rng.choice(len(names), p=p / p.sum()))]
+
+
+def synthesize(body, cfg: GenerateConfig, seed: int, split: str, index: int) -> tuple[dict, dict]:
+    """One sample: (arrays, metadata). Deterministic in (seed, split, index)."""
+    from mesh_ops import encode
+    from mgt.body import BodyParams
+    from mgt.render.camera import sample_camera
+    from mgt.render.lighting import random_sh
+    from mgt.render.materials import random_background, surface_albedo
+    from mgt.render.raycast import render
+
+    rng = sample_rng(seed, split, index)
+    ref, faces = body.template_vertices, body.faces
+    phenotype = np.asarray(sample_phenotype(rng), dtype=np.float64)
+    rotations, category = sample_pose(body, rng, _category(rng, cfg.category_weights))
+    gt = BodyParams(
+        phenotype=torch.from_numpy(phenotype)[None],
+        bone_rotations=torch.from_numpy(np.asarray(rotations, dtype=np.float64))[None],
+        global_orient=torch.from_numpy(np.asarray(sample_global(rng), dtype=np.float64))[None],
+        translation=torch.zeros(1, 3, dtype=torch.float64),
+    )
+    outfit = sample_outfit(rng, cfg.clothing)
+    offsets, labels = outfit_offsets(body, phenotype, outfit, cfg.clothing)
+    with torch.no_grad():
+        gt_body = body.pose(gt)[0].numpy()
+        clothed = body.pose(gt, rest_offsets=torch.from_numpy(offsets))[0].numpy()
+    camera = sample_camera(rng, clothed, cfg.width, cfg.height)
+    est = estimator_error(body, gt, rng, cfg.estimator, camera_center=camera.center)
+    with torch.no_grad():
+        est_body = body.pose(est)[0].numpy()
+    canonical = ref + offsets
+    albedo = surface_albedo(canonical, labels, rng)
+    shot = render(clothed, faces, camera, vertex_colors=albedo, sh=random_sh(rng),
+                  background=random_background(rng, cfg.height, cfg.width), supersample=cfg.supersample)
+    dr_est = encode(ref, faces, est_body)
+    dr_gt = encode(ref, faces, clothed, guide=dr_est)
+    arrays = {
+        "image": shot.rgb,
+        "mask": shot.mask.astype(np.uint8),
+        "normal": np.round(np.clip(shot.normal, -1, 1) * 127).astype(np.int8),
+        "depth": shot.depth.astype(np.float16),
+        "K": camera.K.astype(np.float64),
+        "R": camera.R.astype(np.float64),
+        "t": np.asarray(camera.t, dtype=np.float64),
+        "gt_vertices": clothed.astype(np.float32),
+        "gt_body_vertices": gt_body.astype(np.float32),
+        "est_body_vertices": est_body.astype(np.float32),
+        "dr_gt": dr_gt.astype(np.float32),
+        "dr_est": dr_est.astype(np.float32),
+        "labels": labels.astype(np.int8),
+    }
+    for prefix, params in (("gt_", gt), ("est_", est)):
+        for key in ("phenotype", "bone_rotations", "global_orient", "translation"):
+            arrays[prefix + key] = getattr(params, key)[0].detach().numpy().astype(np.float64)
+    meta = {"index": int(index), "category": category, "outfit": outfit}
+    return arrays, meta
+
+
+def _shard_job(args) -> tuple[int, int]:
+    root, split, shard, start, stop, seed, cfg_dict = args
+    from mgt.body import get_body_model
+    from mgt.config import from_dict
+
+    cfg = from_dict(GenerateConfig, cfg_dict)
+    body = get_body_model(cfg.body_model)
+    samples, metas = [], []
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # results must not depend on the thread count (float reduction order)
+    try:
+        for i in range(start, stop):
+            a, m = synthesize(body, cfg, seed, split, i)
+            samples.append(a)
+            metas.append(m)
+    finally:
+        torch.set_num_threads(threads)
+    write_shard(Path(root) / split / shard_name(shard), samples, metas,
+                extra={"split": split, "seed": seed, "first_index": start, "template_hash": body.template_hash()})
+    return shard, stop - start
+
+
+def generate_split(root: str | Path, split: str, count: int, seed: int, cfg: GenerateConfig,
+                   workers: int = 1, progress: bool = True) -> dict:
+    """Generate (or resume) ``count`` samples of ``split`` under ``root``; returns the split manifest.
+
+    Finished shards are kept and skipped; leftovers of an interrupted run are removed first. The manifest
+    (``<root>/<split>/manifest.json``) is written atomically at the end.
+    """
+    from tqdm import tqdm
+
+    from mgt.body import get_body_model
+
+    if count < 1:
+        raise ValueError(f"--count must be >= 1, got {count}")
+    if workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {workers}")
+    split_dir = Path(root) / split
+    split_dir.mkdir(parents=True, exist_ok=True)
+    manifest_path = split_dir / "manifest.json"
+    body = get_body_model(cfg.body_model)
+    settings = {"seed": int(seed), "count": int(count), "config": to_dict(cfg), "data_version": DATA_VERSION,
+                "template_hash": body.template_hash(), "body_model": cfg.body_model}
+    if manifest_path.exists():
+        old = json.loads(manifest_path.read_text())
+        same = {k: old.get(k) for k in ("seed", "config", "data_version", "template_hash")}
+        if same != {k: settings[k] for k in same}:
+            raise ValueError(f"{manifest_path}: existing data was made with other settings; use another folder")
+    for p in remove_partial_shards(split_dir):
+        log.info("removed the unfinished shard %s", p)
+    n_shards = (count + cfg.shard_size - 1) // cfg.shard_size
+    done = {p.name for p in list_shards(split_dir)}
+    jobs = []
+    for s in range(n_shards):
+        start, stop = s * cfg.shard_size, min(count, (s + 1) * cfg.shard_size)
+        if shard_name(s) not in done:
+            jobs.append((str(root), split, s, start, stop, int(seed), to_dict(cfg)))
+    t0 = time.perf_counter()
+    made = 0
+    bar = tqdm(total=count, initial=count - sum(j[4] - j[3] for j in jobs), unit="sample", desc=f"generate {split}",
+               disable=not progress)
+    if workers == 1 or len(jobs) <= 1:
+        for job in jobs:
+            made += _shard_job(job)[1]
+            bar.update(job[4] - job[3])
+    else:
+        import multiprocessing as mp
+
+        with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
+            for _, n in pool.imap_unordered(_shard_job, jobs):
+                made += n
+                bar.update(n)
+    bar.close()
+    elapsed = time.perf_counter() - t0
+    shards = list_shards(split_dir)
+    size = sum(f.stat().st_size for p in shards for f in p.iterdir())
+    manifest = {**settings, "split": split, "version": DATA_VERSION,
+                "shards": [{"name": p.name, "count": int(json.loads((p / "meta.json").read_text())["count"])}
+                           for p in shards],
+                "bytes": int(size), "last_run": {"generated": made, "seconds": round(elapsed, 2)}}
+    atomic_write(manifest_path, lambda tmp: Path(tmp).write_text(json.dumps(manifest, indent=2)))
+    return manifest

@@ -1,0 +1,137 @@
+"""``mgt evaluate``: the field's metrics on a data split, for trained models and baselines in one table.
+
+Predictors:
+    body estimate       the network's input body (no network)
+    <name>              a checkpoint (``--model name=path.pt``), e.g. two blocks, one block, w/o DR
+    <name> (GT body)    the same checkpoint fed the ground-truth body instead of the estimate (upper bound)
+
+For each predictor and sample: P2S and Chamfer (cm) and normal error, without and with rigid ICP
+alignment (``mgt.metrics.evaluate_mesh``). Outputs ``results.json`` (per sample and summary),
+``results.md`` (mean +- std table) and optional error heat maps.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mgt.io import atomic_write
+
+METRICS = ("p2s_cm", "chamfer_cm", "normal_deg")
+
+
+def model_from_checkpoint(path: str | Path, template=None):
+    """MGTNet with the weights of a checkpoint (full training checkpoint or shipped half-precision file)."""
+    from mgt.body import get_body_model
+    from mgt.config import from_dict
+    from mgt.model import MGTNet, ModelConfig
+    from mgt.train import load_checkpoint
+
+    ckpt = load_checkpoint(path)
+    cfg = from_dict(ModelConfig, ckpt["model_config"])
+    if template is None:
+        body = get_body_model(ckpt.get("body_model", "anny"))
+        template = (body.template_vertices, body.faces)
+    model = MGTNet(cfg, template[0], template[1])
+    if ckpt.get("template") not in (None, model.topology):
+        raise ValueError(f"{path}: trained on another template topology ({ckpt['template'][:12]}...), "
+                         f"this body model has {model.topology[:12]}...")
+    state = {k: v.float() if v.is_floating_point() else v for k, v in ckpt["model"].items()}
+    model.load_state_dict(state)
+    return model.eval()
+
+
+def _predict(model, batch: dict, body_dr: torch.Tensor, body_vertices: torch.Tensor) -> np.ndarray:
+    """Final-block vertices (B, n, 3) for the given input body (its DR and vertices, for the centroid)."""
+    from mgt.train import model_inputs
+
+    inputs = model_inputs(batch)
+    inputs["body_dr"] = body_dr.float()
+    inputs["centroid"] = body_vertices.double().mean(1).float()
+    with torch.no_grad():
+        out = model(**inputs)
+    return out["vertices"][-1].double().numpy()
+
+
+def evaluate(data: str | Path, split: str, models: dict[str, str], count: int | None = None,
+             gt_body_upper_bound: bool = True, heatmaps: tuple[int, ...] = (), out_dir: str | Path | None = None,
+             progress: bool = True, batch_size: int = 4) -> dict:
+    """Evaluate predictors on the first ``count`` samples of a split; returns the results dict."""
+    from tqdm import tqdm
+
+    from mesh_ops import encode
+    from mgt.body import get_body_model
+    from mgt.data.dataset import ShardDataset
+    from mgt.metrics import evaluate_mesh, per_vertex_error, render_heatmap
+
+    ds = ShardDataset(data, split)
+    body = get_body_model(ds.manifest["body_model"] if ds.manifest else "anny")
+    faces = body.faces
+    n = len(ds) if count is None else min(count, len(ds))
+    loaded = {name: model_from_checkpoint(path) for name, path in models.items()}
+    names = ["body estimate"] + list(loaded) + [f"{k} (GT body)" for k in loaded if gt_body_upper_bound]
+    per_sample: dict[str, list[dict]] = {k: [] for k in names}
+    heat = {}
+    for start in tqdm(range(0, n, batch_size), desc=f"evaluate {split}", disable=not progress, unit="batch"):
+        idx = list(range(start, min(n, start + batch_size)))
+        batch = torch.utils.data.default_collate([ds[i] for i in idx])
+        preds = {"body estimate": batch["est_body_vertices"].double().numpy()}
+        if gt_body_upper_bound and loaded:
+            gt_body = batch["gt_body_vertices"]
+            dr_gt_body = torch.from_numpy(encode(body.template_vertices, faces, gt_body.double().numpy()))
+        for name, model in loaded.items():
+            preds[name] = _predict(model, batch, batch["dr_est"], batch["est_body_vertices"])
+            if gt_body_upper_bound:
+                preds[f"{name} (GT body)"] = _predict(model, batch, dr_gt_body, gt_body)
+        gt = batch["gt_vertices"].double().numpy()
+        for k, i in enumerate(idx):
+            for name in names:
+                raw = evaluate_mesh(preds[name][k], gt[k], faces, align=False)
+                icp = evaluate_mesh(preds[name][k], gt[k], faces, align=True)
+                per_sample[name].append({"index": i, **{m: raw[m] for m in METRICS},
+                                         **{f"{m}_icp": icp[m] for m in METRICS}})
+            if i in heatmaps and out_dir is not None:
+                for name in names:
+                    err = per_vertex_error(preds[name][k], gt[k], faces)
+                    heat[(i, name)] = render_heatmap(preds[name][k], faces, err, vmax=0.05)
+    summary = {}
+    for name in names:
+        rows = per_sample[name]
+        summary[name] = {
+            key: {"mean": float(np.mean([r[key] for r in rows])), "std": float(np.std([r[key] for r in rows]))}
+            for key in rows[0] if key != "index"
+        }
+    results = {"data": str(data), "split": split, "count": n, "models": models, "summary": summary,
+               "per_sample": per_sample}
+    if out_dir is not None:
+        write_outputs(results, heat, Path(out_dir))
+    return results
+
+
+def markdown_table(results: dict) -> str:
+    """Mean +- std per predictor, without and with ICP alignment."""
+    head = ["predictor"] + [f"{m} {a}" for a in ("", "(ICP)") for m in ("P2S cm", "Chamfer cm", "normal deg")]
+    lines = ["| " + " | ".join(h.strip() for h in head) + " |", "|" + " --- |" * len(head)]
+    for name, s in results["summary"].items():
+        cells = [name]
+        for suffix in ("", "_icp"):
+            for m in METRICS:
+                v = s[m + suffix]
+                cells.append(f"{v['mean']:.3f} +- {v['std']:.3f}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + f"\n\n{results['count']} samples of split `{results['split']}` in `{results['data']}`.\n"
+
+
+def write_outputs(results: dict, heat: dict, out_dir: Path) -> None:
+    import cv2
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write(out_dir / "results.json", lambda tmp: Path(tmp).write_text(json.dumps(results, indent=1)))
+    atomic_write(out_dir / "results.md", lambda tmp: Path(tmp).write_text(markdown_table(results)))
+    for (i, name), img in heat.items():
+        safe = "".join(c if c.isalnum() else "_" for c in name).strip("_")
+        path = out_dir / "heatmaps" / f"sample{i:04d}_{safe}.png"
+        atomic_write(path, lambda tmp, img=img: cv2.imwrite(tmp, cv2.cvtColor(img, cv2.COLOR_RGB2BGR)))
