@@ -48,5 +48,6 @@ def contact_sheet(root: str | Path, split: str, out: str | Path, count: int = 16
         rows.append(blank)
     grid = np.concatenate([np.concatenate(rows[r:r + columns], axis=1) for r in range(0, len(rows), columns)], axis=0)
     out = Path(out)
-    atomic_write(out, lambda tmp: cv2.imwrite(tmp, cv2.cvtColor(grid, cv2.COLOR_RGB2BGR)))
+    bgr = cv2.cvtColor(grid, cv2.COLOR_RGB2BGR)
+    atomic_write(out, lambda tmp: cv2.imwrite(tmp, bgr, [cv2.IMWRITE_PNG_COMPRESSION, 9]))
     return out

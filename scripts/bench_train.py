@@ -1,0 +1,58 @@
+"""Benchmark of training: samples/s of forward+backward+step for a model config (prints figures; not a test).
+
+Uses a generated split if given (--data), else random inputs on the body template.
+Usage: python scripts/bench_train.py [--data data/synth] [--batch 4] [--steps 5] [KEY=VALUE model overrides]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+
+from mgt.config import from_dict, to_dict
+from mgt.model import MGTNet, ModelConfig, count_parameters
+from mgt.train import TrainConfig, compute_loss, model_inputs
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default=None)
+    ap.add_argument("--batch", type=int, default=4)
+    ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="ModelConfig overrides, e.g. afen_width=8")
+    args = ap.parse_args()
+    from mgt.body import get_body_model
+    from mgt.config import apply_overrides
+    from mgt.data.dataset import ShardDataset
+
+    body = get_body_model("anny")
+    mcfg = from_dict(ModelConfig, apply_overrides(to_dict(ModelConfig()), args.overrides))
+    cfg = TrainConfig(model=mcfg, batch_size=args.batch)
+    torch.manual_seed(0)
+    model = MGTNet(mcfg, body.template_vertices, body.faces)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-4)
+    ds = ShardDataset(args.data, "train") if args.data else None
+    if ds is None:
+        raise SystemExit("--data is required (a folder written by `mgt generate`)")
+    batch = torch.utils.data.default_collate([ds[i] for i in range(args.batch)])
+    times = []
+    for _ in range(args.steps + 1):
+        t0 = time.perf_counter()
+        out = model(**model_inputs(batch))
+        loss, _ = compute_loss(out, batch, cfg, mcfg.representation)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        times.append(time.perf_counter() - t0)
+    step = statistics.median(times[1:])
+    print(f"model {to_dict(mcfg)}")
+    print(f"parameters {count_parameters(model):,}; image {tuple(batch['image'].shape[2:])}; "
+          f"torch threads {torch.get_num_threads()}")
+    print(f"batch {args.batch}: {step * 1e3:.0f} ms per step, {args.batch / step:.2f} samples/s")
+
+
+if __name__ == "__main__":
+    main()
