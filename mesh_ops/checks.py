@@ -26,6 +26,15 @@ def to_numpy(x, name: str) -> np.ndarray:
     return arr
 
 
+def to_float_array(x, name: str) -> np.ndarray:
+    """``x`` as a float64 numpy array; raises ``ValueError`` naming ``name`` if it is not numeric."""
+    arr = to_numpy(x, name)
+    try:
+        return arr.astype(np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: cannot read as a float array ({exc})") from exc
+
+
 def check_points(x, name: str, n: int | None = None, batched: bool = True) -> np.ndarray:
     """Validate a float array of points with shape ``(..., n, 3)`` (or ``(n, 3)`` if not batched).
 

@@ -7,25 +7,15 @@ Targets on 2 cores: encode <= 60 ms, decode <= 10 ms per mesh, decode of a batch
 from __future__ import annotations
 
 import argparse
-import statistics
 import time
 
 import numpy as np
 import torch
+from _bench import timed
 
 from mesh_ops import Reconstructor, encode
 from mgt.body import get_body_model
 from mgt.demo import random_params
-
-
-def timed(fn, repeats: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times) * 1e3
 
 
 def main() -> None:

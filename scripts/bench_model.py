@@ -8,25 +8,14 @@ from __future__ import annotations
 
 import argparse
 import resource
-import statistics
-import time
 
 import torch
+from _bench import timed
 
 from mesh_ops import encode
 from mgt.body import get_body_model
 from mgt.demo import random_params
 from mgt.model import MGTNet, ModelConfig, count_parameters
-
-
-def timed(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times) * 1e3
 
 
 def main() -> None:

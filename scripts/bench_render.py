@@ -8,10 +8,9 @@ materials, lighting and background, framed by ``sample_camera``; plus ``rasteriz
 from __future__ import annotations
 
 import argparse
-import statistics
-import time
 
 import numpy as np
+from _bench import timed
 
 from mgt.body import get_body_model
 from mgt.data.labels import SURFACE_LABELS
@@ -19,16 +18,6 @@ from mgt.render.camera import sample_camera
 from mgt.render.lighting import random_sh
 from mgt.render.materials import random_background, surface_albedo
 from mgt.render.raycast import rasterize_ids, render
-
-
-def timed(fn, repeats: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times) * 1e3
 
 
 def main() -> None:

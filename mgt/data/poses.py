@@ -53,6 +53,7 @@ from scipy import sparse
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from mesh_ops.checks import to_float_array
 from mgt.body.base import BodyModel, BodyParams
 
 POSE_CATEGORIES = (
@@ -251,12 +252,7 @@ def within_limits(body: BodyModel, bone_rotations, tol_deg: float = 1e-6) -> np.
 
 
 def _check_rotations(x, n_bones: int, name: str) -> np.ndarray:
-    if isinstance(x, torch.Tensor):
-        x = x.detach().cpu().numpy()
-    try:
-        x = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: cannot read as a float array ({exc})") from exc
+    x = to_float_array(x, name)
     if x.ndim < 2 or x.shape[-2:] != (n_bones, 3):
         raise ValueError(f"{name}: expected shape (..., {n_bones}, 3), got {x.shape}")
     if not np.isfinite(x).all():
@@ -447,12 +443,7 @@ def _depth(body, sk: _Skeleton, v: np.ndarray, jnt: np.ndarray) -> float:
 
 
 def _as_phenotype(x, n: int, name: str) -> np.ndarray:
-    if isinstance(x, torch.Tensor):
-        x = x.detach().cpu().numpy()
-    try:
-        x = np.asarray(x, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: cannot read as a float array ({exc})") from exc
+    x = to_float_array(x, name)
     if x.ndim not in (1, 2) or x.shape[-1] != n:
         raise ValueError(f"{name}: expected shape ({n},) or (B, {n}), got {x.shape}")
     if not np.isfinite(x).all():
