@@ -1,0 +1,52 @@
+import json
+
+import pytest
+
+from mgt.data.generate import GenerateConfig, generate_split
+from mgt.evaluate import evaluate, markdown_table, model_from_checkpoint
+from mgt.model import ModelConfig
+from mgt.train import TrainConfig, train
+
+TINY = ModelConfig(width=4, latent=8, heads=2, norm="instance", afen_width=4)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory, body):
+    root = tmp_path_factory.mktemp("evaldata")
+    cfg = GenerateConfig(width=48, height=48, shard_size=2)
+    for split in ("train", "val"):
+        generate_split(root, split, 2, seed=3, cfg=cfg, workers=1, progress=False)
+    tcfg = TrainConfig(data=str(root), model=TINY, batch_size=2, steps=2, val_every=2, val_samples=2, warmup_steps=1)
+    train(tcfg, root / "run", progress=False)
+    return root, root / "run" / "checkpoints" / "last.pt"
+
+
+def test_evaluate_table_json_and_heatmaps(run, tmp_path):
+    root, ckpt = run
+    res = evaluate(root, "val", {"tiny": str(ckpt)}, count=2, heatmaps=(1,), out_dir=tmp_path, progress=False)
+    assert set(res["summary"]) == {"body estimate", "tiny", "tiny (GT body)"}
+    for name, s in res["summary"].items():
+        for key in ("p2s_cm", "chamfer_cm", "normal_deg", "p2s_cm_icp"):
+            assert s[key]["mean"] >= 0, (name, key)
+        assert s["p2s_cm_icp"]["mean"] <= 1.05 * s["p2s_cm"]["mean"] + 0.05  # alignment does not make it worse
+    table = markdown_table(res)
+    assert table.count("\n|") >= 4 and "body estimate" in table
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert len(saved["per_sample"]["tiny"]) == 2
+    assert len(list((tmp_path / "heatmaps").glob("sample0001_*.png"))) == 3
+
+
+def test_model_from_checkpoint_restores_weights_and_checks_topology(run, body):
+    _, ckpt = run
+    model = model_from_checkpoint(ckpt)
+    assert model.cfg.width == 4 and not model.training
+    import torch
+
+    bad = torch.load(ckpt, weights_only=False)
+    bad["template"] = "0" * 64
+    torch.save(bad, ckpt.with_name("bad.pt"))
+    with pytest.raises(ValueError, match="another template topology"):
+        model_from_checkpoint(ckpt.with_name("bad.pt"))
+    ckpt.with_name("junk.pt").write_bytes(b"junk")
+    with pytest.raises(ValueError, match="not a readable checkpoint"):
+        model_from_checkpoint(ckpt.with_name("junk.pt"))
