@@ -8,9 +8,14 @@ import sys
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from mgt.demo import print_report, run_demo
+    from mgt.demo import print_reconstruction_report, print_report, run_demo, run_reconstruction_demo
+    from mgt.weights import DEFAULT_WEIGHTS
 
-    print_report(run_demo(args.out, seed=args.seed, bone_sigma=args.bone_sigma))
+    weights = args.weights or (DEFAULT_WEIGHTS if DEFAULT_WEIGHTS.is_file() else None)
+    if weights is not None:
+        print_reconstruction_report(run_reconstruction_demo(weights, args.out, seed=args.seed))
+    else:
+        print_report(run_demo(args.out, seed=args.seed, bone_sigma=args.bone_sigma))
     return 0
 
 
@@ -87,6 +92,16 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export_weights(args: argparse.Namespace) -> int:
+    import json
+
+    from mgt.weights import export_weights
+
+    metrics = json.loads(open(args.metrics).read()) if args.metrics else None
+    print(f"wrote {export_weights(args.checkpoint, args.out, metrics)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mgt",
@@ -102,6 +117,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.add_argument("--out", default="outputs/demo", help="output folder (default: %(default)s)")
     demo.add_argument("--seed", type=int, default=0, help="random seed of the body (default: %(default)s)")
+    demo.add_argument("--weights", default=None,
+                      help="trained weights or checkpoint; default: the shipped weights if present, else the "
+                      "deformation-representation demo")
     demo.add_argument("--bone-sigma", type=float, default=0.3,
                       help="per-axis std of the random bone rotations in radians (default: %(default)s)")
     demo.set_defaults(func=_cmd_demo)
@@ -157,6 +175,13 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", default="outputs/evaluate")
     ev.add_argument("--no-progress", action="store_true")
     ev.set_defaults(func=_cmd_evaluate)
+
+    xw = sub.add_parser("export-weights", help="half-precision weights file from a training checkpoint",
+                        description="Write a checkpoint's model in float16 with its configs and metrics (<= 20 MiB).")
+    xw.add_argument("checkpoint")
+    xw.add_argument("--out", required=True)
+    xw.add_argument("--metrics", default=None, help="JSON file of evaluation figures to store beside the weights")
+    xw.set_defaults(func=_cmd_export_weights)
 
     exp = sub.add_parser("export-registered", help="write generated samples in the registered-data folder layout",
                          description="Export samples as images/, masks/, meshes/, bodies/ and cameras.json "

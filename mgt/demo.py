@@ -70,6 +70,66 @@ def run_demo(out_dir: str | Path, seed: int = 0, bone_sigma: float = 0.3) -> dic
     return report
 
 
+def run_reconstruction_demo(weights: str | Path, out_dir: str | Path, seed: int = 0) -> dict:
+    """Reconstruct a held-out synthetic subject with trained weights; write meshes, a PNG and a report."""
+    import cv2
+
+    from mgt.body import get_body_model
+    from mgt.data.dataset import to_tensors
+    from mgt.data.generate import GenerateConfig, synthesize
+    from mgt.evaluate import model_from_checkpoint
+    from mgt.metrics import evaluate_mesh, heatmap_colors, icp_align, per_vertex_error
+    from mgt.render.camera import Camera
+    from mgt.render.views import headlight_image
+    from mgt.train import model_inputs
+
+    out_dir = Path(out_dir)
+    body = get_body_model("anny")
+    model = model_from_checkpoint(weights)
+    sample, meta = synthesize(body, GenerateConfig(), seed, "demo", 0)  # a split no training set uses
+    batch = torch.utils.data.default_collate([to_tensors(dict(sample))])
+    t0 = time.perf_counter()
+    with torch.no_grad():
+        out = model(**model_inputs(batch))
+    t_net = time.perf_counter() - t0
+    faces = body.faces
+    pred = out["vertices"][-1][0].double().numpy()
+    gt = sample["gt_vertices"].astype(np.float64)
+    est = sample["est_body_vertices"].astype(np.float64)
+    metrics = {"reconstruction": evaluate_mesh(pred, gt, faces, align=True),
+               "body estimate": evaluate_mesh(est, gt, faces, align=True)}
+    files = {
+        "reconstruction_obj": save_mesh(out_dir / "reconstruction.obj", pred, faces),
+        "reconstruction_glb": save_mesh(out_dir / "reconstruction.glb", pred, faces),
+        "body_estimate": save_mesh(out_dir / "body_estimate.obj", est, faces),
+        "ground_truth": save_mesh(out_dir / "ground_truth.obj", gt, faces),
+    }
+    h, w = sample["image"].shape[:2]
+    cam = Camera(K=sample["K"], R=sample["R"], t=sample["t"], width=w, height=h)
+    aligned, _, _ = icp_align(pred, gt, faces, init="centroid")  # errors of the shape, not of the depth guess
+    err = per_vertex_error(aligned, gt, faces)
+    panels = [sample["image"], headlight_image(est, faces, cam), headlight_image(pred, faces, cam),
+              headlight_image(gt, faces, cam), headlight_image(aligned, faces, cam, heatmap_colors(err, 0.05))]
+    sheet = cv2.cvtColor(np.concatenate(panels, axis=1), cv2.COLOR_RGB2BGR)
+    files["panel_png"] = atomic_write(out_dir / "demo.png", lambda tmp: cv2.imwrite(tmp, sheet))
+    report = {"weights": str(weights), "seed": seed, "category": meta["category"],
+              "network_seconds": t_net, "metrics": metrics, "files": {k: str(v) for k, v in files.items()},
+              "panel": "input image | body estimate | reconstruction | ground truth | error after ICP (0-5 cm)"}
+    atomic_write(out_dir / "report.json", lambda tmp: Path(tmp).write_text(json.dumps(report, indent=2)))
+    return report
+
+
+def print_reconstruction_report(report: dict) -> None:
+    print(f"reconstructed a held-out synthetic subject ({report['category']}) with {report['weights']} "
+          f"in {report['network_seconds'] * 1e3:.0f} ms")
+    for name, m in report["metrics"].items():
+        print(f"  {name:15s} P2S {m['p2s_cm']:.2f} cm, Chamfer {m['chamfer_cm']:.2f} cm, "
+              f"normal {m['normal_deg']:.1f} deg (after ICP)")
+    for name, path in report["files"].items():
+        print(f"wrote {name:18s} {path}")
+    print(f"({report['panel']})")
+
+
 def print_report(report: dict) -> None:
     e, t = report["round_trip_error_mm"], report["timings_s"]
     print(f"body model {report['body_model']} ({report['vertices']} vertices, template {report['template_hash']})")

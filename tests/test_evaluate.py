@@ -50,3 +50,20 @@ def test_model_from_checkpoint_restores_weights_and_checks_topology(run, body):
     ckpt.with_name("junk.pt").write_bytes(b"junk")
     with pytest.raises(ValueError, match="not a readable checkpoint"):
         model_from_checkpoint(ckpt.with_name("junk.pt"))
+
+
+def test_export_weights_and_reconstruction_demo(run, tmp_path):
+    from mgt.cli import main
+    from mgt.weights import export_weights
+
+    _, ckpt = run
+    w = export_weights(ckpt, tmp_path / "w.pt", metrics={"p2s_cm": 1.0})
+    import torch
+
+    payload = torch.load(w, weights_only=False)
+    assert all(v.dtype == torch.float16 for v in payload["model"].values() if v.is_floating_point())
+    assert payload["metrics"] == {"p2s_cm": 1.0}
+    assert main(["demo", "--weights", str(w), "--out", str(tmp_path / "demo")]) == 0
+    for name in ("reconstruction.obj", "reconstruction.glb", "demo.png", "report.json"):
+        assert (tmp_path / "demo" / name).is_file(), name
+    assert main(["demo", "--weights", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "d2")]) == 2

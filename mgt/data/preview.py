@@ -12,18 +12,14 @@ def sample_panels(sample: dict, faces: np.ndarray, size: int) -> np.ndarray:
     import cv2
 
     from mgt.render.camera import Camera
-    from mgt.render.raycast import render
+    from mgt.render.views import headlight_image
 
     h, w = sample["image"].shape[:2]
     mask = np.repeat(sample["mask"][..., None] * 255, 3, axis=2).astype(np.uint8)
     normal = sample["normal"].astype(np.float32) / 127.0
     normal_img = np.where(sample["mask"][..., None] > 0, (normal * 0.5 + 0.5) * 255, 0).astype(np.uint8)
     cam = Camera(K=sample["K"], R=sample["R"], t=sample["t"], width=w, height=h)
-    shot = render(sample["gt_vertices"].astype(np.float64), faces, cam, supersample=1)
-    # headlight shading of the ground-truth mesh from its camera-space normals (camera looks along +z)
-    shade = np.clip(0.15 + 0.85 * -shot.normal[..., 2], 0.0, 1.0)
-    mesh_img = np.where(shot.mask[..., None], shade[..., None] * np.array([0.75, 0.8, 0.9]), 1.0)
-    mesh_img = (mesh_img * 255).astype(np.uint8)
+    mesh_img = headlight_image(sample["gt_vertices"], faces, cam)
     panels = [sample["image"], mask, normal_img, mesh_img]
     return np.concatenate([cv2.resize(p, (size, size), interpolation=cv2.INTER_AREA) for p in panels], axis=1)
 
