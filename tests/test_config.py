@@ -41,3 +41,12 @@ def test_unknown_keys_and_bad_files_raise(tmp_path):
         load_config(Outer, f)
     with pytest.raises(FileNotFoundError):
         load_config(Outer, tmp_path / "missing.yaml")
+
+
+def test_shipped_default_yaml_equals_code_defaults():
+    from pathlib import Path
+
+    from mgt.train import TrainConfig
+
+    path = Path(__file__).resolve().parents[1] / "configs" / "default.yaml"
+    assert load_config(TrainConfig, path) == TrainConfig()

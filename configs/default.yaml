@@ -1,0 +1,45 @@
+# Default training configuration of MGTNet (mgt train --config configs/default.yaml [key=value ...]).
+# Every key is a field of mgt.train.TrainConfig (nested: mgt.model.ModelConfig, LossConfig, Augment);
+# tests/test_config.py checks that this file equals the code defaults.
+data: data/synth          # folder written by `mgt generate`
+train_split: train
+val_split: val
+body_model: anny
+model:
+  blocks: 2               # cascaded graph transformation blocks (paper: 2)
+  representation: dr      # dr | coords (coords = the "w/o DR" ablation)
+  width: 16               # FeaSt channels (paper: 16)
+  latent: 128             # bottleneck (paper: 128)
+  heads: 8                # FeaSt heads
+  ratios: [4, 4]          # down-sampling ratios (paper: [4, 4])
+  norm: batch             # batch (paper) | instance | none
+  residual: true          # blocks predict a change of the input DR
+  image_channels: 3
+  afen_width: 8           # AFEN channels (paper: 3)
+  feature_channels: 9     # AFEN output (paper: 9)
+  out_init_scale: 0.01
+  extra: {}
+loss:
+  dr_weight: 1.0          # paper eq. 3
+  vertex_weight: 0.0      # optional vertex term (cm^2) for DR models
+  coords_vertex_weight: 1.0
+augment:                  # all off by default
+  brightness: 0.0
+  contrast: 0.0
+  saturation: 0.0
+  hue: 0.0
+  crop_scale: 0.0
+  shift: 0.0
+batch_size: 4             # per process
+steps: 3000
+lr: 0.001
+lr_min_ratio: 0.05
+warmup_steps: 100
+weight_decay: 0.0
+grad_clip: 1.0
+val_every: 250
+val_samples: 64
+log_every: 10
+seed: 0
+num_workers: 0
+threads: 0
