@@ -7,7 +7,7 @@ Predictors:
 
 For each predictor and sample: P2S and Chamfer (cm) and normal error, without and with rigid ICP
 alignment (``mgt.metrics.evaluate_mesh``). Outputs ``results.json`` (per sample and summary),
-``results.md`` (mean +- std table) and optional error heat maps.
+``results.md`` (mean +- std table) and optional error heat maps (per-vertex distance to the GT surface after ICP).
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ def evaluate(data: str | Path, split: str, models: dict[str, str], count: int | 
     from mesh_ops import encode
     from mgt.body import get_body_model
     from mgt.data.dataset import ShardDataset
-    from mgt.metrics import evaluate_mesh, per_vertex_error, render_heatmap
+    from mgt.metrics import evaluate_mesh, icp_align, per_vertex_error, render_heatmap
 
     ds = ShardDataset(data, split)
     body = get_body_model(ds.manifest["body_model"] if ds.manifest else "anny")
@@ -94,9 +94,10 @@ def evaluate(data: str | Path, split: str, models: dict[str, str], count: int | 
                 per_sample[name].append({"index": i, **{m: raw[m] for m in METRICS},
                                          **{f"{m}_icp": icp[m] for m in METRICS}})
             if i in heatmaps and out_dir is not None:
-                for name in names:
-                    err = per_vertex_error(preds[name][k], gt[k], faces)
-                    heat[(i, name)] = render_heatmap(preds[name][k], faces, err, vmax=0.05)
+                for name in names:  # errors of the shape after ICP, not of the estimate's depth
+                    aligned, _, _ = icp_align(preds[name][k], gt[k], faces, init="centroid")
+                    err = per_vertex_error(aligned, gt[k], faces)
+                    heat[(i, name)] = render_heatmap(aligned, faces, err, vmax=0.05)
     summary = {}
     for name in names:
         rows = per_sample[name]
