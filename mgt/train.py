@@ -17,6 +17,8 @@ import logging
 import math
 import os
 import random
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -98,6 +100,20 @@ class _Indexed(torch.utils.data.Dataset):
     def __getitem__(self, key):
         i, epoch = key
         return self.ds.item(int(i), int(epoch)) if hasattr(self.ds, "item") else self.ds[int(i)]
+
+
+def _raise_on_sigterm():
+    """Make SIGTERM (``kill``, job schedulers) interrupt training like Ctrl-C, so last.pt is saved.
+
+    Returns the previous handler (None when not in the main thread, where handlers cannot be set).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    return signal.signal(signal.SIGTERM, handler)
 
 
 def lr_factor(step: int, cfg: TrainConfig) -> float:
@@ -305,6 +321,7 @@ def train(cfg: TrainConfig, run_dir: str | Path, resume: bool = False, template=
     bar = tqdm(total=cfg.steps, initial=step, disable=not (progress and main), unit="step", desc="train")
     t_last, seen = time.perf_counter(), 0
     history = []
+    previous_handler = _raise_on_sigterm()
     try:
         for batch in loader:
             out = net(**model_inputs(batch))
@@ -348,6 +365,8 @@ def train(cfg: TrainConfig, run_dir: str | Path, resume: bool = False, template=
     finally:
         bar.close()
         logger.close()
+        if previous_handler is not None:
+            signal.signal(signal.SIGTERM, previous_handler)
     summary = {"steps": step, "best_val_loss": best, "train_losses": history, "run_dir": str(run_dir)}
     if main:
         atomic_write(run_dir / "summary.json", lambda tmp: Path(tmp).write_text(

@@ -101,3 +101,24 @@ def test_two_process_ddp_matches_one_process(data, tmp_path, body):
     assert len(ddp) == 4
     np.testing.assert_allclose(ddp[0], single[0], rtol=2e-3)  # same weights and samples (float32 round-off)
     np.testing.assert_allclose(ddp, single, rtol=2e-2)  # then the same curve (Adam amplifies round-off)
+
+
+def test_sigterm_saves_a_resumable_checkpoint(data, tmp_path):
+    """A background run killed with SIGTERM leaves last.pt at a finished step (SIGINT is ignored there)."""
+    import signal
+    import time
+
+    overrides = [f"data={data}", "batch_size=1", "steps=100000", "val_every=100000", "log_every=1",
+                 "val_samples=1"] + [f"model.{k}={v}" for k, v in SMALL.items()]
+    run = tmp_path / "killed"
+    proc = subprocess.Popen([sys.executable, "-m", "mgt.cli", "train", *overrides, "--run-dir", str(run),
+                             "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 240
+    while time.time() < deadline and not (run / "metrics.csv").exists():
+        time.sleep(0.5)
+    assert (run / "metrics.csv").exists(), proc.stderr.read() if proc.poll() is not None else "no progress"
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err[-2000:]
+    ckpt = load_checkpoint(run / "checkpoints" / "last.pt")
+    assert ckpt["step"] >= 1
