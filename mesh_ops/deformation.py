@@ -236,10 +236,6 @@ def _points_to_cols(p: np.ndarray) -> np.ndarray:
     return p.transpose(1, 0, 2).reshape(p.shape[1], -1)
 
 
-def _cols_to_points(x: np.ndarray, b: int) -> np.ndarray:
-    return x.reshape(x.shape[0], b, 3).transpose(1, 0, 2)
-
-
 def deformation_gradients(system: DRSystem, verts: np.ndarray, exact: bool = True) -> np.ndarray:
     """Per-vertex deformation gradients of ``verts`` (B, n, 3) relative to the reference: (B, n, 3, 3)."""
     bsz, n = verts.shape[0], system.n
