@@ -21,8 +21,9 @@ model:
   extra: {}
 loss:
   dr_weight: 1.0          # paper eq. 3
-  vertex_weight: 0.0      # optional vertex term (cm^2) for DR models
+  vertex_weight: 0.01     # vertex term (cm^2) for DR models
   coords_vertex_weight: 1.0
+  center_vertices: true   # vertex term without each mesh's centroid (the rebuild keeps the estimate's)
 augment:                  # all off by default
   brightness: 0.0
   contrast: 0.0

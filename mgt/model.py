@@ -233,6 +233,7 @@ class MGTNet(nn.Module):
         if cam_t is None:
             cam_t = torch.zeros(b, 3, dtype=dtype)
         verts = self.decode(body_dr, centroid).to(dtype)
+        body_centroid = verts.mean(1, keepdim=True)
         state = body_dr.to(dtype) if self.cfg.representation == "dr" else verts
         out = {"vertices": [], "dr": [], "valid": None}
         for k, block in enumerate(self.blocks):
@@ -250,7 +251,8 @@ class MGTNet(nn.Module):
                 verts = self.decode(state, centroid).to(dtype)
                 out["dr"].append(state)
             else:
-                state = state + delta if self.cfg.residual else delta + state.mean(1, keepdim=True)
+                state = state + delta if self.cfg.residual else delta
+                state = state - state.mean(1, keepdim=True) + body_centroid  # keep the estimate's centroid
                 verts = state
             out["vertices"].append(verts)
         return out

@@ -1,8 +1,10 @@
 """``mgt train``: train MGTNet on generated (or registered) data, single process or DDP via ``torchrun``.
 
 Loss (paper eq. 3): the sum over blocks of the mean squared DR error against the ground-truth DR, plus an
-optional vertex term (mean squared vertex error in cm^2 of every block's rebuilt mesh). The ``coords``
-variant (w/o DR) has no DR, so it trains on the vertex term only (weight ``loss.coords_vertex_weight``).
+vertex term (mean squared vertex error in cm^2 of every block's rebuilt mesh, by default with each mesh's
+centroid removed: the rebuild keeps the body estimate's centroid, so its depth error is not the network's to
+fix and would otherwise dominate the term). The ``coords`` variant (w/o DR) has no DR, so it trains on the
+vertex term only (weight ``loss.coords_vertex_weight``).
 
 Exact resume: the batch of step s is a pure function of (seed, s) (epoch-wise permutations of the
 training set, split over ranks), augmentations are seeded by (seed, index, epoch), and the checkpoint
@@ -39,8 +41,9 @@ CHECKPOINT_VERSION = 1
 @dataclass
 class LossConfig:
     dr_weight: float = 1.0  # weight of the per-block DR error (paper eq. 3)
-    vertex_weight: float = 0.0  # weight of the per-block vertex error in cm^2 (DR models)
+    vertex_weight: float = 0.01  # weight of the per-block vertex error in cm^2 (DR models)
     coords_vertex_weight: float = 1.0  # vertex error weight for the coords (w/o DR) variant
+    center_vertices: bool = True  # vertex term after removing each mesh's centroid (translation-free)
 
 
 @dataclass
@@ -140,13 +143,18 @@ def compute_loss(out: dict, batch: dict, cfg: TrainConfig, representation: str) 
     parts = {}
     total = torch.zeros((), dtype=torch.float32)
     gt_v = batch["gt_vertices"].float()
+    if cfg.loss.center_vertices:
+        gt_v = gt_v - gt_v.mean(1, keepdim=True)
     for k, v in enumerate(out["vertices"]):
+        v = v.float()
+        if cfg.loss.center_vertices:
+            v = v - v.mean(1, keepdim=True)
         if representation == "dr":
             dr_err = (out["dr"][k] - batch["dr_gt"].float()).square().mean()
             parts[f"dr_{k}"] = float(dr_err.detach())
             total = total + cfg.loss.dr_weight * dr_err
         weight = cfg.loss.vertex_weight if representation == "dr" else cfg.loss.coords_vertex_weight
-        v_err = ((v.float() - gt_v) * 100.0).square().sum(-1).mean()  # cm^2
+        v_err = ((v - gt_v) * 100.0).square().sum(-1).mean()  # cm^2
         parts[f"v_{k}"] = float(v_err.detach())
         if weight:
             total = total + weight * v_err

@@ -80,24 +80,32 @@ def test_resume_continues_the_same_loss_curve(data, tmp_path):
     np.testing.assert_allclose(first + rest, full, rtol=1e-6)
 
 
+def _train_losses(run_dir: Path) -> list[float]:
+    rows = csv.DictReader(open(run_dir / "metrics.csv"))
+    return [float(r["value"]) for r in rows if r["split"] == "train" and r["key"] == "loss"]
+
+
 def test_two_process_ddp_matches_one_process(data, tmp_path, body):
     """torchrun with 2 gloo processes of batch 1 follows the curve of one process with batch 2."""
-    single = train(_cfg(data, steps=4), tmp_path / "single", progress=False)["train_losses"]
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     torchrun = Path(sys.executable).with_name("torchrun")
-    overrides = [f"data={data}", "batch_size=1", "steps=4", "val_every=2", "log_every=1", "warmup_steps=2",
+    overrides = [f"data={data}", "steps=4", "val_every=2", "log_every=1", "warmup_steps=2",
                  "val_samples=2", "lr=0.003"] + [f"model.{k}={v}" for k, v in SMALL.items()]
+    # both runs single-threaded: the vertex term magnifies thread-order float32 round-off (~1e-3 relative)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run([sys.executable, "-m", "mgt.cli", "train", *overrides, "batch_size=2",
+                           "--run-dir", str(tmp_path / "single"), "--no-progress"],
+                          capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 0, proc.stderr[-3000:]
     proc = subprocess.run(
         [str(torchrun), "--nproc_per_node", "2", "--master_addr", "127.0.0.1", "--master_port", str(port),
-         "-m", "mgt.cli", "train", *overrides, "--run-dir", str(tmp_path / "ddp"), "--no-progress"],
+         "-m", "mgt.cli", "train", *overrides, "batch_size=1", "--run-dir", str(tmp_path / "ddp"), "--no-progress"],
         capture_output=True, text=True, timeout=300, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    rows = [r for r in csv.DictReader(open(tmp_path / "ddp" / "metrics.csv")) if r["split"] == "train"
-            and r["key"] == "loss"]
-    ddp = [float(r["value"]) for r in rows]  # mean over both ranks = the loss of the global batch
+    single = _train_losses(tmp_path / "single")
+    ddp = _train_losses(tmp_path / "ddp")  # mean over both ranks = the loss of the global batch
     assert len(ddp) == 4
     np.testing.assert_allclose(ddp[0], single[0], rtol=2e-3)  # same weights and samples (float32 round-off)
     np.testing.assert_allclose(ddp, single, rtol=2e-2)  # then the same curve (Adam amplifies round-off)
