@@ -25,6 +25,9 @@ def _import_anny():
     return anny
 
 
+TEMPLATE_DECIMALS = 6  # template vertex precision (metres), see AnnyBody.__init__
+
+
 class AnnyBody(BodyModel):
     """Anny restricted to its body surface: the largest connected component (13348 vertices).
 
@@ -47,7 +50,12 @@ class AnnyBody(BodyModel):
         self._index = torch.from_numpy(index_map)
         self.phenotype_labels = tuple(self._model.phenotype_labels)
         self.bone_labels = tuple(self._model.bone_labels)
-        self.template_vertices = self.rest_vertices(self.default_params().phenotype)[0].numpy()
+        # Rounded to 1 micrometre: the rest pose comes out of torch with thread-count-dependent round-off
+        # (~4e-16 m), and the quadric decimation that builds the sampling hierarchy amplifies such
+        # differences into another hierarchy. Rounding makes the template, and so the hierarchy, the same
+        # on every machine.
+        rest = self.rest_vertices(self.default_params().phenotype)[0].numpy()
+        self.template_vertices = np.round(rest, TEMPLATE_DECIMALS)
 
     def skinning_weights(self) -> np.ndarray:
         """Dense (n, J) skinning weights of the template vertices (Anny's sparse 9-bone weights)."""

@@ -26,3 +26,33 @@ def headlight_image(vertices: np.ndarray, faces: np.ndarray, camera, vertex_colo
         albedo = np.einsum("hwk,hwkc->hwc", shot.bary.astype(np.float64), corner)
     img = np.where(shot.mask[..., None], albedo * shade, np.asarray(background, dtype=np.float64))
     return (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
+
+
+def overlay_image(image: np.ndarray, vertices: np.ndarray, faces: np.ndarray, camera, alpha: float = 0.6,
+                  color=(0.75, 0.8, 0.9), max_side: int | None = None) -> np.ndarray:
+    """The mesh, headlight-shaded, blended over ``image`` (H, W, 3) uint8 where it covers it.
+
+    ``max_side`` renders (and returns) a copy scaled so its longer side is at most that many pixels
+    (videos: keeps the overlay cheap at high resolution). Returns (h, w, 3) uint8.
+    """
+    import cv2
+
+    from mgt.render.camera import Camera
+    from mgt.render.raycast import render
+
+    img = np.asarray(image)
+    h, w = img.shape[:2]
+    if (h, w) != (camera.height, camera.width):
+        raise ValueError(f"image: {w} x {h} pixels, the camera is {camera.width} x {camera.height}")
+    if max_side is not None and max(h, w) > max_side:
+        s = max_side / max(h, w)
+        nw, nh = max(1, round(w * s)), max(1, round(h * s))
+        sx, sy = nw / w, nh / h  # pixel centres: u' = sx (u + 0.5) - 0.5
+        A = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
+        camera = Camera(K=A @ camera.K, R=camera.R, t=camera.t, width=nw, height=nh)
+        img = cv2.resize(img, (nw, nh), interpolation=cv2.INTER_AREA)
+    shot = render(np.asarray(vertices, dtype=np.float64), faces, camera, supersample=1)
+    shade = np.clip(0.15 + 0.85 * -shot.normal[..., 2], 0.0, 1.0)[..., None]
+    mesh = np.asarray(color, dtype=np.float64) * shade * 255.0
+    a = alpha * shot.mask[..., None]
+    return np.clip(img * (1 - a) + mesh * a + 0.5, 0, 255).astype(np.uint8)

@@ -1,0 +1,227 @@
+"""Python API: reconstruct clothed meshes in the template topology from images and body estimates.
+
+    >>> import mgt
+    >>> rec = mgt.Reconstructor.from_pretrained()          # the shipped weights
+    >>> out = rec.reconstruct("photo.png", "body.json")     # camera: a field-of-view guess
+    >>> out.vertices.shape, out.faces.shape                 # ((13348, 3), (26692, 3)) for the Anny template
+    >>> out.save("outputs/photo", image="photo.png")        # OBJ, PLY, GLB, overlay PNG, report JSON
+
+The network sees a square crop of ``input_size`` pixels around the projected body (the body fills
+``BODY_FILL`` of its side, as in the training renders); the camera intrinsics follow the crop exactly, so the
+output lives in the coordinates of the given body and camera. Input formats: ``mgt.inputs`` and
+``docs/formats.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mgt.inputs import body_vertices, read_camera, read_image, read_mask
+from mgt.render.camera import Camera
+
+INPUT_SIZE = 256  # side of the network's input crop (the training renders' size)
+BODY_FILL = 0.85  # fraction of the crop side the body's projection spans (training: 80-90 %)
+
+
+@dataclass
+class Reconstruction:
+    """One reconstructed mesh.
+
+    Attributes:
+        vertices: (n, 3) float64 final mesh, world (body/camera) coordinates; faces: (m, 3) template faces.
+        blocks: list over the network's blocks of (n, 3) meshes (the last equals ``vertices``).
+        body_vertices: (n, 3) the input body estimate.
+        camera: the ``Camera`` of the input image; crop_K: (3, 3) intrinsics of the network's crop.
+        visible: (n,) bool, body vertices that project inside the crop.
+        timings: seconds per stage (``body``, ``encode``, ``network``, ``total``).
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    blocks: list[np.ndarray]
+    body_vertices: np.ndarray
+    camera: Camera
+    crop_K: np.ndarray
+    visible: np.ndarray
+    timings: dict = field(default_factory=dict)
+
+    def vertex_colors(self, image, mask=None) -> np.ndarray:
+        """(n, 3) float colours in [0, 1] sampled from ``image`` where vertices are visible (see ``mgt.colors``)."""
+        from mgt.colors import vertex_colors_from_image
+
+        img = read_image(image)
+        return vertex_colors_from_image(self.vertices, self.faces, self.camera, img,
+                                        read_mask(mask, img.shape[:2]))
+
+    def save(self, out_dir: str | Path, image=None, mask=None, formats=("obj", "ply", "glb"),
+             overlay: bool = True, stem: str = "reconstruction") -> dict[str, Path]:
+        """Write the mesh (vertex colours from ``image`` when given), an overlay PNG and a report JSON.
+
+        Each file is written atomically; returns {kind: path}.
+        """
+        import cv2
+
+        from mgt.export import save_colored_mesh
+        from mgt.io import atomic_write
+        from mgt.render.views import overlay_image
+
+        out_dir = Path(out_dir)
+        for fmt in formats:
+            if fmt not in ("obj", "ply", "glb"):
+                raise ValueError(f"formats: unknown mesh format {fmt!r} (obj, ply, glb)")
+        img = read_image(image) if image is not None else None
+        m = read_mask(mask, img.shape[:2]) if img is not None else None
+        colors = None
+        t0 = time.perf_counter()
+        if img is not None:
+            from mgt.colors import vertex_colors_from_image
+
+            colors = vertex_colors_from_image(self.vertices, self.faces, self.camera, img, m)
+        files = {fmt: save_colored_mesh(out_dir / f"{stem}.{fmt}", self.vertices, self.faces, colors)
+                 for fmt in formats}
+        files["body"] = save_colored_mesh(out_dir / "body_estimate.obj", self.body_vertices, self.faces)
+        if overlay and img is not None:
+            over = cv2.cvtColor(overlay_image(img, self.vertices, self.faces, self.camera), cv2.COLOR_RGB2BGR)
+            files["overlay"] = atomic_write(out_dir / f"{stem}_overlay.png", lambda tmp: cv2.imwrite(tmp, over))
+        t_save = time.perf_counter() - t0
+        report = {"vertices": len(self.vertices), "faces": len(self.faces), "timings_s": {**self.timings,
+                  "save": t_save}, "camera": self.camera.to_dict(), "files": {k: str(v) for k, v in files.items()}}
+        files["report"] = atomic_write(out_dir / f"{stem}.json",
+                                       lambda tmp: Path(tmp).write_text(json.dumps(report, indent=2)))
+        return files
+
+
+def crop_to_body(image: np.ndarray, camera: Camera, vertices: np.ndarray, size: int = INPUT_SIZE,
+                 fill: float = BODY_FILL) -> tuple[np.ndarray, np.ndarray]:
+    """Square crop around the projected body, resized to ``size``, and the intrinsics that go with it.
+
+    Args:
+        image: (H, W, 3) uint8; camera: its Camera; vertices: (n, 3) world body vertices.
+    Returns:
+        crop (size, size, 3) uint8 and K (3, 3): projecting with K (and the camera's R, t) lands on the crop.
+    Raises:
+        ValueError: if part of the body is behind the camera.
+    """
+    import cv2
+
+    uv, z = camera.project(vertices)
+    if not (z > 1e-6).all():
+        raise ValueError("body: part of the body is behind the camera (check the body translation and camera)")
+    lo, hi = uv.min(0), uv.max(0)
+    side = max(float((hi - lo).max()) / fill, 8.0)
+    cx, cy = (lo + hi) / 2
+    ex, ey = cx - side / 2, cy - side / 2  # window edges in the frame where pixel i spans [i - 0.5, i + 0.5]
+    s = size / side
+    a = np.array([[s, 0.0, -s * ex - 0.5], [0.0, s, -s * ey - 0.5]])
+    crop = cv2.warpAffine(image, a, (size, size), flags=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_REPLICATE)
+    return crop, np.vstack([a, [0.0, 0.0, 1.0]]) @ camera.K
+
+
+class Reconstructor:
+    """Trained network plus its body model; turns (image, body, camera) into template-topology meshes.
+
+    Args:
+        model: an ``mgt.model.MGTNet`` (eval mode is set); body_model: the ``BodyModel`` of its template.
+        input_size: crop side in pixels; source: where the weights came from (for reports).
+    """
+
+    def __init__(self, model, body_model, input_size: int = INPUT_SIZE, source: str | None = None):
+        if model.topology != _topology(body_model):
+            raise ValueError("model: trained on another template topology than this body model's")
+        self.model = model.eval()
+        self.body_model = body_model
+        self.input_size = int(input_size)
+        self.source = source
+
+    @classmethod
+    def from_pretrained(cls, path: str | Path | None = None) -> Reconstructor:
+        """Load shipped weights (default ``mgt/assets/mgt_default.pt``) or any ``mgt train`` checkpoint."""
+        from mgt.body import get_body_model
+        from mgt.evaluate import model_from_checkpoint
+        from mgt.train import load_checkpoint
+        from mgt.weights import DEFAULT_WEIGHTS
+
+        path = Path(path) if path is not None else DEFAULT_WEIGHTS
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no weights file (train with `mgt train`, export with "
+                                    "`mgt export-weights`, or pass a checkpoint path)")
+        meta = load_checkpoint(path)
+        body = get_body_model(meta.get("body_model", "anny"))
+        model = model_from_checkpoint(path, template=(body.template_vertices, body.faces))
+        return cls(model, body, input_size=int(meta.get("input_size", INPUT_SIZE)), source=str(path))
+
+    @property
+    def faces(self) -> np.ndarray:
+        return self.body_model.faces
+
+    def reconstruct(self, image, body, camera=None, mask=None) -> Reconstruction:
+        """Reconstruct one image.
+
+        Args:
+            image: path or (H, W, 3) RGB array; body: body parameters (``BodyParams``/dict/JSON path) or a
+            body mesh in template topology (array/mesh path); camera: None (``mgt.inputs.DEFAULT_FOV_DEG``
+            guess, body in camera coordinates), a dict/JSON path or a ``Camera``; mask: optional person mask
+            (path or (H, W) array), used where colours are sampled from the image.
+        """
+        return self.reconstruct_batch([(image, body, camera, mask)])[0]
+
+    def prepare(self, image, body, camera=None, mask=None, name: str = "body") -> dict:
+        """Read and crop one input (the CPU-side work that ``reconstruct_batch`` does per frame)."""
+        t0 = time.perf_counter()
+        img = read_image(image)
+        h, w = img.shape[:2]
+        cam = read_camera(camera, w, h)
+        if mask is not None:
+            read_mask(mask, (h, w))  # validated here; colours use it later
+        verts = body_vertices(body, self.body_model, name=name)
+        crop, K = crop_to_body(img, cam, verts, self.input_size)
+        return {"crop": crop, "K": K, "camera": cam, "body": verts, "t_body": time.perf_counter() - t0}
+
+    def reconstruct_batch(self, items) -> list[Reconstruction]:
+        """Reconstruct several inputs in one network pass; ``items``: (image, body, camera, mask) tuples
+        or dicts from ``prepare``."""
+        from mesh_ops import encode
+
+        t_start = time.perf_counter()
+        prepared = [it if isinstance(it, dict) else self.prepare(*it) for it in items]
+        if not prepared:
+            return []
+        bodies = np.stack([p["body"] for p in prepared])
+        t0 = time.perf_counter()
+        dr = encode(self.body_model.template_vertices, self.faces, bodies)
+        t_encode = time.perf_counter() - t0
+        inputs = {
+            "image": torch.from_numpy(np.stack([p["crop"] for p in prepared])).permute(0, 3, 1, 2).float() / 255.0,
+            "body_dr": torch.from_numpy(dr).float(),
+            "K": torch.from_numpy(np.stack([p["K"] for p in prepared])).float(),
+            "cam_R": torch.from_numpy(np.stack([p["camera"].R for p in prepared])).float(),
+            "cam_t": torch.from_numpy(np.stack([p["camera"].t for p in prepared])).float(),
+            "centroid": torch.from_numpy(bodies.mean(1)).float(),
+        }
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            out = self.model(**inputs)
+        t_net = time.perf_counter() - t0
+        blocks = [b.double().numpy() for b in out["vertices"]]
+        if not all(np.isfinite(b).all() for b in blocks):
+            raise ValueError("reconstruction: the network produced non-finite vertices for this input")
+        n = len(prepared)
+        total = time.perf_counter() - t_start
+        return [Reconstruction(
+            vertices=blocks[-1][k], faces=self.faces, blocks=[b[k] for b in blocks], body_vertices=p["body"],
+            camera=p["camera"], crop_K=p["K"], visible=out["valid"][k].numpy().astype(bool),
+            timings={"body": p["t_body"], "encode": t_encode / n, "network": t_net / n, "total": total / n},
+        ) for k, p in enumerate(prepared)]
+
+
+def _topology(body_model) -> str:
+    from mesh_ops.topology import faces_hash
+
+    return faces_hash(body_model.faces)

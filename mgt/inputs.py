@@ -1,0 +1,252 @@
+"""Reading user inputs: images, masks, bodies and cameras (formats in ``docs/formats.md``).
+
+Every reader raises ``ValueError`` (or ``FileNotFoundError``) naming the file, frame or argument at fault;
+nothing here writes files.
+
+Body: one of
+    * ``BodyParams`` (any batch size of 1) or a dict/JSON object with its keys (``phenotype`` (6,),
+      ``bone_rotations`` (104, 3) axis-angle radians, ``global_orient`` (3,), ``translation`` (3,));
+    * a dict/JSON object ``{"vertices": [[x, y, z], ...]}`` of the posed body in template vertex order;
+    * an (n, 3) array, or a mesh file (.obj/.ply/.glb/.off/.stl) in template topology.
+    The optional key ``"body_model"`` must name the model the weights were trained with.
+Camera: a dict/JSON object with ``K`` (3x3 pixels) or ``fov_deg`` (horizontal field of view) or
+``focal_px``, optional ``R`` (3x3) / ``t`` (3,) world -> camera (default identity: the body is given in
+OpenCV camera coordinates, x right, y down, z forward), optional ``width``/``height`` (must match the image).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from mgt.render.camera import Camera
+
+DEFAULT_FOV_DEG = 37.0  # horizontal; the geometric mean of the training cameras (35-85 mm full-frame)
+MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".off", ".stl")
+
+
+# ---------------------------------------------------------------------------------------------- images
+def read_image(image, name: str = "image") -> np.ndarray:
+    """An RGB image as (H, W, 3) uint8 from a path or an array ((H, W), (H, W, 3|4), uint8 or float in [0, 1])."""
+    import cv2
+
+    if isinstance(image, (str, Path)):
+        path = Path(image)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such image file")
+        arr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if arr is None:
+            raise ValueError(f"{path}: not a readable image (OpenCV could not decode it)")
+        return cv2.cvtColor(arr, cv2.COLOR_BGR2RGB)
+    arr = np.asarray(image)
+    if arr.ndim == 2:
+        arr = np.repeat(arr[..., None], 3, axis=2)
+    if arr.ndim != 3 or arr.shape[2] not in (3, 4) or min(arr.shape[:2]) < 8:
+        raise ValueError(f"{name}: expected an (H, W, 3) RGB image of at least 8x8 pixels, got shape {arr.shape}")
+    arr = arr[..., :3]
+    if arr.dtype == np.uint8:
+        return np.ascontiguousarray(arr)
+    if not np.issubdtype(arr.dtype, np.floating) or not np.isfinite(arr).all():
+        raise ValueError(f"{name}: expected uint8 or finite float values in [0, 1]")
+    return (np.clip(arr, 0.0, 1.0) * 255 + 0.5).astype(np.uint8)
+
+
+def read_mask(mask, shape: tuple[int, int], name: str = "mask") -> np.ndarray | None:
+    """A person mask as (H, W) bool (non-zero = person) from a path or an array; None passes through."""
+    import cv2
+
+    if mask is None:
+        return None
+    if isinstance(mask, (str, Path)):
+        path = Path(mask)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such mask file")
+        arr = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+        if arr is None:
+            raise ValueError(f"{path}: not a readable image (OpenCV could not decode it)")
+        name = str(path)
+    else:
+        arr = np.asarray(mask)
+        if arr.ndim == 3:
+            arr = arr[..., 0]
+    if arr.shape != tuple(shape):
+        raise ValueError(f"{name}: mask is {arr.shape[1::-1] if arr.ndim == 2 else arr.shape} pixels (w, h), "
+                         f"the image is {tuple(shape)[::-1]}")
+    if not np.isfinite(arr.astype(np.float64)).all():
+        raise ValueError(f"{name}: contains NaN or inf")
+    return arr > 0
+
+
+# ---------------------------------------------------------------------------------------------- JSON
+def read_json(path: str | Path) -> dict:
+    """One JSON object from a file (clear errors for a missing, empty or malformed file)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file")
+    text = path.read_text()
+    if not text.strip():
+        raise ValueError(f"{path}: empty file")
+    try:
+        obj = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: malformed JSON ({exc})") from exc
+    if not isinstance(obj, dict):
+        raise ValueError(f"{path}: expected a JSON object, got {type(obj).__name__}")
+    return obj
+
+
+def read_jsonl(path: str | Path) -> list[dict]:
+    """A JSON Lines file: one object per non-empty line (errors name the line)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file")
+    out = []
+    with path.open() as fh:
+        for k, line in enumerate(fh, start=1):
+            if not line.strip():
+                continue
+            try:
+                obj = json.loads(line)
+            except json.JSONDecodeError as exc:
+                raise ValueError(f"{path}: line {k}: malformed JSON ({exc})") from exc
+            if not isinstance(obj, dict):
+                raise ValueError(f"{path}: line {k}: expected a JSON object, got {type(obj).__name__}")
+            out.append(obj)
+    if not out:
+        raise ValueError(f"{path}: no JSON objects")
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- bodies
+_PARAM_SHAPES = {"phenotype": (6,), "global_orient": (3,), "translation": (3,)}
+
+
+def _float_array(value, name: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name}: expected numbers ({exc})") from exc
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name}: contains NaN or inf")
+    return arr
+
+
+def body_vertices(body, body_model, name: str = "body") -> np.ndarray:
+    """The posed body's vertices (n, 3) float64 in template order from any supported body input.
+
+    Args:
+        body: see the module docstring; body_model: a ``mgt.body.BodyModel`` (the weights' template).
+        name: how errors refer to the input (e.g. the file name and frame).
+    """
+    from mgt.body import BodyParams
+
+    n = body_model.n_vertices
+    if isinstance(body, (str, Path)):
+        path = Path(body)
+        if path.suffix.lower() in MESH_SUFFIXES:
+            return _mesh_vertices(path, body_model)
+        return body_vertices(read_json(path), body_model, name=str(path))
+    if isinstance(body, BodyParams):
+        params = body
+    elif isinstance(body, dict):
+        model_name = body.get("body_model")
+        if model_name is not None and model_name != body_model.name:
+            raise ValueError(f"{name}: body_model {model_name!r}, but the weights use {body_model.name!r}")
+        if "vertices" in body:
+            return body_vertices(_float_array(body["vertices"], f"{name}: vertices"), body_model, name)
+        missing = [k for k in ("phenotype", "bone_rotations", "global_orient", "translation") if k not in body]
+        if missing:
+            raise ValueError(f"{name}: expected body parameters or 'vertices'; missing keys {missing}")
+        shapes = {**_PARAM_SHAPES, "bone_rotations": (len(body_model.bone_labels), 3)}
+        for key, shape in shapes.items():
+            arr = _float_array(body[key], f"{name}: {key}")
+            if arr.shape != shape and arr.shape != (1, *shape):
+                raise ValueError(f"{name}: {key} has shape {arr.shape}, expected {shape}")
+        params = BodyParams.from_dict({k: body[k] for k in shapes})
+    else:
+        arr = np.asarray(body)
+        if arr.dtype == object or not np.issubdtype(arr.dtype, np.number):
+            raise ValueError(f"{name}: expected body parameters, a vertex array or a mesh file, "
+                             f"got {type(body).__name__}")
+        arr = _float_array(arr, name)
+        if arr.ndim == 3 and arr.shape[0] == 1:
+            arr = arr[0]
+        if arr.shape != (n, 3):
+            raise ValueError(f"{name}: body has {arr.shape[0] if arr.ndim == 2 else arr.shape} vertices, "
+                             f"the {body_model.name} template has {n} (shape ({n}, 3) expected)")
+        return arr
+    if params.phenotype.shape[0] != 1:
+        raise ValueError(f"{name}: expected one body, got a batch of {params.phenotype.shape[0]}")
+    verts = body_model.pose(params)[0].detach().double().numpy()
+    if not np.isfinite(verts).all():
+        raise ValueError(f"{name}: the body parameters give non-finite vertices")
+    return verts
+
+
+def _mesh_vertices(path: Path, body_model) -> np.ndarray:
+    import trimesh
+
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such mesh file")
+    try:
+        mesh = trimesh.load(path, process=False, force="mesh")
+    except Exception as exc:  # trimesh raises many types on bad files
+        raise ValueError(f"{path}: not a readable mesh ({exc})") from exc
+    v, f = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces)
+    if v.shape != (body_model.n_vertices, 3) or f.shape != body_model.faces.shape or \
+            not np.array_equal(f, body_model.faces):
+        raise ValueError(f"{path}: not in the {body_model.name} template topology ({len(v)} vertices / {len(f)} "
+                         f"faces; the template has {body_model.n_vertices} / {len(body_model.faces)} with fixed "
+                         "face order)")
+    if not np.isfinite(v).all():
+        raise ValueError(f"{path}: contains NaN or inf vertices")
+    return v
+
+
+# ---------------------------------------------------------------------------------------------- cameras
+def default_camera(width: int, height: int, fov_deg: float = DEFAULT_FOV_DEG) -> Camera:
+    """Camera at the world origin (OpenCV axes) with a horizontal FOV guess and a centred principal point."""
+    f = width / (2.0 * math.tan(math.radians(fov_deg) / 2.0))
+    K = np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
+    return Camera(K=K, R=np.eye(3), t=np.zeros(3), width=width, height=height)
+
+
+def read_camera(camera, width: int, height: int, name: str = "camera") -> Camera:
+    """A ``Camera`` for a ``width`` x ``height`` image from None (the FOV guess), a Camera, a dict or a JSON file."""
+    if camera is None:
+        return default_camera(width, height)
+    if isinstance(camera, Camera):
+        d = camera.to_dict()
+    elif isinstance(camera, (str, Path)):
+        d, name = read_json(camera), str(camera)
+    elif isinstance(camera, dict):
+        d = camera
+    else:
+        raise ValueError(f"{name}: expected a camera dict or JSON file, got {type(camera).__name__}")
+    for key in ("width", "height"):
+        if key in d and int(d[key]) != (width if key == "width" else height):
+            raise ValueError(f"{name}: {key} {d[key]} does not match the image ({width} x {height})")
+    given = [k for k in ("K", "fov_deg", "focal_px") if k in d]
+    if len(given) > 1:
+        raise ValueError(f"{name}: give one of K, fov_deg, focal_px (got {given})")
+    try:
+        if "K" in d:
+            K = _float_array(d["K"], f"{name}: K")
+        else:
+            if "focal_px" in d:
+                f = float(_float_array(d["focal_px"], f"{name}: focal_px"))
+            else:
+                fov = float(_float_array(d.get("fov_deg", DEFAULT_FOV_DEG), f"{name}: fov_deg"))
+                if not 0.0 < fov < 180.0:
+                    raise ValueError(f"{name}: fov_deg must be in (0, 180), got {fov}")
+                f = width / (2.0 * math.tan(math.radians(fov) / 2.0))
+            K = np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
+        R = _float_array(d.get("R", np.eye(3)), f"{name}: R")
+        t = _float_array(d.get("t", np.zeros(3)), f"{name}: t")
+        return Camera(K=K, R=R, t=t, width=width, height=height)
+    except ValueError as exc:
+        msg = str(exc)
+        raise ValueError(msg if msg.startswith(name) else f"{name}: {msg}") from exc

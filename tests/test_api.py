@@ -1,0 +1,167 @@
+"""mgt.Reconstructor / mgt reconstruct: inputs, crop geometry, outputs, exports and bad input."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from mgt.api import BODY_FILL, Reconstructor, crop_to_body
+from mgt.inputs import DEFAULT_FOV_DEG, body_vertices, read_camera
+from mgt.model import MGTNet, ModelConfig
+from mgt.render.camera import Camera
+
+SMALL = dict(width=4, latent=8, heads=2, norm="instance", afen_width=4)
+
+
+@pytest.fixture(scope="module")
+def sample(body):
+    from mgt.data.generate import GenerateConfig, synthesize
+
+    s, _ = synthesize(body, GenerateConfig(width=96, height=96, supersample=1), 0, "apitest", 0)
+    return s
+
+
+def _recon(body, scale=0.01, seed=0):
+    torch.manual_seed(seed)
+    model = MGTNet(ModelConfig(**SMALL, out_init_scale=scale), body.template_vertices, body.faces)
+    return Reconstructor(model, body)
+
+
+def _camera(s):
+    return {"K": s["K"].tolist(), "R": s["R"].tolist(), "t": s["t"].tolist()}
+
+
+def test_identity_network_returns_the_input_body(body, sample):
+    """With the last layers zeroed the network is the identity on the DR: output = body estimate."""
+    recon = _recon(body, scale=0.0)
+    est = sample["est_body_vertices"].astype(np.float64)
+    out = recon.reconstruct(sample["image"], est, camera=_camera(sample))
+    assert out.vertices.shape == (body.n_vertices, 3) and np.array_equal(out.faces, body.faces)
+    assert np.abs(out.vertices - est).max() < 2e-4  # float32 network path, exact DR encode
+    assert len(out.blocks) == 2 and np.array_equal(out.blocks[-1], out.vertices)
+    assert set(out.timings) >= {"body", "encode", "network", "total"}
+
+
+def test_crop_frames_the_body_and_keeps_projections_exact(body, sample, rng):
+    img = rng.integers(0, 255, (120, 160, 3), dtype=np.uint8)
+    cam = Camera(K=[[150.0, 0, 70.0], [0, 150.0, 64.0], [0, 0, 1]], R=sample["R"], t=sample["t"], width=160,
+                 height=120)
+    verts = sample["est_body_vertices"].astype(np.float64)
+    crop, K = crop_to_body(img, cam, verts, size=64)
+    assert crop.shape == (64, 64, 3)
+    c = Camera(K=K, R=cam.R, t=cam.t, width=64, height=64)
+    uv, _ = c.project(verts)
+    span = (uv.max(0) - uv.min(0)).max()
+    np.testing.assert_allclose(span, BODY_FILL * 64, rtol=1e-9)  # the body's extent fills BODY_FILL of the side
+    np.testing.assert_allclose((uv.max(0) + uv.min(0)) / 2, [31.5, 31.5], atol=1e-9)  # centred
+    # a crop pixel shows the image at the corresponding point: map crop pixel centres back and compare
+    a = K @ np.linalg.inv(cam.K)  # crop = a * image (an axis-aligned scale + shift)
+    u0, v0 = (np.array([20.0, 40.0]) - a[:2, 2]) / np.diag(a)[:2]
+    if 0 <= u0 < 159 and 0 <= v0 < 119:
+        import cv2
+
+        ref = cv2.getRectSubPix(img.astype(np.float32), (1, 1), (float(u0), float(v0)))[0, 0]
+        assert np.abs(crop[40, 20].astype(np.float64) - ref).max() <= 60  # area-averaged random pixels
+
+
+def test_default_camera_is_the_documented_fov_guess():
+    cam = read_camera(None, 200, 100)
+    assert cam.fov_deg[0] == pytest.approx(DEFAULT_FOV_DEG)
+    assert np.array_equal(cam.R, np.eye(3)) and np.array_equal(cam.t, np.zeros(3))
+    assert read_camera({"fov_deg": 60}, 200, 100).fov_deg[0] == pytest.approx(60)
+    assert read_camera({"focal_px": 123.0}, 200, 100).K[0, 0] == 123.0
+
+
+def test_body_inputs_agree(body, tmp_path):
+    from mgt.io import save_mesh
+
+    p = body.default_params(1)
+    p.bone_rotations[0, 5] = torch.tensor([0.3, 0.0, 0.1], dtype=p.bone_rotations.dtype)
+    v = body.pose(p)[0].numpy()
+    d = {k: val[0] for k, val in p.to_dict().items()}
+    (tmp_path / "b.json").write_text(json.dumps(d))
+    (tmp_path / "v.json").write_text(json.dumps({"vertices": v.tolist()}))
+    save_mesh(tmp_path / "b.ply", v, body.faces)
+    for src in (p, d, tmp_path / "b.json", tmp_path / "v.json", tmp_path / "b.ply", v):
+        np.testing.assert_allclose(body_vertices(src, body), v, atol=1e-6)
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"phenotype": [0.5] * 6}, "missing keys"),
+    ({"vertices": [[0, 0, 0]] * 10}, "13348"),
+    ({"vertices": [[float("nan"), 0, 0]] * 13348}, "NaN"),
+    ({"body_model": "smpl", "vertices": []}, "weights use 'anny'"),
+    ("not a body", "mesh file|no such file"),
+])
+def test_bad_bodies_are_named(body, bad, match):
+    with pytest.raises((ValueError, FileNotFoundError), match=match):
+        body_vertices(bad, body, name="frame 3")
+
+
+def test_wrong_topology_mesh_is_refused(body, tmp_path):
+    import trimesh
+
+    trimesh.creation.icosphere().export(tmp_path / "sphere.obj")
+    with pytest.raises(ValueError, match="sphere.obj: not in the anny template topology"):
+        body_vertices(tmp_path / "sphere.obj", body)
+
+
+def test_bad_camera_and_image(tmp_path):
+    (tmp_path / "cam.json").write_text("{ not json")
+    with pytest.raises(ValueError, match="cam.json: malformed JSON"):
+        read_camera(tmp_path / "cam.json", 10, 10)
+    with pytest.raises(ValueError, match="does not match the image"):
+        read_camera({"fov_deg": 40, "width": 11}, 10, 10)
+    with pytest.raises(ValueError, match="rotation"):
+        read_camera({"fov_deg": 40, "R": np.ones((3, 3)).tolist()}, 10, 10)
+    from mgt.inputs import read_image
+
+    (tmp_path / "x.png").write_bytes(b"not a png")
+    with pytest.raises(ValueError, match="x.png: not a readable image"):
+        read_image(tmp_path / "x.png")
+
+
+def test_save_writes_all_exports_with_the_template_order(body, sample, tmp_path):
+    import trimesh
+
+    out = _recon(body).reconstruct(sample["image"], sample["est_body_vertices"], camera=_camera(sample),
+                                   mask=sample["mask"])
+    files = out.save(tmp_path / "o", image=sample["image"], mask=sample["mask"])
+    assert {"obj", "ply", "glb", "overlay", "report"} <= set(files)
+    for fmt in ("obj", "ply", "glb"):
+        m = trimesh.load(files[fmt], process=False, force="mesh")
+        np.testing.assert_allclose(m.vertices, out.vertices, atol=1e-5)
+        assert np.array_equal(m.faces, body.faces), f"{fmt} export changed the face order"
+    colors = trimesh.load(files["ply"], process=False).visual.vertex_colors[:, :3]
+    assert colors.std() > 1  # sampled from the image, not one flat colour
+    report = json.loads(files["report"].read_text())
+    assert report["vertices"] == body.n_vertices and "network" in report["timings_s"]
+
+
+def test_cli_reconstruct_and_errors(body, sample, tmp_path, capsys):
+    import cv2
+
+    from mgt.cli import main
+    from mgt.config import to_dict
+    from mgt.weights import export_weights
+
+    recon = _recon(body)
+    ckpt = tmp_path / "ckpt.pt"
+    torch.save({"model": recon.model.state_dict(), "model_config": to_dict(recon.model.cfg),
+                "template": recon.model.topology, "config": {"body_model": "anny"}}, ckpt)
+    weights = export_weights(ckpt, tmp_path / "w.pt")
+    cv2.imwrite(str(tmp_path / "img.png"), cv2.cvtColor(sample["image"], cv2.COLOR_RGB2BGR))
+    (tmp_path / "cam.json").write_text(json.dumps(_camera(sample)))
+    (tmp_path / "body.json").write_text(json.dumps({"vertices": sample["est_body_vertices"].tolist()}))
+    args = ["reconstruct", str(tmp_path / "img.png"), "--body", str(tmp_path / "body.json"), "--camera",
+            str(tmp_path / "cam.json"), "--weights", str(weights), "--out", str(tmp_path / "out")]
+    assert main(args) == 0
+    before = {p.name: p.read_bytes() for p in (tmp_path / "out").iterdir()}
+    assert {"reconstruction.obj", "reconstruction.ply", "reconstruction.glb", "reconstruction_overlay.png",
+            "reconstruction.json"} <= set(before)
+    (tmp_path / "body.json").write_text(json.dumps({"vertices": [[0, 0, 0]]}))
+    assert main(args) == 2
+    assert "body.json" in capsys.readouterr().err
+    after = {p.name: p.read_bytes() for p in (tmp_path / "out").iterdir()}
+    assert after == before  # the failed run left the earlier outputs intact and no temporary files

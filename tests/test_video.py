@@ -1,0 +1,150 @@
+"""mgt video: per-frame reconstruction in one topology, outputs, resume after interruption, bad input."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from mgt.api import Reconstructor
+from mgt.model import MGTNet, ModelConfig
+from mgt.video import run_video
+
+SMALL = dict(width=4, latent=8, heads=2, norm="instance", afen_width=4)
+FRAMES = 5
+
+
+@pytest.fixture(scope="module")
+def clip(body, tmp_path_factory):
+    """A 5-frame MP4 of a synthetic subject whose body turns a little each frame, with its JSONL files."""
+    import cv2
+
+    from mgt.data.generate import GenerateConfig, synthesize
+
+    root = tmp_path_factory.mktemp("clip")
+    s, _ = synthesize(body, GenerateConfig(width=80, height=64, supersample=1), 0, "videotest", 0)
+    writer = cv2.VideoWriter(str(root / "clip.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 10.0, (80, 64))
+    est = s["est_body_vertices"].astype(np.float64)
+    c = est.mean(0)
+    lines = []
+    for k in range(FRAMES):
+        writer.write(cv2.cvtColor(np.roll(s["image"], 2 * k, axis=1), cv2.COLOR_RGB2BGR))
+        a = 0.05 * k
+        rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+        lines.append(json.dumps({"frame": k, "vertices": np.round((est - c) @ rot.T + c, 6).tolist()}))
+    writer.release()
+    (root / "bodies.jsonl").write_text("\n".join(lines) + "\n")
+    (root / "camera.json").write_text(json.dumps({"K": s["K"].tolist(), "R": s["R"].tolist(),
+                                                  "t": s["t"].tolist()}))
+    return root
+
+
+@pytest.fixture(scope="module")
+def recon(body):
+    torch.manual_seed(0)
+    model = MGTNet(ModelConfig(**SMALL, out_init_scale=0.1), body.template_vertices, body.faces)
+    return Reconstructor(model, body, source="test")
+
+
+def _run(recon, clip, out, **kw):
+    return run_video(recon, clip / "clip.mp4", clip / "bodies.jsonl", out, camera=clip / "camera.json",
+                     progress=False, **kw)
+
+
+def test_video_outputs_share_the_template_topology(recon, clip, tmp_path, body):
+    import cv2
+
+    from mgt.export import read_animated_glb
+
+    rep = _run(recon, clip, tmp_path / "v", batch=2, ply=True)
+    data = np.load(tmp_path / "v" / "vertices.npz")
+    assert data["vertices"].shape == (FRAMES, body.n_vertices, 3)
+    assert np.array_equal(data["faces"], body.faces), "video faces differ from the template"
+    frames, faces, fps = read_animated_glb(tmp_path / "v" / "sequence.glb")
+    np.testing.assert_allclose(frames, data["vertices"], atol=1e-5)
+    assert np.array_equal(faces, body.faces) and fps == pytest.approx(10.0)
+    cap = cv2.VideoCapture(str(tmp_path / "v" / "overlay.mp4"))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == FRAMES
+    cap.release()
+    import trimesh
+
+    m = trimesh.load(tmp_path / "v" / "frames" / "000003.ply", process=False)
+    np.testing.assert_allclose(m.vertices, data["vertices"][3], atol=1e-5)
+    assert np.array_equal(m.faces, body.faces)
+    assert not (tmp_path / "v" / ".partial").exists() and rep["frames"] == FRAMES
+    # batching across frames does not change a frame's result
+    cap = cv2.VideoCapture(str(clip / "clip.mp4"))
+    for _ in range(3):
+        ok, frame = cap.read()
+    cap.release()
+    body3 = json.loads((clip / "bodies.jsonl").read_text().splitlines()[2])
+    single = recon.reconstruct(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB), body3, camera=clip / "camera.json")
+    np.testing.assert_allclose(single.vertices, data["vertices"][2], atol=1e-4)
+
+
+def test_interrupted_video_resumes_from_the_last_finished_frame(recon, clip, tmp_path, monkeypatch):
+    full = _run(recon, clip, tmp_path / "full", batch=2, overlay=False)
+    calls = {"n": 0}
+    original = Reconstructor.reconstruct_batch
+
+    def flaky(self, items):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return original(self, items)
+
+    monkeypatch.setattr(Reconstructor, "reconstruct_batch", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        _run(recon, clip, tmp_path / "cut", batch=2, overlay=False)
+    assert not (tmp_path / "cut" / "vertices.npz").exists()  # nothing final before all frames are done
+    monkeypatch.setattr(Reconstructor, "reconstruct_batch", original)
+    rep = _run(recon, clip, tmp_path / "cut", batch=2, overlay=False)
+    assert rep["resumed_from"] == 2 and full["resumed_from"] == 0
+    np.testing.assert_allclose(np.load(tmp_path / "cut" / "vertices.npz")["vertices"],
+                               np.load(tmp_path / "full" / "vertices.npz")["vertices"], atol=1e-6)
+
+
+def test_smoothing_is_the_one_euro_filter_of_the_raw_sequence(recon, clip, tmp_path):
+    from mgt.temporal import one_euro
+
+    _run(recon, clip, tmp_path / "raw", overlay=False)
+    _run(recon, clip, tmp_path / "smooth", overlay=False, smooth={"min_cutoff": 0.5, "beta": 0.0})
+    raw = np.load(tmp_path / "raw" / "vertices.npz")["vertices"]
+    smooth = np.load(tmp_path / "smooth" / "vertices.npz")["vertices"]
+    np.testing.assert_allclose(smooth, one_euro(raw, min_cutoff=0.5, beta=0.0, fps=10.0), atol=1e-5)
+    assert np.abs(smooth - raw)[1:].max() > 1e-4
+
+
+def test_bad_video_inputs_are_named_and_leave_no_outputs(recon, clip, tmp_path):
+    lines = (clip / "bodies.jsonl").read_text().splitlines()
+    (tmp_path / "short.jsonl").write_text("\n".join(lines[:3]) + "\n")
+    with pytest.raises(ValueError, match="has 5 frames but .*short.jsonl has 3 bodies"):
+        run_video(recon, clip / "clip.mp4", tmp_path / "short.jsonl", tmp_path / "o1", progress=False)
+    bad = list(lines)
+    bad[3] = json.dumps({"frame": 3, "vertices": [[0.0, 0.0, 0.0]] * 7})
+    (tmp_path / "bad.jsonl").write_text("\n".join(bad) + "\n")
+    with pytest.raises(ValueError, match="bad.jsonl: frame 3: body has 7 vertices"):
+        run_video(recon, clip / "clip.mp4", tmp_path / "bad.jsonl", tmp_path / "o2",
+                  camera=clip / "camera.json", progress=False)
+    assert not (tmp_path / "o2" / "vertices.npz").exists()
+    (tmp_path / "junk.mp4").write_bytes(b"\x00" * 100)
+    with pytest.raises(ValueError, match="junk.mp4: not a readable video"):
+        run_video(recon, tmp_path / "junk.mp4", clip / "bodies.jsonl", tmp_path / "o3", progress=False)
+    (tmp_path / "broken.jsonl").write_text(lines[0] + "\n{oops\n")
+    with pytest.raises(ValueError, match="broken.jsonl: line 2: malformed JSON"):
+        run_video(recon, clip / "clip.mp4", tmp_path / "broken.jsonl", tmp_path / "o4", progress=False)
+
+
+def test_an_unfinished_run_of_another_job_is_not_mixed_in(recon, clip, tmp_path, monkeypatch):
+    original = Reconstructor.reconstruct_batch
+
+    def stop(self, items):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(Reconstructor, "reconstruct_batch", stop)
+    with pytest.raises(KeyboardInterrupt):
+        _run(recon, clip, tmp_path / "o", batch=2)
+    monkeypatch.setattr(Reconstructor, "reconstruct_batch", original)
+    (tmp_path / "o" / ".partial" / "progress.json").write_text(json.dumps({"job": {"video": "x"}, "done": 2}))
+    with pytest.raises(ValueError, match="unfinished run of another job"):
+        _run(recon, clip, tmp_path / "o", batch=2)
