@@ -39,6 +39,10 @@ def model_from_checkpoint(path: str | Path, template=None):
     if ckpt.get("template") not in (None, model.topology):
         raise ValueError(f"{path}: trained on another template topology ({ckpt['template'][:12]}...), "
                          f"this body model has {model.topology[:12]}...")
+    if ckpt.get("hierarchy") not in (None, model.hierarchy_hash):
+        raise ValueError(f"{path}: trained with another sampling hierarchy ({ckpt['hierarchy'][:12]}...) than this "
+                         f"machine builds for the template ({model.hierarchy_hash[:12]}...): a different pymeshlab "
+                         "version? Install the pinned versions (see pyproject.toml) or retrain")
     state = {k: v.float() if v.is_floating_point() else v for k, v in ckpt["model"].items()}
     model.load_state_dict(state)
     return model.eval()

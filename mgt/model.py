@@ -188,6 +188,8 @@ class MGTNet(nn.Module):
         if hierarchy.sizes[0] != len(self.template_vertices) or len(hierarchy.sizes) != len(cfg.ratios) + 1:
             raise ValueError(f"hierarchy sizes {hierarchy.sizes} do not fit the template / ratios {cfg.ratios}")
         self.level_sizes = tuple(int(s) for s in hierarchy.sizes)
+        # identifies the sampling operators the weights go with (recorded in checkpoints, checked on load)
+        self.hierarchy_hash = faces_hash(np.concatenate([np.asarray(f, dtype=np.int64) for f in hierarchy.faces]))
         neighbours = [neighbour_index(len(v), e) for v, e in zip(hierarchy.vertices, hierarchy.edges, strict=True)]
         self.samplers = nn.ModuleList(
             [Sampler(hierarchy.kept[lv], hierarchy.up[lv]) for lv in range(len(cfg.ratios))]

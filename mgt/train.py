@@ -183,6 +183,7 @@ def save_checkpoint(path: Path, model: MGTNet, optimizer, scheduler, step: int, 
         "config": to_dict(cfg),
         "model_config": to_dict(cfg.model),
         "template": model.topology,
+        "hierarchy": model.hierarchy_hash,
         "rng": _rng_state(),
     }
     atomic_write(path, lambda tmp: torch.save(state, tmp))

@@ -14,7 +14,10 @@ DEFAULT_WEIGHTS = Path(__file__).resolve().parent / "assets" / "mgt_default.pt"
 
 
 def export_weights(checkpoint: str | Path, out: str | Path, metrics: dict | None = None) -> Path:
-    """Write a checkpoint's model as float16 with its configs, template hash and ``metrics``.
+    """Write a checkpoint's model as float16 with its configs, template and hierarchy hashes and ``metrics``.
+
+    The hierarchy hash is the checkpoint's, or (older checkpoints) that of the hierarchy this machine builds
+    for the checkpoint's template and ratios.
 
     Raises:
         ValueError: if the result would exceed ``MAX_BYTES`` (20 MiB) or the checkpoint is unreadable.
@@ -22,12 +25,18 @@ def export_weights(checkpoint: str | Path, out: str | Path, metrics: dict | None
     from mgt.train import load_checkpoint
 
     ckpt = load_checkpoint(checkpoint)
+    hierarchy = ckpt.get("hierarchy")
+    if hierarchy is None:
+        from mgt.evaluate import model_from_checkpoint
+
+        hierarchy = model_from_checkpoint(checkpoint).hierarchy_hash
     state = {k: v.half() if v.is_floating_point() else v for k, v in ckpt["model"].items()}
     payload = {
         "format": WEIGHTS_FORMAT,
         "model": state,
         "model_config": ckpt["model_config"],
         "template": ckpt["template"],
+        "hierarchy": hierarchy,
         "body_model": ckpt.get("config", {}).get("body_model", "anny"),
         "train_config": ckpt.get("config"),
         "step": ckpt.get("step"),

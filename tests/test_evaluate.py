@@ -47,6 +47,12 @@ def test_model_from_checkpoint_restores_weights_and_checks_topology(run, body):
     torch.save(bad, ckpt.with_name("bad.pt"))
     with pytest.raises(ValueError, match="another template topology"):
         model_from_checkpoint(ckpt.with_name("bad.pt"))
+    bad = torch.load(ckpt, weights_only=False)
+    assert bad["hierarchy"] == model.hierarchy_hash
+    bad["hierarchy"] = "1" * 64
+    torch.save(bad, ckpt.with_name("bad_h.pt"))
+    with pytest.raises(ValueError, match="another sampling hierarchy"):
+        model_from_checkpoint(ckpt.with_name("bad_h.pt"))
     ckpt.with_name("junk.pt").write_bytes(b"junk")
     with pytest.raises(ValueError, match="not a readable checkpoint"):
         model_from_checkpoint(ckpt.with_name("junk.pt"))
@@ -63,6 +69,7 @@ def test_export_weights_and_reconstruction_demo(run, tmp_path):
     payload = torch.load(w, weights_only=False)
     assert all(v.dtype == torch.float16 for v in payload["model"].values() if v.is_floating_point())
     assert payload["metrics"] == {"p2s_cm": 1.0}
+    assert payload["hierarchy"] == model_from_checkpoint(ckpt).hierarchy_hash
     assert main(["demo", "--weights", str(w), "--out", str(tmp_path / "demo")]) == 0
     for name in ("reconstruction.obj", "reconstruction.glb", "demo.png", "report.json"):
         assert (tmp_path / "demo" / name).is_file(), name
