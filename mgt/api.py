@@ -39,7 +39,9 @@ class Reconstruction:
         body_vertices: (n, 3) the input body estimate.
         camera: the ``Camera`` of the input image; crop_K: (3, 3) intrinsics of the network's crop.
         visible: (n,) bool, body vertices that project inside the crop.
-        timings: seconds per stage (``body``, ``encode``, ``network``, ``total``).
+        timings: seconds per stage (``body``, ``encode``, ``network``, ``total``; ``refine`` when refined).
+        network_vertices: (n, 3) the network's output before the normal-map refinement (None: not refined).
+        refine_info: losses before/after and pixels of the refinement (None: not refined).
     """
 
     vertices: np.ndarray
@@ -50,6 +52,8 @@ class Reconstruction:
     crop_K: np.ndarray
     visible: np.ndarray
     timings: dict = field(default_factory=dict)
+    network_vertices: np.ndarray | None = None
+    refine_info: dict | None = None
 
     def vertex_colors(self, image, mask=None) -> np.ndarray:
         """(n, 3) float colours in [0, 1] sampled from ``image`` where vertices are visible (see ``mgt.colors``)."""
@@ -132,13 +136,25 @@ class Reconstructor:
         input_size: crop side in pixels; source: where the weights came from (for reports).
     """
 
-    def __init__(self, model, body_model, input_size: int = INPUT_SIZE, source: str | None = None):
+    def __init__(self, model, body_model, input_size: int = INPUT_SIZE, source: str | None = None,
+                 normal_model=None):
         if model.topology != _topology(body_model):
             raise ValueError("model: trained on another template topology than this body model's")
         self.model = model.eval()
         self.body_model = body_model
         self.input_size = int(input_size)
         self.source = source
+        self._normal_model = normal_model
+        self._fixed = None
+
+    @property
+    def normal_model(self):
+        """The normal-map estimator (loaded on first use from ``mgt/assets/normals_default.pt``)."""
+        if self._normal_model is None:
+            from mgt.train_normals import DEFAULT_NORMAL_WEIGHTS, load_normal_model
+
+            self._normal_model = load_normal_model(DEFAULT_NORMAL_WEIGHTS)
+        return self._normal_model
 
     @classmethod
     def from_pretrained(cls, path: str | Path | None = None) -> Reconstructor:
@@ -161,16 +177,55 @@ class Reconstructor:
     def faces(self) -> np.ndarray:
         return self.body_model.faces
 
-    def reconstruct(self, image, body, camera=None, mask=None) -> Reconstruction:
+    def reconstruct(self, image, body, camera=None, mask=None, refine: bool = False, normals=None,
+                    refine_cfg=None) -> Reconstruction:
         """Reconstruct one image.
 
         Args:
             image: path or (H, W, 3) RGB array; body: body parameters (``BodyParams``/dict/JSON path) or a
             body mesh in template topology (array/mesh path); camera: None (``mgt.inputs.DEFAULT_FOV_DEG``
             guess, body in camera coordinates), a dict/JSON path or a ``Camera``; mask: optional person mask
-            (path or (H, W) array), used where colours are sampled from the image.
+            (path or (H, W) array), used where colours are sampled and (with ``refine``) where normals count.
+            refine: add detail with the normal-map stage (``mgt.refine``); normals: the target normal map
+            for it (path or (H, W, 3) array of the image's size, encoding in ``mgt.refine``); default: the
+            shipped normal estimator on the network's crop. refine_cfg: ``mgt.refine.RefineConfig``.
         """
-        return self.reconstruct_batch([(image, body, camera, mask)])[0]
+        out = self.reconstruct_batch([(image, body, camera, mask)])[0]
+        if refine or normals is not None:
+            out = self.refine(out, image, mask=mask, normals=normals, cfg=refine_cfg)
+        return out
+
+    def refine(self, out: Reconstruction, image, mask=None, normals=None, cfg=None) -> Reconstruction:
+        """``out`` with its vertices refined against a normal map (see ``reconstruct``); topology unchanged."""
+        from mgt.refine import fixed_vertices, read_normal_map
+        from mgt.refine import refine as refine_mesh
+
+        t0 = time.perf_counter()
+        img = read_image(image)
+        m = read_mask(mask, img.shape[:2])
+        if self._fixed is None:
+            self._fixed = fixed_vertices(self.body_model)
+        if normals is not None:
+            cam = out.camera
+            target = read_normal_map(normals, img.shape[:2])
+        else:
+            from mgt.train_normals import estimate_normals
+
+            crop, K = crop_to_body(img, out.camera, out.body_vertices, self.input_size)
+            cam = Camera(K=K, R=out.camera.R, t=out.camera.t, width=self.input_size, height=self.input_size)
+            target = estimate_normals(self.normal_model, crop)
+            if m is not None:
+                import cv2
+
+                a = (K @ np.linalg.inv(out.camera.K))[:2]  # image -> crop pixel map (scale + shift)
+                m = cv2.warpAffine(m.astype(np.uint8), a, (self.input_size, self.input_size),
+                                   flags=cv2.INTER_NEAREST) > 0
+        verts, info = refine_mesh(out.vertices, self.faces, cam, target, m, self._fixed, cfg)
+        timings = {**out.timings, "refine": time.perf_counter() - t0}
+        timings["total"] = out.timings["total"] + timings["refine"]
+        return Reconstruction(vertices=verts, faces=out.faces, blocks=out.blocks, body_vertices=out.body_vertices,
+                              camera=out.camera, crop_K=out.crop_K, visible=out.visible, timings=timings,
+                              network_vertices=out.vertices, refine_info=info)
 
     def prepare(self, image, body, camera=None, mask=None, name: str = "body") -> dict:
         """Read and crop one input (the CPU-side work that ``reconstruct_batch`` does per frame)."""

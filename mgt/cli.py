@@ -106,13 +106,47 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     from mgt.api import Reconstructor
 
     recon = Reconstructor.from_pretrained(args.weights)
-    out = recon.reconstruct(args.image, args.body, camera=args.camera, mask=args.mask)
+    if args.normal_weights:
+        from mgt.train_normals import load_normal_model
+
+        recon._normal_model = load_normal_model(args.normal_weights)
+    out = recon.reconstruct(args.image, args.body, camera=args.camera, mask=args.mask, refine=args.refine,
+                            normals=args.normals)
     files = out.save(args.out, image=args.image, mask=args.mask, overlay=not args.no_overlay)
     t = out.timings
+    extra = f", refinement {t['refine']:.2f} s" if "refine" in t else ""
     print(f"reconstructed {args.image}: {len(out.vertices)} vertices / {len(out.faces)} faces (template topology) "
-          f"in {t['total']:.2f} s (network + rebuild {t['network']:.2f} s)")
+          f"in {t['total']:.2f} s (network + rebuild {t['network']:.2f} s{extra})")
     for kind, path in files.items():
         print(f"wrote {kind:8s} {path}")
+    return 0
+
+
+def _cmd_train_normals(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from mgt.config import load_config
+    from mgt.train_normals import NormalTrainConfig, train_normals
+
+    if args.resume:
+        cfg = load_config(NormalTrainConfig, Path(args.resume) / "config.yaml", [])
+        summary = train_normals(cfg, args.resume, resume=True, progress=not args.no_progress,
+                                stop_after=args.stop_after)
+    else:
+        cfg = load_config(NormalTrainConfig, args.config, args.overrides)
+        summary = train_normals(cfg, args.run_dir, progress=not args.no_progress, stop_after=args.stop_after)
+    print(f"{summary['steps']} steps; best validation angular error {summary['best_val_angular_error_deg']:.2f} deg; "
+          f"checkpoints in {summary['run_dir']}/checkpoints")
+    return 0
+
+
+def _cmd_export_normals(args: argparse.Namespace) -> int:
+    import json
+
+    from mgt.train_normals import export_normal_weights
+
+    metrics = json.loads(open(args.metrics).read()) if args.metrics else None
+    print(f"wrote {export_normal_weights(args.checkpoint, args.out, metrics)}")
     return 0
 
 
@@ -219,6 +253,13 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("--out", required=True, help="output folder")
     rc.add_argument("--weights", default=None, help="weights or checkpoint (default: the shipped weights)")
     rc.add_argument("--no-overlay", action="store_true", help="skip the overlay PNG")
+    rc.add_argument("--refine", action="store_true",
+                    help="add detail with the normal-map stage (L-BFGS; the shipped normal estimator unless "
+                    "--normals is given)")
+    rc.add_argument("--normals", default=None,
+                    help="your own camera-space normal map for --refine, same size as IMAGE, RGB = (n + 1) / 2 * 255 "
+                    "(OpenCV axes: x right, y down, z forward; black = unknown); implies --refine")
+    rc.add_argument("--normal-weights", default=None, help="normal-estimator weights (default: the shipped ones)")
     rc.set_defaults(func=_cmd_reconstruct)
 
     vd = sub.add_parser("video", help="reconstruct every frame of a video (one topology, resumable)",
@@ -241,6 +282,23 @@ def build_parser() -> argparse.ArgumentParser:
     vd.add_argument("--no-overlay", action="store_true", help="skip overlay.mp4")
     vd.add_argument("--no-progress", action="store_true")
     vd.set_defaults(func=_cmd_video)
+
+    tn = sub.add_parser("train-normals", help="train the normal-map estimator",
+                        description="Train the U-Net normal-map estimator on renders made by `mgt generate` "
+                        "(loss 1 - cos inside the person mask); --resume continues exactly.")
+    tn.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. steps=500 model.base=24")
+    tn.add_argument("--config", default=None, help="YAML file over mgt.train_normals.NormalTrainConfig")
+    tn.add_argument("--run-dir", default="runs/normals", help="output folder of a new run (default: %(default)s)")
+    tn.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue the run in RUN_DIR exactly")
+    tn.add_argument("--stop-after", type=int, default=None, metavar="N")
+    tn.add_argument("--no-progress", action="store_true")
+    tn.set_defaults(func=_cmd_train_normals)
+
+    xn = sub.add_parser("export-normals", help="half-precision normal-estimator weights from a checkpoint")
+    xn.add_argument("checkpoint")
+    xn.add_argument("--out", required=True)
+    xn.add_argument("--metrics", default=None, help="JSON file of evaluation figures to store beside the weights")
+    xn.set_defaults(func=_cmd_export_normals)
 
     xw = sub.add_parser("export-weights", help="half-precision weights file from a training checkpoint",
                         description="Write a checkpoint's model in float16 with its configs and metrics (<= 20 MiB).")

@@ -1,0 +1,212 @@
+"""Detail refinement with a normal map (paper Sec. V-D, eq. 4-7), without changing the topology.
+
+Minimises ``L_normal + lambda L_smooth + beta L_position`` over the positions of the free vertices (all but
+the face and hand vertices, which stay fixed as in the paper) with ``torch.optim.LBFGS``:
+
+* ``L_normal``: mean squared difference between the mesh's rendered camera-space normal map and the target
+  normal map over the pixels inside the mask whose visible triangle has no fixed vertex (eq. 5);
+* ``L_smooth``: mean squared uniform Laplacian ``p_i - mean_j p_j`` of the free vertices (eq. 6);
+* ``L_position``: mean squared displacement of the free vertices from the network output (eq. 7).
+The two geometric terms are divided by the squared mean edge length, so ``lambda`` and ``beta`` do not
+depend on the mesh's scale.
+
+Differentiable normal rendering on the CPU: the ray caster (``mgt.render.raycast.rasterize_ids``) gives
+per-pixel triangle ids and barycentrics, refreshed every ``refresh_every`` L-BFGS iterations; in between,
+the pixel normals are the barycentric blend of torch vertex normals, so gradients reach the vertices.
+
+Normal maps (target and rendered) are camera-space unit vectors in OpenCV axes (x right, y down, z forward:
+surfaces facing the camera have negative z). As an image file they are stored as RGB = (n + 1) / 2 * 255.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from mgt.render.camera import Camera
+
+
+@dataclass
+class RefineConfig:
+    """Settings of ``refine`` (defaults chosen on validation samples, see the issue notes)."""
+
+    iterations: int = 40  # L-BFGS iterations in all
+    refresh_every: int = 10  # re-rasterize (visibility, barycentrics) after this many iterations
+    smooth_weight: float = 0.5  # lambda of eq. 4
+    position_weight: float = 0.05  # beta of eq. 4
+    exclude: tuple[str, ...] = ("face", "hand")  # fixed vertex groups (see ``fixed_vertices``)
+    history: int = 10  # L-BFGS history size
+
+    def __post_init__(self):
+        if self.iterations < 0 or self.refresh_every < 1 or self.history < 1:
+            raise ValueError("iterations must be >= 0, refresh_every and history >= 1")
+        if not (self.smooth_weight >= 0 and self.position_weight >= 0):
+            raise ValueError("smooth_weight and position_weight must be >= 0")
+
+
+def fixed_vertices(body_model, groups=("face", "hand")) -> np.ndarray:
+    """(n,) bool: template vertices kept fixed by the refinement.
+
+    Groups: ``hand`` (the body model's hand region), ``face`` (head-region vertices whose rest-pose normal
+    points forward, i.e. towards -Y for Anny, by more than 0.3), and any other region name of
+    ``body_model.regions()``.
+    """
+    from mesh_ops.weights import vertex_normals
+
+    regions = body_model.regions()
+    out = np.zeros(body_model.n_vertices, dtype=bool)
+    for g in groups:
+        if g == "face":
+            nrm = vertex_normals(body_model.template_vertices, body_model.faces)
+            out |= regions["head"] & (nrm[:, 1] < -0.3)
+        elif g in regions:
+            out |= regions[g]
+        else:
+            raise ValueError(f"exclude: unknown vertex group {g!r} (face or one of {sorted(regions)})")
+    return out
+
+
+def vertex_normals_torch(v: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
+    """(n, 3) area-weighted unit vertex normals of ``v`` (n, 3), differentiable."""
+    fn = torch.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]], dim=1)
+    vn = torch.zeros_like(v).index_add_(0, faces.reshape(-1), fn.repeat_interleave(3, dim=0))
+    return vn / vn.norm(dim=1, keepdim=True).clamp_min(1e-20)
+
+
+def pixel_normals(v: torch.Tensor, faces: torch.Tensor, face_id: torch.Tensor, bary: torch.Tensor,
+                  R: torch.Tensor) -> torch.Tensor:
+    """Camera-space unit normals (P, 3) at pixels with triangle ids ``face_id`` (P,) and barycentrics (P, 3)."""
+    vn = vertex_normals_torch(v, faces)
+    n = (vn[faces[face_id]] * bary[..., None]).sum(1)
+    n = n / n.norm(dim=1, keepdim=True).clamp_min(1e-20)
+    return n @ R.T
+
+
+def read_normal_map(normals, shape: tuple[int, int], name: str = "normals") -> np.ndarray:
+    """A target normal map (H, W, 3) float from a path (RGB = (n + 1) / 2 * 255) or an array in [-1, 1].
+
+    Pixels whose vector is shorter than 0.5 (e.g. a black background) are invalid and become 0.
+    """
+    from pathlib import Path
+
+    import cv2
+
+    if isinstance(normals, (str, Path)):
+        path = Path(normals)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such normal-map file")
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            raise ValueError(f"{path}: not a readable image (OpenCV could not decode it)")
+        arr, name = cv2.cvtColor(img, cv2.COLOR_BGR2RGB).astype(np.float64) / 255.0 * 2.0 - 1.0, str(path)
+        arr[(img == 0).all(axis=2)] = 0.0  # black = no normal
+    else:
+        arr = np.asarray(normals, dtype=np.float64)
+        if arr.dtype == np.int8:
+            arr = arr / 127.0
+    if arr.shape != (*shape, 3):
+        raise ValueError(f"{name}: normal map of shape {arr.shape}, expected {(*shape, 3)}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name}: contains NaN or inf")
+    length = np.linalg.norm(arr, axis=2, keepdims=True)
+    return np.where(length >= 0.5, arr / np.maximum(length, 1e-12), 0.0)
+
+
+def refine(vertices: np.ndarray, faces: np.ndarray, camera: Camera, target_normals: np.ndarray,
+           mask: np.ndarray | None = None, fixed: np.ndarray | None = None,
+           cfg: RefineConfig | None = None) -> tuple[np.ndarray, dict]:
+    """Refine ``vertices`` (n, 3) so the mesh's normal map matches ``target_normals`` (H, W, 3).
+
+    Args:
+        vertices: (n, 3) world; faces: (m, 3); camera: the normal map's camera (``camera.width/height`` = map
+        size); target_normals: camera-space unit normals, 0 where unknown; mask: optional (H, W) bool person
+        mask; fixed: (n,) bool vertices that do not move (default none); cfg: ``RefineConfig``.
+    Returns:
+        refined vertices (n, 3) float64 (same topology) and info: losses before/after, pixels used, seconds.
+    """
+    from mgt.render.raycast import rasterize_ids
+
+    cfg = cfg or RefineConfig()
+    t0 = time.perf_counter()
+    v0 = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    target = read_normal_map(target_normals, (camera.height, camera.width))
+    valid = np.linalg.norm(target, axis=2) > 0.5
+    if mask is not None:
+        m = np.asarray(mask, dtype=bool)
+        if m.shape != valid.shape:
+            raise ValueError(f"mask: shape {m.shape}, the normal map is {valid.shape}")
+        valid &= m
+    fixed = np.zeros(len(v0), dtype=bool) if fixed is None else np.asarray(fixed, dtype=bool)
+    if fixed.shape != (len(v0),):
+        raise ValueError(f"fixed: expected ({len(v0)},) bool, got {fixed.shape}")
+    free_faces = ~fixed[f].any(axis=1)
+
+    from mesh_ops.topology import adjacency, unique_edges
+
+    edges = unique_edges(f)
+    h2 = float(np.mean(np.sum((v0[edges[:, 0]] - v0[edges[:, 1]]) ** 2, axis=1)))
+    adj = adjacency(len(v0), edges).tocoo()
+    deg = np.asarray(adjacency(len(v0), edges).sum(1)).ravel()
+    lap_rows = torch.from_numpy(adj.row.astype(np.int64))
+    lap_cols = torch.from_numpy(adj.col.astype(np.int64))
+    lap_w = torch.from_numpy(1.0 / deg[adj.row])
+    free_idx = torch.from_numpy(np.flatnonzero(~fixed))
+    ft = torch.from_numpy(f)
+    R = torch.from_numpy(camera.R)
+    tgt_all = torch.from_numpy(target)
+    base = torch.from_numpy(v0)
+    x = base[free_idx].clone().requires_grad_(True)
+
+    def assemble(xv: torch.Tensor) -> torch.Tensor:
+        return base.index_put((free_idx,), xv)
+
+    def terms(v: torch.Tensor, fid: torch.Tensor, bary: torch.Tensor, tgt: torch.Tensor) -> dict:
+        nrm = pixel_normals(v, ft, fid, bary, R)
+        l_normal = ((nrm - tgt) ** 2).sum(1).mean() if len(fid) else v.sum() * 0.0
+        nb_mean = torch.zeros_like(v).index_add_(0, lap_rows, v[lap_cols] * lap_w[:, None])
+        lap = (v - nb_mean)[free_idx]
+        l_smooth = (lap ** 2).sum(1).mean() / h2
+        l_pos = ((v[free_idx] - base[free_idx]) ** 2).sum(1).mean() / h2
+        total = l_normal + cfg.smooth_weight * l_smooth + cfg.position_weight * l_pos
+        return {"total": total, "normal": l_normal, "smooth": l_smooth, "position": l_pos}
+
+    def raster(v: np.ndarray):
+        face_id, bary, _ = rasterize_ids(v, f, camera)
+        use = valid & (face_id >= 0)
+        use[use] &= free_faces[face_id[use]]
+        return (torch.from_numpy(face_id[use].astype(np.int64)), torch.from_numpy(bary[use].astype(np.float64)),
+                tgt_all[torch.from_numpy(use)])
+
+    fid, bary, tgt = raster(v0)
+    with torch.no_grad():
+        before = {k: float(val) for k, val in terms(base, fid, bary, tgt).items()}
+    pixels = int(len(fid))
+    done = 0
+    opt = torch.optim.LBFGS([x], lr=1.0, max_iter=cfg.refresh_every, history_size=cfg.history,
+                            line_search_fn="strong_wolfe", tolerance_grad=1e-9, tolerance_change=1e-12)
+    while done < cfg.iterations and len(x) and pixels:
+        opt.param_groups[0]["max_iter"] = min(cfg.refresh_every, cfg.iterations - done)
+
+        def closure(fid=fid, bary=bary, tgt=tgt):
+            opt.zero_grad()
+            loss = terms(assemble(x), fid, bary, tgt)["total"]
+            loss.backward()
+            return loss
+
+        opt.step(closure)
+        done += cfg.refresh_every
+        with torch.no_grad():
+            current = assemble(x).numpy().copy()
+        if not np.isfinite(current).all():
+            raise ValueError("refine: the optimisation diverged (non-finite vertices); try larger weights")
+        fid, bary, tgt = raster(current)
+        opt.state.clear()  # the loss changed with the new rasterization: restart the L-BFGS memory
+    with torch.no_grad():
+        out = assemble(x).double().numpy().copy()
+        after = {k: float(val) for k, val in terms(assemble(x), fid, bary, tgt).items()}
+    return out, {"before": before, "after": after, "pixels": pixels, "free_vertices": int((~fixed).sum()),
+                 "iterations": min(done, cfg.iterations), "seconds": time.perf_counter() - t0}
