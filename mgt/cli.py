@@ -12,7 +12,14 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     from mgt.weights import DEFAULT_WEIGHTS
 
     weights = args.weights or (DEFAULT_WEIGHTS if DEFAULT_WEIGHTS.is_file() else None)
-    if weights is not None:
+    if args.image is not None or args.body is not None:
+        from mgt.demo import run_image_demo
+
+        if args.image is None or args.body is None:
+            raise ValueError("--image and --body go together")
+        print_reconstruction_report(run_image_demo(weights, args.image, args.body, args.out, camera=args.camera,
+                                                   mask=args.mask))
+    elif weights is not None:
         print_reconstruction_report(run_reconstruction_demo(weights, args.out, seed=args.seed))
     else:
         print_report(run_demo(args.out, seed=args.seed, bone_sigma=args.bone_sigma))
@@ -176,14 +183,19 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser(
         "demo",
         help="run the main job on the embedded default body model",
-        description="Pose a random Anny body, encode it with the 9D deformation representation, rebuild it, "
-        "print the error and timings, and write the meshes (OBJ, template topology).",
+        description="With the shipped weights: reconstruct a held-out synthetic subject (or --image with --body), "
+        "write the mesh (OBJ, GLB) and a PNG (input | body estimate | reconstruction | ground truth | error after "
+        "ICP), print the metrics. Without weights: the deformation-representation round trip on a random body.",
     )
     demo.add_argument("--out", default="outputs/demo", help="output folder (default: %(default)s)")
     demo.add_argument("--seed", type=int, default=0, help="random seed of the body (default: %(default)s)")
     demo.add_argument("--weights", default=None,
                       help="trained weights or checkpoint; default: the shipped weights if present, else the "
                       "deformation-representation demo")
+    demo.add_argument("--image", default=None, help="reconstruct this image instead of a synthetic subject")
+    demo.add_argument("--body", default=None, help="body estimate for --image (docs/formats.md)")
+    demo.add_argument("--camera", default=None, help="camera JSON for --image (default: a field-of-view guess)")
+    demo.add_argument("--mask", default=None, help="person mask for --image")
     demo.add_argument("--bone-sigma", type=float, default=0.3,
                       help="per-axis std of the random bone rotations in radians (default: %(default)s)")
     demo.set_defaults(func=_cmd_demo)

@@ -119,10 +119,34 @@ def run_reconstruction_demo(weights: str | Path, out_dir: str | Path, seed: int 
     return report
 
 
+def run_image_demo(weights, image, body, out_dir: str | Path, camera=None, mask=None) -> dict:
+    """Reconstruct the user's ``image`` with ``body`` (see ``mgt.inputs``); write meshes, a PNG and a report."""
+    import cv2
+
+    from mgt.api import Reconstructor
+    from mgt.inputs import read_image
+    from mgt.render.views import overlay_image
+
+    out_dir = Path(out_dir)
+    recon = Reconstructor.from_pretrained(weights)
+    img = read_image(image)
+    out = recon.reconstruct(img, body, camera=camera, mask=mask)
+    files = out.save(out_dir, image=img, mask=mask, overlay=False)
+    panels = [img, overlay_image(img, out.body_vertices, out.faces, out.camera),
+              overlay_image(img, out.vertices, out.faces, out.camera)]
+    sheet = cv2.cvtColor(np.concatenate(panels, axis=1), cv2.COLOR_RGB2BGR)
+    files["panel_png"] = atomic_write(out_dir / "demo.png", lambda tmp: cv2.imwrite(tmp, sheet))
+    report = {"weights": str(recon.source), "image": str(image), "network_seconds": out.timings["network"],
+              "timings_s": out.timings, "files": {k: str(v) for k, v in files.items()},
+              "panel": "input image | body estimate | reconstruction"}
+    atomic_write(out_dir / "report.json", lambda tmp: Path(tmp).write_text(json.dumps(report, indent=2)))
+    return report
+
+
 def print_reconstruction_report(report: dict) -> None:
-    print(f"reconstructed a held-out synthetic subject ({report['category']}) with {report['weights']} "
-          f"in {report['network_seconds'] * 1e3:.0f} ms")
-    for name, m in report["metrics"].items():
+    what = f"a held-out synthetic subject ({report['category']})" if "category" in report else report["image"]
+    print(f"reconstructed {what} with {report['weights']} in {report['network_seconds'] * 1e3:.0f} ms")
+    for name, m in report.get("metrics", {}).items():
         print(f"  {name:15s} P2S {m['p2s_cm']:.2f} cm, Chamfer {m['chamfer_cm']:.2f} cm, "
               f"normal {m['normal_deg']:.1f} deg (after ICP)")
     for name, path in report["files"].items():

@@ -157,6 +157,9 @@ def test_cli_reconstruct_and_errors(body, sample, tmp_path, capsys):
     args = ["reconstruct", str(tmp_path / "img.png"), "--body", str(tmp_path / "body.json"), "--camera",
             str(tmp_path / "cam.json"), "--weights", str(weights), "--out", str(tmp_path / "out")]
     assert main(args) == 0
+    demo = ["demo", "--weights", str(weights), "--image", str(tmp_path / "img.png"), "--body",
+            str(tmp_path / "body.json"), "--camera", str(tmp_path / "cam.json"), "--out", str(tmp_path / "demo")]
+    assert main(demo) == 0 and (tmp_path / "demo" / "demo.png").is_file()
     before = {p.name: p.read_bytes() for p in (tmp_path / "out").iterdir()}
     assert {"reconstruction.obj", "reconstruction.ply", "reconstruction.glb", "reconstruction_overlay.png",
             "reconstruction.json"} <= set(before)
