@@ -121,9 +121,6 @@ def read_jsonl(path: str | Path) -> list[dict]:
 
 
 # ---------------------------------------------------------------------------------------------- bodies
-_PARAM_SHAPES = {"phenotype": (6,), "global_orient": (3,), "translation": (3,)}
-
-
 def _float_array(value, name: str) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=np.float64)
@@ -160,7 +157,8 @@ def body_vertices(body, body_model, name: str = "body") -> np.ndarray:
         missing = [k for k in ("phenotype", "bone_rotations", "global_orient", "translation") if k not in body]
         if missing:
             raise ValueError(f"{name}: expected body parameters or 'vertices'; missing keys {missing}")
-        shapes = {**_PARAM_SHAPES, "bone_rotations": (len(body_model.bone_labels), 3)}
+        shapes = {"phenotype": (len(body_model.phenotype_labels),), "bone_rotations": (len(body_model.bone_labels), 3),
+                  "global_orient": (3,), "translation": (3,)}
         for key, shape in shapes.items():
             arr = _float_array(body[key], f"{name}: {key}")
             if arr.shape != shape and arr.shape != (1, *shape):
