@@ -35,10 +35,13 @@ class RefineConfig:
 
     iterations: int = 40  # L-BFGS iterations in all
     refresh_every: int = 10  # re-rasterize (visibility, barycentrics) after this many iterations
-    smooth_weight: float = 0.5  # lambda of eq. 4
-    position_weight: float = 0.05  # beta of eq. 4
+    smooth_weight: float = 2.0  # lambda of eq. 4
+    position_weight: float = 1.0  # beta of eq. 4
     exclude: tuple[str, ...] = ("face", "hand")  # fixed vertex groups (see ``fixed_vertices``)
     history: int = 10  # L-BFGS history size
+    max_angle_deg: float = 60.0  # ignore pixels whose rendered and target normals differ more (misalignment)
+    min_facing: float = 0.2  # ignore pixels whose target normal faces the camera less (-n_z below this)
+    along_normals: bool = False  # move each free vertex only along its initial normal (no tangential sliding)
 
     def __post_init__(self):
         if self.iterations < 0 or self.refresh_every < 1 or self.history < 1:
@@ -159,9 +162,15 @@ def refine(vertices: np.ndarray, faces: np.ndarray, camera: Camera, target_norma
     R = torch.from_numpy(camera.R)
     tgt_all = torch.from_numpy(target)
     base = torch.from_numpy(v0)
-    x = base[free_idx].clone().requires_grad_(True)
+    if cfg.along_normals:
+        n0 = vertex_normals_torch(base, ft)[free_idx]
+        x = torch.zeros(len(free_idx), dtype=torch.float64, requires_grad=True)
+    else:
+        x = base[free_idx].clone().requires_grad_(True)
 
     def assemble(xv: torch.Tensor) -> torch.Tensor:
+        if cfg.along_normals:
+            return base.index_put((free_idx,), base[free_idx] + xv[:, None] * n0)
         return base.index_put((free_idx,), xv)
 
     def terms(v: torch.Tensor, fid: torch.Tensor, bary: torch.Tensor, tgt: torch.Tensor) -> dict:
@@ -174,12 +183,19 @@ def refine(vertices: np.ndarray, faces: np.ndarray, camera: Camera, target_norma
         total = l_normal + cfg.smooth_weight * l_smooth + cfg.position_weight * l_pos
         return {"total": total, "normal": l_normal, "smooth": l_smooth, "position": l_pos}
 
+    facing = -target[..., 2] >= cfg.min_facing
+    cos_max = float(np.cos(np.radians(cfg.max_angle_deg)))
+
     def raster(v: np.ndarray):
         face_id, bary, _ = rasterize_ids(v, f, camera)
-        use = valid & (face_id >= 0)
+        use = valid & facing & (face_id >= 0)
         use[use] &= free_faces[face_id[use]]
-        return (torch.from_numpy(face_id[use].astype(np.int64)), torch.from_numpy(bary[use].astype(np.float64)),
-                tgt_all[torch.from_numpy(use)])
+        fid = torch.from_numpy(face_id[use].astype(np.int64))
+        bary = torch.from_numpy(bary[use].astype(np.float64))
+        tgt = tgt_all[torch.from_numpy(use)]
+        with torch.no_grad():  # drop pixels where the mesh and the map disagree too much (another surface)
+            keep = (pixel_normals(torch.from_numpy(v), ft, fid, bary, R) * tgt).sum(1) >= cos_max
+        return fid[keep], bary[keep], tgt[keep]
 
     fid, bary, tgt = raster(v0)
     with torch.no_grad():

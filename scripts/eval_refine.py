@@ -7,7 +7,7 @@ image-space normal error (rendered mesh normals vs the ground-truth normal map i
 and the refinement's seconds per image.
 
 Usage: python scripts/eval_refine.py data/synth --weights W [--split test] [--count 50] [--source gt]
-       [smooth_weight=0.5 position_weight=0.05 iterations=40]
+       [--set smooth_weight=0.5 position_weight=0.05 iterations=40]
 """
 
 from __future__ import annotations
@@ -48,9 +48,9 @@ def main() -> None:
     ap.add_argument("--source", choices=("gt", "estimated"), default="gt")
     ap.add_argument("--normal-weights", default=None)
     ap.add_argument("--json", default=None, help="also write the summary here")
-    ap.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="RefineConfig fields")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="RefineConfig fields")
     args = ap.parse_args()
-    cfg = load_config(RefineConfig, None, args.overrides)
+    cfg = load_config(RefineConfig, None, args.set)
     body = get_body_model("anny")
     model = model_from_checkpoint(args.weights)
     normal_model = None

@@ -26,21 +26,21 @@ def test_index_map_points_into_the_full_anny_mesh(body):
     full = body._model.template_vertices.detach().numpy()
     assert len(full) == 13718 and len(body.index_map) == ANNY_N_VERTICES
     rest = body._model()["vertices"][0].detach().numpy()
-    np.testing.assert_allclose(body.template_vertices, rest[body.index_map], atol=1e-12)
+    np.testing.assert_allclose(body.template_vertices, rest[body.index_map], atol=5e-7 + 1e-12)  # rounded to 1 um
 
 
 def test_default_params_give_the_template_and_global_transform_applies(body):
     p = body.default_params(2)
     v = body.pose(p)
     assert v.shape == (2, ANNY_N_VERTICES, 3) and v.dtype == torch.float64
-    np.testing.assert_allclose(v[0].numpy(), body.template_vertices, atol=1e-12)
+    np.testing.assert_allclose(v[0].numpy(), body.template_vertices, atol=5e-7 + 1e-12)  # rounded template
     height = body.template_vertices[:, 2].max() - body.template_vertices[:, 2].min()
     assert 1.4 < height < 2.0  # metres, Z up
     p.global_orient[1] = torch.tensor([0.0, 0.0, np.pi / 2], dtype=torch.float64)
     p.translation[1] = torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64)
     v = body.pose(p)
     t = body.template_vertices
-    np.testing.assert_allclose(v[1].numpy(), np.stack([-t[:, 1], t[:, 0], t[:, 2]], 1) + [1, 2, 3], atol=1e-12)
+    np.testing.assert_allclose(v[1].numpy(), np.stack([-t[:, 1], t[:, 0], t[:, 2]], 1) + [1, 2, 3], atol=1e-6)
 
 
 def test_phenotype_and_bone_rotations_change_the_body(body):

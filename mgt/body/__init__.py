@@ -1,7 +1,7 @@
 """Body models behind one interface. ``get_body_model(name)`` returns a cached instance.
 
-Backends: ``anny`` (default, open). An ``smpl`` backend (user-supplied model file) plugs in by adding an
-entry to ``_BACKENDS``; callers only use the ``BodyModel`` interface.
+Backends: ``anny`` (default, open) and ``smpl`` (SMPL from a user-supplied ``.pkl`` / ``.npz`` model file at
+``$MGT_SMPL_PATH``, never shipped; see ``mgt.body.smpl``). Callers only use the ``BodyModel`` interface.
 """
 
 from __future__ import annotations
@@ -15,7 +15,13 @@ def _anny() -> BodyModel:
     return AnnyBody()
 
 
-_BACKENDS = {"anny": _anny}
+def _smpl() -> BodyModel:
+    from mgt.body.smpl import SMPLBody
+
+    return SMPLBody()  # reads $MGT_SMPL_PATH; a clear FileNotFoundError says how to provide the file
+
+
+_BACKENDS = {"anny": _anny, "smpl": _smpl}
 _CACHE: dict[str, BodyModel] = {}
 
 
