@@ -456,14 +456,14 @@ def _rotation_angle_deg(R: np.ndarray) -> float:
 
 def evaluate_mesh(pred_v, gt_v, faces=None, align: bool = False, count: int = 10000, seed=0,
                   views=(0, 90, 180, 270), size: int = 256, fov_deg: float = 30.0, *, icp_iterations: int = 30,
-                  pred_faces=None, gt_faces=None) -> dict:
+                  icp_samples: int = 2000, pred_faces=None, gt_faces=None) -> dict:
     """All metrics of one prediction, vertices in metres, distances reported in centimetres.
 
     Args:
         pred_v: (n_p, 3); gt_v: (n_g, 3); faces: (m, 3) shared topology (or ``pred_faces`` / ``gt_faces``).
-        align: first align the prediction rigidly to the GT (``icp_align`` with ``icp_iterations``, centroid
-            start); the metrics are then those of the aligned prediction.
-        count, seed: surface samples of ``p2s`` / ``chamfer`` (and of the ICP).
+        align: first align the prediction rigidly to the GT (``icp_align`` with ``icp_iterations`` and
+            ``icp_samples`` surface samples, centroid start); the metrics are then those of the aligned prediction.
+        count, seed: surface samples of ``p2s`` / ``chamfer`` (seed also of the ICP).
         views, size, fov_deg: the normal maps (``normal_error``).
     Returns:
         dict with ``p2s_cm``, ``chamfer_cm`` (x100 of the metre values), ``normal_deg``, ``normal_l2``,
@@ -472,8 +472,8 @@ def evaluate_mesh(pred_v, gt_v, faces=None, align: bool = False, count: int = 10
     pv, pf, gv, gf = _pair(pred_v, gt_v, faces, pred_faces, gt_faces)
     out = {}
     if align:
-        pv, R, t = icp_align(pv, gv, pred_faces=pf, gt_faces=gf, iterations=icp_iterations, count=count,
-                             seed=seed, init="centroid")
+        pv, R, t = icp_align(pv, gv, pred_faces=pf, gt_faces=gf, iterations=icp_iterations,
+                             count=icp_samples, seed=seed, init="centroid")
         out.update(icp_rotation_deg=_rotation_angle_deg(R), icp_translation_cm=100.0 * float(np.linalg.norm(t)))
     ne = normal_error(pv, gv, views=views, size=size, fov_deg=fov_deg, pred_faces=pf, gt_faces=gf)
     res = {"p2s_cm": 100.0 * p2s(pv, gv, count=count, seed=seed, pred_faces=pf, gt_faces=gf),
