@@ -312,6 +312,10 @@ def build_parser() -> argparse.ArgumentParser:
     xn.add_argument("--metrics", default=None, help="JSON file of evaluation figures to store beside the weights")
     xn.set_defaults(func=_cmd_export_normals)
 
+    from mgt.fit_cli import add_parser as add_fit_body
+
+    add_fit_body(sub)
+
     xw = sub.add_parser("export-weights", help="half-precision weights file from a training checkpoint",
                         description="Write a checkpoint's model in float16 with its configs and metrics (<= 20 MiB).")
     xw.add_argument("checkpoint")

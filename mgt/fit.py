@@ -12,17 +12,20 @@ The fit minimises, over the global orientation, the translation, the rotations o
 * with a mask: the squared distance (metres) of the projected vertices outside the mask, read bilinearly from the
   distance transform of the mask's outside. Only the outside is penalised: the mask of a clothed person is larger
   than the body;
-* in ``fit_sequence``: the squared velocity of the 3D keypoints and the phenotype change from the previous frame.
+* in ``fit_sequence``: the squared velocity of the 3D keypoints from the previous frame.
 
 Stages (L-BFGS with strong-Wolfe line search by default, or Adam): (1) rigid: orientation and translation of the
 initial pose, from several yaw hypotheses at once (the body facing the camera, turned by 90, 180, 270 degrees about
 the torso axis seen in the image); (2) + the bone rotations, for the best hypotheses; (3) + the phenotype (and the
-silhouette) for the best one. The translation is parametrised in camera space as the model origin at
-``exp(l) * (a, b, 1)``, so the body never goes behind the camera; its depth starts at ``f * L / l_px`` from the
-lengths ``L`` of the initial body's torso and limb segments and their pixel lengths ``l_px``.
+silhouette) for the best one; (4) the pose again with the final phenotype. Stages without a phenotype gradient or a
+mask compute only the keypoints, by forward kinematics (``_AnnyKeypoints``), about 5x faster than posing the mesh.
+The translation is parametrised in camera space as the model origin at ``exp(l) * (a, b, 1)``, so the body never
+goes behind the camera; its depth starts at ``f * L / l_px`` from the lengths ``L`` of the initial body's torso (or
+limb) segments and their pixel lengths ``l_px``.
 
-Public API: ``FitConfig``, ``fit_body``, ``fit_sequence``, ``body_keypoints``, ``keypoint_regressor``,
-``project_points``, ``params_to_json``, ``benchmark_fit``.
+Public API: ``FitConfig``, ``fit_body``, ``fit_sequence``, ``params_to_json``, ``body_keypoints``,
+``keypoint_regressor``, ``project_points``; for evaluation ``synthetic_keypoints``, ``body_errors``,
+``benchmark_fit``. Formats and measured accuracy: ``docs/keypoints.md``.
 """
 
 from __future__ import annotations
@@ -61,9 +64,10 @@ class FitConfig:
 
     optimizer: str = "lbfgs"  # "lbfgs" (strong-Wolfe line search) or "adam"
     global_iters: int = 40  # stage 1: rigid fit (cheap: the initial pose's keypoints are fixed)
-    pose_iters: int = 50  # stage 2: + bone rotations
-    shape_iters: int = 40  # stage 3: + phenotype (+ silhouette with a mask)
-    sequence_iters: int = 30  # frames after the first in fit_sequence: one stage with everything
+    pose_iters: int = 150  # stage 2: + bone rotations (cheap: keypoints by forward kinematics only)
+    shape_iters: int = 20  # stage 3: + phenotype (+ silhouette with a mask); poses the whole mesh
+    refine_iters: int = 60  # stage 4: the pose again with the final phenotype (cheap without a mask)
+    sequence_iters: int = 60  # later frames of fit_sequence: one stage (pose, orientation, translation)
     adam_lr: float = 0.03  # Adam step on the (well-scaled) variables; Adam runs 4x the iterations above
     sigma_m: float = 0.08  # Geman-McClure scale of the reprojection residual, metres at the body's depth
     global_sigma_m: float = 0.25  # a wider scale for the rigid stage (the initial pose is far from the truth)
@@ -72,9 +76,8 @@ class FitConfig:
     w_limits: float = 50.0  # per squared radian outside a joint limit
     w_pose: float = 0.01  # L2 of the anatomical angles divided by the half range of each joint
     w_phenotype: float = 0.02  # L2 of the phenotype change from its initial value
-    w_silhouette: float = 0.5  # mean squared outside distance of the projected vertices, per (sigma_m)^2
+    w_silhouette: float = 1.0  # mean squared outside distance of the projected vertices, per (sigma_m)^2
     w_temporal: float = 0.3  # mean squared 3D keypoint velocity (m / frame), per (sigma_m)^2
-    w_temporal_phenotype: float = 20.0  # squared phenotype change between frames
     bones: str | tuple = "major"  # "major" (MAJOR_BONES), "body" (all but fingers / toes / eyes) or bone names
     fit_phenotype: bool = True
     yaw_hypotheses: int = 4  # rigid-stage starts, evenly spaced yaws about the torso axis
@@ -86,14 +89,13 @@ class FitConfig:
     def validate(self) -> None:
         if self.optimizer not in ("lbfgs", "adam"):
             raise ValueError(f"cfg.optimizer: expected 'lbfgs' or 'adam', got {self.optimizer!r}")
-        for key in ("global_iters", "pose_iters", "shape_iters", "sequence_iters"):
+        for key in ("global_iters", "pose_iters", "shape_iters", "refine_iters", "sequence_iters"):
             if int(getattr(self, key)) < 0:
                 raise ValueError(f"cfg.{key}: expected >= 0, got {getattr(self, key)}")
         for key in ("sigma_m", "global_sigma_m", "pose_sigma_m", "adam_lr"):
             if not float(getattr(self, key)) > 0:
                 raise ValueError(f"cfg.{key}: expected > 0, got {getattr(self, key)}")
-        for key in ("w_keypoints", "w_limits", "w_pose", "w_phenotype", "w_silhouette", "w_temporal",
-                    "w_temporal_phenotype"):
+        for key in ("w_keypoints", "w_limits", "w_pose", "w_phenotype", "w_silhouette", "w_temporal"):
             v = float(getattr(self, key))
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"cfg.{key}: expected a finite value >= 0, got {v}")
@@ -107,6 +109,7 @@ class FitConfig:
 
 # ---------------------------------------------------------------------------------------------- keypoint regressor
 _REGRESSORS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_FAST: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _EYE_RADIUS = 0.03  # metres: template vertices around an eye that may carry its refitted regression weights
 
 
@@ -216,6 +219,59 @@ def project_points(camera: Camera, points) -> np.ndarray:
     return uv
 
 
+class _AnnyKeypoints:
+    """Anny's COCO keypoints without skinning every vertex (for stages with a fixed phenotype and no mask).
+
+    Skinning is linear in the rest vertices and the keypoints are linear in the skinned vertices, so
+    ``kp_k = sum_j T_j @ Q_kj`` with the bone transforms ``T_j`` (4 x 4) and ``Q_kj = sum_i W_ki w_ij [r_i; 1]``
+    (``W`` the regressor, ``w`` the skinning weights, ``r`` the rest vertices of the phenotype). ``Q`` is computed once
+    per phenotype; an evaluation then only runs Anny's forward kinematics (about 5x faster than posing the mesh).
+    Uses the same Anny steps as ``mgt.body.anny_backend.AnnyBody._pose``; ``tests/test_fit.py`` checks the equality.
+    """
+
+    def __init__(self, body: BodyModel, w: np.ndarray):
+        self.m = body._model
+        self.index = torch.as_tensor(np.asarray(body.index_map))
+        used = np.nonzero(np.abs(w).sum(axis=0) > 0)[0]
+        self.used = torch.as_tensor(used)
+        self.w = torch.as_tensor(w[:, used])  # (17, U)
+        self.skin = torch.as_tensor(body.skinning_weights()[used])  # (U, J)
+        self.n_bones = len(body.bone_labels)
+        self._key, self._cache = None, None
+
+    def _transforms(self, rotations: torch.Tensor) -> torch.Tensor:
+        from roma import rotvec_to_rotmat
+
+        b, j = rotations.shape[:2]
+        t = torch.eye(4, dtype=torch.float64).repeat(b, j, 1, 1)
+        t[:, :, :3, :3] = rotvec_to_rotmat(rotations.reshape(-1, 3)).reshape(b, j, 3, 3)
+        return t
+
+    def prepare(self, phenotype: torch.Tensor):
+        """(Q (B, 17, J, 4), rest bone poses) for phenotypes (B, P), cached for the last phenotype."""
+        key = phenotype.detach().cpu().numpy().tobytes()
+        if key != self._key:
+            m = self.m
+            with torch.no_grad():
+                eye = self._transforms(torch.zeros(phenotype.shape[0], self.n_bones, 3, dtype=torch.float64))
+                _, phen, local, facial = m.get_tensor_inputs(eye, phenotype.detach(), None, None)
+                rest = m.get_rest_model(m._get_phenotype_blendshape_coefficients(phen, local, facial))
+                r = rest["rest_vertices"].to(torch.float64)[:, self.index][:, self.used]  # (B', U, 3)
+                rh = torch.cat([r, torch.ones_like(r[..., :1])], dim=-1)
+                q = torch.einsum("ku,uj,bud->bkjd", self.w, self.skin, rh)
+            self._key, self._cache = key, (q, rest["rest_bone_poses"])
+        return self._cache
+
+    def keypoints(self, rotations: torch.Tensor, phenotype: torch.Tensor) -> torch.Tensor:
+        """Model-space keypoints (B, 17, 3) for bone rotations (B, J, 3) and a fixed phenotype (B, P)."""
+        q, rest_bone_poses = self.prepare(phenotype)
+        m = self.m
+        pose, _, _, _ = m.get_tensor_inputs(self._transforms(rotations), phenotype.detach(), None, None)
+        bone_transforms, _ = m.get_bone_transforms(pose, rest_bone_poses)
+        q = q.expand(rotations.shape[0], -1, -1, -1)
+        return torch.einsum("bjxy,bkjy->bkx", bone_transforms[:, :, :3, :].to(torch.float64), q)
+
+
 # ---------------------------------------------------------------------------------------------- helpers
 def _bone_indices(body: BodyModel, bones) -> list[int]:
     labels = list(body.bone_labels)
@@ -283,7 +339,10 @@ def _as_params(init, body: BodyModel) -> BodyParams:
     if init is None:
         return body.default_params()
     if isinstance(init, dict):
-        init = BodyParams.from_dict({k: v for k, v in init.items() if k != "body_model"})
+        try:
+            init = BodyParams.from_dict(init)
+        except ValueError as exc:
+            raise ValueError(f"init: {exc}") from exc
     if not isinstance(init, BodyParams):
         raise ValueError(f"init: expected BodyParams or a body dict, got {type(init).__name__}")
     init = init.to(torch.float64)
@@ -318,7 +377,6 @@ def _mask_distance(mask, camera: Camera, name: str = "mask") -> np.ndarray:
 @dataclass
 class _Temporal:
     keypoints3d: torch.Tensor  # (17, 3) previous frame's 3D keypoints (world)
-    phenotype: torch.Tensor  # (P,)
 
 
 @dataclass
@@ -365,6 +423,11 @@ class _Problem:
             k = min(int(cfg.silhouette_vertices), n)
             self.sil_idx = torch.as_tensor(np.linspace(0, n - 1, k).round().astype(np.int64))
         self.ppm = 1.0  # pixels per metre at the body's depth, set by the initialisation
+        self.fast = None
+        if getattr(body, "name", None) == "anny" and hasattr(body, "_model"):
+            self.fast = _FAST.get(body)
+            if self.fast is None:
+                self.fast = _FAST[body] = _AnnyKeypoints(body, keypoint_regressor(body))
 
     # ------------------------------------------------------------------ geometry
     def project(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -395,6 +458,8 @@ class _Problem:
     def model_points(self, s: _State, need_vertices: bool) -> tuple[torch.Tensor | None, torch.Tensor]:
         """Model-space vertices (B, n, 3) (or None) and keypoints (B, 17, 3)."""
         b = s.theta.shape[0]
+        if not need_vertices and self.fast is not None and not s.z_ph.requires_grad:
+            return None, self.fast.keypoints(self.bones(s), self.phenotype(s).detach())
         params = BodyParams(phenotype=self.phenotype(s), bone_rotations=self.bones(s),
                             global_orient=torch.zeros(b, 3, dtype=torch.float64),
                             translation=torch.zeros(b, 3, dtype=torch.float64))
@@ -433,9 +498,6 @@ class _Problem:
         if self.temporal is not None:
             vel = kp_w - self.temporal.keypoints3d
             out["temporal"] = cfg.w_temporal * (vel * vel).sum(-1).mean(-1) / (cfg.sigma_m ** 2)
-            if use_pose:
-                dph = self.phenotype(s) - self.temporal.phenotype
-                out["temporal_phenotype"] = cfg.w_temporal_phenotype * (dph * dph).sum(-1)
         return out
 
     def _outside(self, uv: torch.Tensor) -> torch.Tensor:
@@ -634,8 +696,7 @@ def _check_inputs(keypoints, camera, body_model, name: str) -> np.ndarray:
 
 
 def _fit_one(keypoints: np.ndarray, camera: Camera, body: BodyModel, mask, init, cfg: FitConfig,
-             temporal: _Temporal | None, name: str, iters_override: int | None = None,
-             warm: BodyParams | None = None) -> tuple[BodyParams, dict]:
+             temporal: _Temporal | None, name: str, warm: BodyParams | None = None) -> tuple[BodyParams, dict]:
     t0 = time.perf_counter()
     init_p = _as_params(init, body)
     n_valid = int((keypoints[:, 2] >= cfg.min_confidence).sum())
@@ -649,15 +710,17 @@ def _fit_one(keypoints: np.ndarray, camera: Camera, body: BodyModel, mask, init,
     state = None
     if warm is not None:
         state = problem.state_from_params(warm)
-    elif init is not None:
+        if state is None:  # the extrapolated body went behind the camera: a full fit instead
+            warm = None
+    if state is None and init is not None:
         state = problem.state_from_params(init_p)
     if state is None:
         state = problem.initial_states(int(cfg.yaw_hypotheses))
     extra = dict(state.extra)
 
-    if warm is not None:  # a sequence frame: one stage with everything, from the previous frame
-        names = ("rot_delta", "ab", "log_z", "theta") + (("z_ph",) if cfg.fit_phenotype else ())
-        per, n = _optimise(problem, state, names, int(iters_override or cfg.sequence_iters),
+    if warm is not None:  # a sequence frame: one stage from the previous frame, its phenotype kept
+        names = ("rot_delta", "ab", "log_z", "theta")
+        per, n = _optimise(problem, state, names, int(cfg.sequence_iters),
                            lambda s: _sum_terms(problem.losses(s, cfg.sigma_m, use_mask=True)))
         stages.append({"stage": "sequence", "loss": float(per[0]), "evaluations": n})
         best = 0
@@ -684,6 +747,11 @@ def _fit_one(keypoints: np.ndarray, camera: Camera, body: BodyModel, mask, init,
             per, n = _optimise(problem, state, names, int(cfg.shape_iters),
                                lambda s: _sum_terms(problem.losses(s, cfg.sigma_m, use_mask=True)))
             stages.append({"stage": "shape", "loss": float(per[0]), "evaluations": n})
+        # stage 4: the pose again with the final phenotype (cheap without a mask)
+        if cfg.refine_iters > 0:
+            per, n = _optimise(problem, state, ("rot_delta", "ab", "log_z", "theta"), int(cfg.refine_iters),
+                               lambda s: _sum_terms(problem.losses(s, cfg.sigma_m, use_mask=True)))
+            stages.append({"stage": "refine", "loss": float(per[0]), "evaluations": n})
         best = 0
 
     params = problem.to_params(state, best)
@@ -760,9 +828,10 @@ def fit_sequence(keypoints, cameras, body_model: BodyModel, masks=None, init=Non
     """Fit a body to every frame of a video, frames in order, with temporal smoothness.
 
     The first frame with at least ``cfg.min_keypoints`` confident keypoints gets a full ``fit_body``; every later
-    frame starts from its predecessor (translation extrapolated at constant velocity) and adds the squared 3D
-    keypoint velocity and phenotype change to the loss; frames before the first good one are fitted backwards from
-    it the same way. A frame with too few keypoints copies its predecessor (listed in ``info["copied"]``).
+    frame starts from its predecessor (translation extrapolated at constant velocity), keeps its phenotype (one
+    person, one shape) and adds the squared 3D keypoint velocity to the loss; frames before the first good one are
+    fitted backwards from it the same way. A frame with too few keypoints copies its predecessor (listed in
+    ``info["copied"]``).
 
     Args:
         keypoints: (T, 17, 3) keypoints (``mgt.keypoints.read_keypoints_sequence``).
@@ -820,16 +889,9 @@ def fit_sequence(keypoints, cameras, body_model: BodyModel, masks=None, init=Non
                              ("phenotype", "bone_rotations", "global_orient", "translation")})
         if 0 <= prev2 < n and out[prev2] is not None and prev2 not in copied and prev not in copied:
             warm.translation = 2 * p_prev.translation - out[prev2].translation  # constant velocity
-        temporal = _Temporal(keypoints3d=kp3d[prev], phenotype=p_prev.phenotype[0])
-        try:
-            params, info = _fit_one(kps[t], cams[t], body_model, ms[t], None, cfg, temporal, f"{name}: frame {t}",
-                                    warm=warm)
-        except ValueError as exc:
-            if "behind" in str(exc):  # pragma: no cover - extrapolation put the body behind the camera
-                params, info = _fit_one(kps[t], cams[t], body_model, ms[t], None, cfg, temporal,
-                                        f"{name}: frame {t}", warm=p_prev)
-            else:
-                raise
+        temporal = _Temporal(keypoints3d=kp3d[prev])
+        params, info = _fit_one(kps[t], cams[t], body_model, ms[t], None, cfg, temporal, f"{name}: frame {t}",
+                                warm=warm)
         out[t], kp3d[t] = params, torch.as_tensor(info["keypoints3d"])
         per_frame[t] = {"reprojection_px": info["reprojection_px"], "seconds": info["seconds"]}
         bar.update(1)

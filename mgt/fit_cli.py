@@ -1,0 +1,179 @@
+"""``mgt fit-body``: body parameters from 2D keypoints, for ``mgt reconstruct`` / ``mgt video`` (docs/keypoints.md).
+
+One image:  ``mgt fit-body IMAGE --keypoints K.json [--mask M.png] [--camera CAM.json] [--person-index N]
+--out BODY.json``. A video: ``mgt fit-body VIDEO_OR_FRAME --keypoints K.jsonl [--camera CAM.json|CAMS.jsonl]
+--out BODIES.jsonl`` (one body per line, in frame order). The image (or video) gives the image size, which the
+default camera (``mgt.inputs.read_camera(None, w, h)``), normalised MediaPipe landmarks and the mask check need.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
+
+
+def _media_size(path: str) -> tuple[int, int, int | None]:
+    """(width, height, frame count or None for an image) of an image or video file."""
+    import cv2
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"{p}: no such image or video file")
+    if p.suffix.lower() in VIDEO_SUFFIXES:
+        cap = cv2.VideoCapture(str(p))
+        try:
+            if not cap.isOpened():
+                raise ValueError(f"{p}: not a readable video (OpenCV could not open it)")
+            w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+            n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        finally:
+            cap.release()
+        if w < 1 or h < 1:
+            raise ValueError(f"{p}: the video reports no frame size")
+        return w, h, (n if n > 0 else None)
+    from mgt.inputs import read_image
+
+    img = read_image(p)
+    return int(img.shape[1]), int(img.shape[0]), None
+
+
+def _cameras(camera: str | None, width: int, height: int, frames: int | None):
+    """One Camera, or a list of ``frames`` cameras from a .jsonl file."""
+    from mgt.inputs import read_camera, read_jsonl
+
+    if camera is not None and Path(camera).suffix.lower() == ".jsonl":
+        if frames is None:
+            raise ValueError(f"{camera}: per-frame cameras (.jsonl) need a video (--keypoints K.jsonl)")
+        rows = read_jsonl(camera)
+        if len(rows) != frames:
+            raise ValueError(f"{camera}: {len(rows)} cameras for {frames} keypoint frames")
+        return [read_camera(d, width, height, name=f"{camera}: line {k + 1}") for k, d in enumerate(rows)]
+    return read_camera(camera, width, height)
+
+
+def _write_json(path: str, obj: dict) -> Path:
+    from mgt.io import atomic_write
+
+    return atomic_write(path, lambda tmp: Path(tmp).write_text(json.dumps(obj, indent=1) + "\n"))
+
+
+def _write_jsonl(path: str, rows: list[dict]) -> Path:
+    from mgt.io import atomic_write
+
+    text = "".join(json.dumps(r) + "\n" for r in rows)
+    return atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+
+
+def _config(args: argparse.Namespace):
+    from mgt.fit import FitConfig
+
+    cfg = FitConfig()
+    if args.no_phenotype:
+        cfg.fit_phenotype = False
+    if args.iterations is not None:
+        if args.iterations < 1:
+            raise ValueError(f"--iterations: expected >= 1, got {args.iterations}")
+        scale = args.iterations / cfg.pose_iters
+        cfg.pose_iters = int(args.iterations)
+        cfg.shape_iters = max(1, round(cfg.shape_iters * scale))
+        cfg.refine_iters = max(1, round(cfg.refine_iters * scale))
+        cfg.sequence_iters = max(1, round(cfg.sequence_iters * scale))
+    cfg.validate()
+    return cfg
+
+
+def run_fit_body(args: argparse.Namespace) -> int:
+    """The ``fit-body`` handler: returns the exit code (errors are raised as ValueError / FileNotFoundError)."""
+    import numpy as np
+
+    from mgt.body import get_body_model
+    from mgt.fit import fit_body, fit_sequence, params_to_json
+    from mgt.inputs import read_json, read_mask
+    from mgt.keypoints import keypoints_in_image, read_keypoints, read_keypoints_sequence
+
+    kp_path = Path(args.keypoints)
+    video = kp_path.suffix.lower() == ".jsonl"
+    out = Path(args.out)
+    if video and out.suffix.lower() != ".jsonl":
+        raise ValueError(f"--out {out}: a video (--keypoints {kp_path.name}) writes one body per line; use a .jsonl "
+                         "output")
+    if not video and out.suffix.lower() != ".json":
+        raise ValueError(f"--out {out}: expected a .json file (one body)")
+    if args.person_index is not None and args.person_index < 0:
+        raise ValueError(f"--person-index: expected >= 0, got {args.person_index}")
+    width, height, n_frames = _media_size(args.image)
+    cfg = _config(args)
+    body = get_body_model(args.body_model)
+    init = read_json(args.init) if args.init else None
+    if init is not None and init.get("body_model", body.name) != body.name:
+        raise ValueError(f"{args.init}: body_model {init['body_model']!r}, but the fit uses {body.name!r}")
+
+    if not video:
+        kp = read_keypoints(kp_path, fmt=args.format, person_index=args.person_index, image_size=(width, height))
+        if keypoints_in_image(kp, width, height) < 0.5:
+            raise ValueError(f"{kp_path}: most keypoints lie far outside the {width} x {height} image "
+                             f"{args.image}; are they for this image?")
+        mask = read_mask(args.mask, (height, width)) if args.mask else None
+        camera = _cameras(args.camera, width, height, None)
+        params, info = fit_body(kp, camera, body, mask=mask, init=init, cfg=cfg, name=str(kp_path))
+        path = _write_json(str(out), params_to_json(params, body))
+        print(f"fitted {kp_path}: {info['keypoints_used']} keypoints, reprojection error {info['reprojection_px']:.1f} "
+              f"px (confidence-weighted mean), depth {info['depth_m']:.2f} m, {info['seconds']:.1f} s")
+        print(f"wrote {path}")
+        return 0
+
+    if args.mask:
+        raise ValueError("--mask: masks are supported for one image only (not with a .jsonl video)")
+    kps = read_keypoints_sequence(kp_path, fmt=args.format, person_index=args.person_index,
+                                  image_size=(width, height), allow_missing=args.allow_missing)
+    if n_frames is not None and n_frames != len(kps) and Path(args.image).suffix.lower() in VIDEO_SUFFIXES:
+        raise ValueError(f"{kp_path}: {len(kps)} keypoint frames, but the video {args.image} has {n_frames} frames")
+    cameras = _cameras(args.camera, width, height, len(kps))
+    bodies, info = fit_sequence(kps, cameras, body, init=init, cfg=cfg, progress=not args.no_progress,
+                                name=str(kp_path))
+    rows = [{"frame": t, **params_to_json(p, body)} for t, p in enumerate(bodies)]
+    path = _write_jsonl(str(out), rows)
+    errs = [f["reprojection_px"] for f in info["per_frame"] if f["reprojection_px"] is not None]
+    copied = f"; {len(info['copied'])} frames without enough keypoints copy a neighbour" if info["copied"] else ""
+    print(f"fitted {len(bodies)} frames of {kp_path} in {info['seconds']:.1f} s, mean reprojection error "
+          f"{float(np.mean(errs)):.1f} px{copied}")
+    print(f"wrote {path}")
+    return 0
+
+
+def add_parser(sub) -> argparse.ArgumentParser:
+    """Register ``fit-body`` on an argparse sub-parsers object; ``func`` is set to ``run_fit_body``."""
+    from mgt.keypoints import FORMATS
+
+    p = sub.add_parser(
+        "fit-body", help="fit the body model to 2D keypoints (OpenPose / COCO / MediaPipe) for reconstruct / video",
+        description="Fit the body model (pose, orientation, translation, phenotype) to one person's 2D keypoints and "
+        "write the body JSON that `mgt reconstruct --body` reads; with a .jsonl keypoint file (one frame per line), "
+        "fit every frame with temporal smoothness and write BODIES.jsonl for `mgt video --bodies`. Formats in "
+        "docs/keypoints.md.")
+    p.add_argument("image", help="the image (or the video, or one of its frames): gives the image size")
+    p.add_argument("--keypoints", required=True, help="keypoint JSON (one image) or JSON Lines (one frame per line)")
+    p.add_argument("--out", required=True, help="BODY.json (one image) or BODIES.jsonl (video)")
+    p.add_argument("--mask", default=None, help="person mask image (non-zero = person), one image only")
+    p.add_argument("--camera", default=None,
+                   help="camera JSON (K or fov_deg or focal_px, optional R, t; .jsonl: one per frame); default: a 37 "
+                   "degree horizontal field of view with the body in camera coordinates (as mgt reconstruct)")
+    p.add_argument("--person-index", type=int, default=None,
+                   help="which person of the keypoint file (default: the largest; in videos, then the best overlap)")
+    p.add_argument("--format", default="auto", choices=("auto", *FORMATS), help="keypoint format (default: auto)")
+    p.add_argument("--init", default=None, help="body JSON to start from (parameters, as written by fit-body)")
+    p.add_argument("--body-model", default="anny", help="body model (default: %(default)s)")
+    p.add_argument("--iterations", type=int, default=None,
+                   help="L-BFGS iterations of the pose stage (default 150; the other stages scale with it)")
+    p.add_argument("--no-phenotype", action="store_true", help="keep the average phenotype (fit the pose only)")
+    p.add_argument("--allow-missing", action="store_true",
+                   help="video: frames without a person copy a neighbouring frame instead of failing")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar for videos")
+    p.set_defaults(func=run_fit_body)
+    return p
+
+
+__all__ = ["add_parser", "run_fit_body"]

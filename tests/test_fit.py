@@ -1,0 +1,292 @@
+"""Body fitting to 2D keypoints on synthetic samples, the COCO regressor, sequences and the fit-body CLI.
+
+What is measured (``mgt.fit.body_errors``): MPJPE = mean 3D error (cm) of the 17 COCO keypoints after translating
+the fitted body so that its mid-hip (mean of COCO 11, 12) coincides with the GT one; vertex error = mean per-vertex
+distance (cm, same template vertex order) after the same translation. The baseline is the rest pose (default
+phenotype, zero bone rotations) with the GT global orientation, placed the same way. Keypoints: the GT body's COCO
+keypoints projected with the sample camera, 1.5 px Gaussian noise per coordinate on 128 x 128 images (about 3 px
+at 256), confidences in [0.6, 1] (``mgt.fit.synthetic_keypoints``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from mgt.fit import (
+    FitConfig,
+    body_errors,
+    body_keypoints,
+    fit_body,
+    fit_sequence,
+    keypoint_regressor,
+    params_to_json,
+    project_points,
+    synthetic_keypoints,
+)
+
+SEED, INDICES, SIZE, NOISE_PX = 1, (0, 1, 2, 3), 128, 1.5
+
+
+@pytest.fixture(scope="module")
+def samples(body):
+    from mgt.data.generate import GenerateConfig, synthesize
+
+    cfg = GenerateConfig(width=SIZE, height=SIZE, supersample=1)
+    out = []
+    for i in INDICES:
+        arrays, _ = synthesize(body, cfg, SEED, "test", i)
+        kp, camera, gt = synthetic_keypoints(body, arrays, np.random.default_rng([SEED, i]), noise_px=NOISE_PX)
+        out.append({"arrays": arrays, "keypoints": kp, "camera": camera, "gt": gt})
+    return out
+
+
+@pytest.fixture(scope="module")
+def fits(body, samples):
+    return [fit_body(s["keypoints"], s["camera"], body) for s in samples]
+
+
+def _rest(body, gt):
+    rest = body.default_params()
+    rest.global_orient = gt.global_orient.clone()
+    return rest
+
+
+def _clean_2d(body, camera, params):
+    with torch.no_grad():
+        return project_points(camera, body_keypoints(body, params)[0].numpy())
+
+
+def test_regressor_matches_annys_coco_regressor(body):
+    """On the template the regressor equals Anny's (the eyes: refitted off the eyeballs, < 2 mm)."""
+    import anny
+
+    from mgt.fit import _anny_full_vertices
+    from mgt.keypoints import COCO17_NAMES
+
+    w = keypoint_regressor(body)
+    assert w.shape == (17, body.n_vertices)
+    np.testing.assert_allclose(w.sum(axis=1), 1.0, atol=1e-6)
+    reg = anny.KeypointsRegressor.coco(body._model)
+    full_w = reg.regression_weights.double().numpy()[[list(reg.labels).index(n) for n in COCO17_NAMES]]
+    rng = np.random.default_rng(5)
+    phen = rng.uniform(0.1, 0.9, (2, len(body.phenotype_labels)))
+    rot = rng.normal(0.0, 0.15, (2, len(body.bone_labels), 3))
+    rot[:, [body.bone_labels.index("eye.L"), body.bone_labels.index("eye.R")]] = 0.0  # the fit never moves them
+    full = _anny_full_vertices(body._model, phen, rot)
+    want = np.einsum("kv,bvd->bkd", full_w, full)
+    got = np.einsum("kn,bnd->bkd", w, full[:, body.index_map])
+    err = np.linalg.norm(got - want, axis=-1)
+    assert err[:, [1, 2]].max() < 2e-3
+    assert np.delete(err, [1, 2], axis=1).max() < 1e-6  # the ears carry ~1e-7 of weight off the template
+
+
+def test_fast_keypoints_equal_posing_the_mesh(body):
+    """The forward-kinematics keypoints of the fixed-phenotype stages equal those of the posed mesh."""
+    from mgt.fit import _AnnyKeypoints
+
+    rng = np.random.default_rng(2)
+    p = body.default_params(2)
+    p.phenotype = torch.as_tensor(rng.uniform(0.0, 1.0, (2, len(body.phenotype_labels))))
+    p.bone_rotations = torch.as_tensor(rng.normal(0.0, 0.3, (2, len(body.bone_labels), 3)))
+    with torch.no_grad():
+        want = body_keypoints(body, p)
+        got = _AnnyKeypoints(body, keypoint_regressor(body)).keypoints(p.bone_rotations, p.phenotype)
+    np.testing.assert_allclose(got.numpy(), want.numpy(), atol=1e-9)
+
+
+def test_fit_beats_rest_pose(body, samples, fits):
+    rows = []
+    for s, (params, info) in zip(samples, fits, strict=True):
+        assert all(torch.isfinite(getattr(params, k)).all() for k in ("phenotype", "bone_rotations",
+                                                                        "global_orient", "translation"))
+        assert ((params.phenotype >= 0) & (params.phenotype <= 1)).all()
+        fitted, rest = body_errors(body, params, s["gt"]), body_errors(body, _rest(body, s["gt"]), s["gt"])
+        rows.append((fitted["mpjpe_cm"], rest["mpjpe_cm"], fitted["v2v_cm"], rest["v2v_cm"]))
+        assert info["seconds"] < 30
+    f_mpjpe, r_mpjpe, f_v2v, r_v2v = np.mean(rows, axis=0)
+    assert f_mpjpe < 0.8 * r_mpjpe, rows
+    assert f_v2v < 0.8 * r_v2v, rows
+
+
+def test_reprojection_error_is_small(body, samples, fits):
+    errs = []
+    for s, (params, info) in zip(samples, fits, strict=True):
+        clean = _clean_2d(body, s["camera"], s["gt"])
+        errs.append(np.linalg.norm(_clean_2d(body, s["camera"], params) - clean, axis=1).mean())
+        assert info["reprojection_px"] < 4 * NOISE_PX
+        np.testing.assert_allclose(info["projected_keypoints"], _clean_2d(body, s["camera"], params), atol=1e-6)
+    assert max(errs) < 3.0 and np.mean(errs) < 2.0, errs
+
+
+def test_half_the_keypoints_dropped_and_low_confidence(body, samples):
+    from mgt.data.poses import within_limits
+
+    s = samples[1]
+    kp, camera, gt = synthetic_keypoints(body, s["arrays"], np.random.default_rng(3), noise_px=NOISE_PX, drop=0.5)
+    assert (kp[:, 2] == 0).sum() >= 8
+    low = kp.copy()
+    low[:, 2] = np.where(kp[:, 2] > 0, 0.1, 0.0)  # every kept keypoint with a low confidence
+    for keypoints in (kp, low):
+        params, info = fit_body(keypoints, camera, body)
+        for key in ("phenotype", "bone_rotations", "global_orient", "translation"):
+            assert torch.isfinite(getattr(params, key)).all(), key
+        assert within_limits(body, params.bone_rotations[0].numpy(), tol_deg=5.0)
+        gt_depth = (body_keypoints(body, gt)[0].numpy().mean(0) @ camera.R.T + camera.t)[2]
+        assert 0.6 < info["depth_m"] / gt_depth < 1.6
+        kept = keypoints[:, 2] > 0
+        fitted = _clean_2d(body, camera, params)
+        assert np.linalg.norm(fitted[kept] - keypoints[kept, :2], axis=1).mean() < 4 * NOISE_PX
+        err = body_errors(body, params, gt)
+        assert err["mpjpe_cm"] < 1.5 * body_errors(body, _rest(body, gt), gt)["mpjpe_cm"]
+
+
+def test_mask_keeps_the_body_inside_the_silhouette(body, samples, fits):
+    s = samples[1]
+    mask = s["arrays"]["mask"] > 0
+    params, info = fit_body(s["keypoints"], s["camera"], body, mask=mask)
+    assert "silhouette" in info["loss_terms"]
+
+    def outside(p):
+        with torch.no_grad():
+            uv = project_points(s["camera"], body.pose(p)[0].numpy())
+        u = np.clip(np.round(uv[:, 0]).astype(int), 0, SIZE - 1)
+        v = np.clip(np.round(uv[:, 1]).astype(int), 0, SIZE - 1)
+        return float((~mask[v, u]).mean())
+
+    # the share of body vertices projecting outside the (clothed) silhouette drops; the rest are mostly hands and
+    # feet, which the fit does not pose (no COCO keypoints), and shape differences
+    assert outside(params) < outside(fits[1][0]) - 0.02
+    with pytest.raises(ValueError, match="mask is empty"):
+        fit_body(s["keypoints"], s["camera"], body, mask=np.zeros_like(mask))
+    with pytest.raises(ValueError, match="same image and person"):
+        fit_body(s["keypoints"], s["camera"], body, mask=np.roll(mask, SIZE // 2, axis=1) & ~mask)
+
+
+def test_bad_inputs(body, samples):
+    s = samples[0]
+    kp = s["keypoints"].copy()
+    kp[3:, 2] = 0.0
+    with pytest.raises(ValueError, match="only 3 keypoints"):
+        fit_body(kp, s["camera"], body, name="frame.json")
+    bad = s["keypoints"].copy()
+    bad[0, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        fit_body(bad, s["camera"], body)
+    with pytest.raises(ValueError, match="camera"):
+        fit_body(s["keypoints"], None, body)
+    with pytest.raises(ValueError, match="cfg.optimizer"):
+        fit_body(s["keypoints"], s["camera"], body, cfg=FitConfig(optimizer="sgd"))
+
+
+def test_adam_and_init(body, samples, fits):
+    s = samples[2]
+    cfg = FitConfig(optimizer="adam", global_iters=5, pose_iters=10, shape_iters=2, refine_iters=2)
+    params, info = fit_body(s["keypoints"], s["camera"], body, cfg=cfg)
+    assert torch.isfinite(params.bone_rotations).all() and [st["stage"] for st in info["stages"]] == [
+        "global", "pose", "shape", "refine"]
+    # starting from a finished fit (a body dict, as fit-body writes it) keeps it good
+    start = params_to_json(fits[2][0], body)
+    again, info2 = fit_body(s["keypoints"], s["camera"], body, init=start, cfg=FitConfig(pose_iters=20))
+    assert info2["reprojection_px"] < fits[2][1]["reprojection_px"] + 0.5
+    with pytest.raises(ValueError, match="init: body parameters: missing keys"):
+        fit_body(s["keypoints"], s["camera"], body, init={"vertices": []})
+
+
+def test_sequence_is_smooth_and_bridges_missing_frames(body, samples):
+    s = samples[1]
+    gt = s["gt"]
+    rng = np.random.default_rng(0)
+    frames, gts = [], []
+    for t in range(4):
+        g = gt.index(0)
+        g.bone_rotations = gt.bone_rotations * (0.85 + 0.05 * t)
+        g.translation = gt.translation + torch.tensor([[0.02 * t, 0.0, 0.0]], dtype=torch.float64)
+        uv = _clean_2d(body, s["camera"], g) + rng.normal(0.0, NOISE_PX, (17, 2))
+        conf = np.zeros(17) if t == 2 else rng.uniform(0.6, 1.0, 17)
+        frames.append(np.concatenate([uv, conf[:, None]], axis=1))
+        gts.append(g)
+    bodies, info = fit_sequence(np.stack(frames), s["camera"], body, cfg=FitConfig(sequence_iters=20))
+    assert len(bodies) == 4 and info["copied"] == [2]
+    assert torch.equal(bodies[2].bone_rotations, bodies[1].bone_rotations)
+    for t in (0, 1, 3):
+        assert info["per_frame"][t]["reprojection_px"] < 4 * NOISE_PX
+    # one phenotype for the whole sequence; the 3D keypoints move smoothly (GT motion: 2 cm / frame + the pose)
+    assert all(torch.equal(b.phenotype, bodies[0].phenotype) for b in bodies)
+    kp3 = np.stack([body_keypoints(body, b)[0].numpy() for b in bodies])
+    steps = np.linalg.norm(np.diff(kp3[[0, 1, 3]], axis=0), axis=-1).mean(-1)
+    assert steps.max() < 0.15, steps
+    with pytest.raises(ValueError, match="no frame has"):
+        fit_sequence(np.zeros((2, 17, 3)), s["camera"], body)
+
+
+def test_body_json_round_trip(body, fits):
+    from mgt.inputs import body_vertices
+
+    params = fits[0][0]
+    d = json.loads(json.dumps(params_to_json(params, body)))
+    assert d["body_model"] == "anny" and np.asarray(d["bone_rotations"]).shape == (len(body.bone_labels), 3)
+    with torch.no_grad():
+        np.testing.assert_allclose(body_vertices(d, body), body.pose(params)[0].numpy(), atol=1e-9)
+
+
+def _cli(argv):
+    from mgt.fit_cli import add_parser
+
+    parser = argparse.ArgumentParser(prog="mgt")
+    add_parser(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    return args.func(args)
+
+
+def test_cli_image_and_video(body, samples, tmp_path, capsys):
+    import cv2
+
+    from mgt.inputs import body_vertices, read_jsonl
+    from mgt.keypoints import BODY25_TO_COCO17
+
+    s = samples[0]
+    image = tmp_path / "frame.png"
+    cv2.imwrite(str(image), s["arrays"]["image"][..., ::-1])
+    mask = tmp_path / "mask.png"
+    cv2.imwrite(str(mask), s["arrays"]["mask"].astype(np.uint8) * 255)
+    camera = tmp_path / "camera.json"
+    camera.write_text(json.dumps(s["camera"].to_dict()))
+    op = np.zeros((25, 3))
+    op[list(BODY25_TO_COCO17)] = s["keypoints"]
+    kp_json = tmp_path / "frame_keypoints.json"
+    kp_json.write_text(json.dumps({"people": [{"pose_keypoints_2d": op.ravel().tolist()}]}))
+    out = tmp_path / "body.json"
+    assert _cli(["fit-body", str(image), "--keypoints", str(kp_json), "--mask", str(mask), "--camera", str(camera),
+                 "--out", str(out), "--iterations", "15"]) == 0
+    assert "reprojection error" in capsys.readouterr().out
+    verts = body_vertices(out, body)
+    assert verts.shape == (body.n_vertices, 3) and np.isfinite(verts).all()
+
+    video_kp = tmp_path / "video.jsonl"
+    lines = [{"annotations": [{"keypoints": s["keypoints"].ravel().tolist()}]}] * 2
+    video_kp.write_text("".join(json.dumps(x) + "\n" for x in lines))
+    out_v = tmp_path / "bodies.jsonl"
+    assert _cli(["fit-body", str(image), "--keypoints", str(video_kp), "--camera", str(camera), "--out", str(out_v),
+                 "--iterations", "10", "--no-progress"]) == 0
+    rows = read_jsonl(out_v)
+    assert [r["frame"] for r in rows] == [0, 1]
+    assert all(np.isfinite(body_vertices(r, body)).all() for r in rows)
+
+    with pytest.raises(ValueError, match="one body per line"):
+        _cli(["fit-body", str(image), "--keypoints", str(video_kp), "--out", str(tmp_path / "x.json")])
+    with pytest.raises(ValueError, match="expected a .json file"):
+        _cli(["fit-body", str(image), "--keypoints", str(kp_json), "--out", str(tmp_path / "x.jsonl")])
+    far = op.copy()
+    far[:, :2] += 10 * SIZE
+    kp_far = tmp_path / "far.json"
+    kp_far.write_text(json.dumps({"people": [{"pose_keypoints_2d": far.ravel().tolist()}]}))
+    with pytest.raises(ValueError, match="far outside"):
+        _cli(["fit-body", str(image), "--keypoints", str(kp_far), "--out", str(tmp_path / "x.json")])
+    with pytest.raises(FileNotFoundError, match="nothing.png"):
+        _cli(["fit-body", str(tmp_path / "nothing.png"), "--keypoints", str(kp_json), "--out", str(out)])
+    assert not (tmp_path / "x.json").exists()
