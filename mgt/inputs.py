@@ -120,6 +120,49 @@ def read_jsonl(path: str | Path) -> list[dict]:
     return out
 
 
+class JsonlFile:
+    """Lazy JSON Lines reader: one pass checks every line (then forgets it), ``rows[k]`` re-reads line k.
+
+    Keeps only the byte offsets in memory, so a long video's bodies file (vertex arrays per frame) does not
+    have to fit in memory at once. ``check(k, obj)`` may validate each object during the first pass.
+    """
+
+    def __init__(self, path: str | Path, check=None):
+        self.path = Path(path)
+        if not self.path.is_file():
+            raise FileNotFoundError(f"{self.path}: no such file")
+        self.offsets: list[int] = []
+        with self.path.open("rb") as fh:
+            k, pos = 0, 0
+            for line in fh:
+                k += 1
+                if line.strip():
+                    obj = self._parse(line, k)
+                    if check is not None:
+                        check(len(self.offsets), obj)
+                    self.offsets.append(pos)
+                pos += len(line)
+        if not self.offsets:
+            raise ValueError(f"{self.path}: no JSON objects")
+
+    def _parse(self, line: bytes, k: int) -> dict:
+        try:
+            obj = json.loads(line)
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ValueError(f"{self.path}: line {k}: malformed JSON ({exc})") from exc
+        if not isinstance(obj, dict):
+            raise ValueError(f"{self.path}: line {k}: expected a JSON object, got {type(obj).__name__}")
+        return obj
+
+    def __len__(self) -> int:
+        return len(self.offsets)
+
+    def __getitem__(self, i: int) -> dict:
+        with self.path.open("rb") as fh:
+            fh.seek(self.offsets[i])
+            return self._parse(fh.readline(), i + 1)
+
+
 # ---------------------------------------------------------------------------------------------- bodies
 def _float_array(value, name: str) -> np.ndarray:
     try:

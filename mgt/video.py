@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mgt.inputs import read_camera, read_json, read_jsonl
+from mgt.inputs import JsonlFile, read_camera, read_json, read_jsonl
 from mgt.io import atomic_write
 
 PARTIAL = ".partial"
@@ -62,13 +62,13 @@ def _cameras(camera, n_frames: int, width: int, height: int) -> list:
     return [read_camera(read_json(path), width, height, name=str(path))] * n_frames
 
 
-def _bodies(path: Path) -> list[dict]:
-    rows = read_jsonl(path)
-    for k, r in enumerate(rows):
+def _bodies(path: Path) -> JsonlFile:
+    def check(k: int, r: dict) -> None:
         if "frame" in r and int(r["frame"]) != k:
             raise ValueError(f"{path}: line {k + 1} has frame {r['frame']}, expected {k} (one body per frame, "
                              "in order)")
-    return rows
+
+    return JsonlFile(path, check)  # read frame by frame: the bodies of a long clip need not fit in memory
 
 
 def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path, camera=None, batch: int = 4,
@@ -186,7 +186,7 @@ def _finish(raw_path: Path, out_dir: Path, faces, fps: float, video: Path, cams,
         for k in range(len(raw)):
             seq[k] = filt(np.asarray(raw[k]))
         seq.flush()
-    if not np.isfinite(seq).all():
+    if not all(np.isfinite(seq[k]).all() for k in range(len(seq))):  # frame by frame: no full-size temporary
         raise ValueError("video: non-finite vertices in the reconstruction (no outputs written)")
     files = {}
     files["npz"] = atomic_write(out_dir / "vertices.npz", lambda tmp: np.savez(
