@@ -29,18 +29,23 @@ MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".off", ".stl")
 
 
 # ---------------------------------------------------------------------------------------------- images
-def read_image(image, name: str = "image") -> np.ndarray:
-    """An RGB image as (H, W, 3) uint8 from a path or an array ((H, W), (H, W, 3|4), uint8 or float in [0, 1])."""
+def imread(path: str | Path, color: bool = True, what: str = "image") -> np.ndarray:
+    """Read an image file: (H, W, 3) uint8 RGB (``color``) or (H, W) uint8 grey, with errors naming the file."""
     import cv2
 
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such {what} file")
+    arr = cv2.imread(str(path), cv2.IMREAD_COLOR if color else cv2.IMREAD_GRAYSCALE)
+    if arr is None:
+        raise ValueError(f"{path}: not a readable image (OpenCV could not decode it)")
+    return cv2.cvtColor(arr, cv2.COLOR_BGR2RGB) if color else arr
+
+
+def read_image(image, name: str = "image") -> np.ndarray:
+    """An RGB image as (H, W, 3) uint8 from a path or an array ((H, W), (H, W, 3|4), uint8 or float in [0, 1])."""
     if isinstance(image, (str, Path)):
-        path = Path(image)
-        if not path.is_file():
-            raise FileNotFoundError(f"{path}: no such image file")
-        arr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if arr is None:
-            raise ValueError(f"{path}: not a readable image (OpenCV could not decode it)")
-        return cv2.cvtColor(arr, cv2.COLOR_BGR2RGB)
+        return imread(image)
     arr = np.asarray(image)
     if arr.ndim == 2:
         arr = np.repeat(arr[..., None], 3, axis=2)
@@ -56,18 +61,10 @@ def read_image(image, name: str = "image") -> np.ndarray:
 
 def read_mask(mask, shape: tuple[int, int], name: str = "mask") -> np.ndarray | None:
     """A person mask as (H, W) bool (non-zero = person) from a path or an array; None passes through."""
-    import cv2
-
     if mask is None:
         return None
     if isinstance(mask, (str, Path)):
-        path = Path(mask)
-        if not path.is_file():
-            raise FileNotFoundError(f"{path}: no such mask file")
-        arr = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-        if arr is None:
-            raise ValueError(f"{path}: not a readable image (OpenCV could not decode it)")
-        name = str(path)
+        arr, name = imread(mask, color=False, what="mask"), str(mask)
     else:
         arr = np.asarray(mask)
         if arr.ndim == 3:

@@ -95,16 +95,11 @@ def read_normal_map(normals, shape: tuple[int, int], name: str = "normals") -> n
     """
     from pathlib import Path
 
-    import cv2
+    from mgt.inputs import imread
 
     if isinstance(normals, (str, Path)):
-        path = Path(normals)
-        if not path.is_file():
-            raise FileNotFoundError(f"{path}: no such normal-map file")
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if img is None:
-            raise ValueError(f"{path}: not a readable image (OpenCV could not decode it)")
-        arr, name = cv2.cvtColor(img, cv2.COLOR_BGR2RGB).astype(np.float64) / 255.0 * 2.0 - 1.0, str(path)
+        img = imread(normals, what="normal-map")
+        arr, name = img.astype(np.float64) / 255.0 * 2.0 - 1.0, str(normals)
         arr[(img == 0).all(axis=2)] = 0.0  # black = no normal
     else:
         arr = np.asarray(normals, dtype=np.float64)
