@@ -104,3 +104,19 @@ def test_exports_reimport_in_the_same_vertex_order(body, output, tmp_path):
         assert len(m.vertices) == body.n_vertices, f"{fmt}: vertex count changed on re-import"
         np.testing.assert_allclose(m.vertices, out.vertices, atol=1e-5, err_msg=f"{fmt}: vertex order changed")
         assert np.array_equal(m.faces, body.faces), f"{fmt}: faces changed on re-import"
+
+
+def test_refined_outputs_keep_the_template(body, output):
+    from mgt.api import Reconstructor
+    from mgt.model import MGTNet, ModelConfig
+    from mgt.refine import RefineConfig
+
+    out, s = output
+    model = MGTNet(ModelConfig(width=4, latent=8, heads=2, norm="instance", afen_width=4), body.template_vertices,
+                   body.faces)
+    normals = s["normal"].astype(np.float64) / 127.0
+    refined = Reconstructor(model, body).refine(out, s["image"], mask=s["mask"], normals=normals,
+                                                cfg=RefineConfig(iterations=5))
+    assert np.array_equal(refined.faces, body.faces) and refined.vertices.shape == (body.n_vertices, 3)
+    assert np.isfinite(refined.vertices).all() and np.abs(refined.vertices - out.vertices).max() > 0
+    assert refined.refine_info["pixels"] > 0 and "refine" in refined.timings
