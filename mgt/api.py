@@ -80,13 +80,8 @@ class Reconstruction:
             if fmt not in ("obj", "ply", "glb"):
                 raise ValueError(f"formats: unknown mesh format {fmt!r} (obj, ply, glb)")
         img = read_image(image) if image is not None else None
-        m = read_mask(mask, img.shape[:2]) if img is not None else None
-        colors = None
         t0 = time.perf_counter()
-        if img is not None:
-            from mgt.colors import vertex_colors_from_image
-
-            colors = vertex_colors_from_image(self.vertices, self.faces, self.camera, img, m)
+        colors = self.vertex_colors(img, mask) if img is not None else None
         files = {fmt: save_colored_mesh(out_dir / f"{stem}.{fmt}", self.vertices, self.faces, colors)
                  for fmt in formats}
         files["body"] = save_colored_mesh(out_dir / "body_estimate.obj", self.body_vertices, self.faces)
@@ -112,8 +107,6 @@ def crop_to_body(image: np.ndarray, camera: Camera, vertices: np.ndarray, size: 
     Raises:
         ValueError: if part of the body is behind the camera.
     """
-    import cv2
-
     uv, z = camera.project(vertices)
     if not (z > 1e-6).all():
         raise ValueError("body: part of the body is behind the camera (check the body translation and camera)")
@@ -123,9 +116,21 @@ def crop_to_body(image: np.ndarray, camera: Camera, vertices: np.ndarray, size: 
     ex, ey = cx - side / 2, cy - side / 2  # window edges in the frame where pixel i spans [i - 0.5, i + 0.5]
     s = size / side
     a = np.array([[s, 0.0, -s * ex - 0.5], [0.0, s, -s * ey - 0.5]])
-    crop = cv2.warpAffine(image, a, (size, size), flags=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR,
+    return warp_crop(image, a, size), np.vstack([a, [0.0, 0.0, 1.0]]) @ camera.K
+
+
+def warp_crop(image: np.ndarray, a: np.ndarray, size: int, nearest: bool = False) -> np.ndarray:
+    """The (size, size) crop of ``image`` under the image -> crop pixel map ``a`` (2, 3) (scale + shift).
+
+    Images are area-averaged when shrunk and bilinear otherwise, with replicated borders; ``nearest`` (masks)
+    picks pixels and fills outside with 0.
+    """
+    import cv2
+
+    if nearest:
+        return cv2.warpAffine(image, a, (size, size), flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT)
+    return cv2.warpAffine(image, a, (size, size), flags=cv2.INTER_AREA if a[0, 0] < 1 else cv2.INTER_LINEAR,
                           borderMode=cv2.BORDER_REPLICATE)
-    return crop, np.vstack([a, [0.0, 0.0, 1.0]]) @ camera.K
 
 
 class Reconstructor:
@@ -157,8 +162,11 @@ class Reconstructor:
         return self._normal_model
 
     @classmethod
-    def from_pretrained(cls, path: str | Path | None = None) -> Reconstructor:
-        """Load shipped weights (default ``mgt/assets/mgt_default.pt``) or any ``mgt train`` checkpoint."""
+    def from_pretrained(cls, path: str | Path | None = None, normal_weights: str | Path | None = None) -> Reconstructor:
+        """Load shipped weights (default ``mgt/assets/mgt_default.pt``) or any ``mgt train`` checkpoint.
+
+        ``normal_weights``: the normal estimator for ``refine`` (default: the shipped one, loaded on first use).
+        """
         from mgt.body import get_body_model
         from mgt.evaluate import model_from_checkpoint
         from mgt.train import load_checkpoint
@@ -170,8 +178,14 @@ class Reconstructor:
                                     "`mgt export-weights`, or pass a checkpoint path)")
         meta = load_checkpoint(path)
         body = get_body_model(meta.get("body_model", "anny"))
-        model = model_from_checkpoint(path, template=(body.template_vertices, body.faces))
-        return cls(model, body, input_size=int(meta.get("input_size", INPUT_SIZE)), source=str(path))
+        model = model_from_checkpoint(path, template=(body.template_vertices, body.faces), ckpt=meta)
+        normal_model = None
+        if normal_weights is not None:
+            from mgt.train_normals import load_normal_model
+
+            normal_model = load_normal_model(normal_weights)
+        return cls(model, body, input_size=int(meta.get("input_size", INPUT_SIZE)), source=str(path),
+                   normal_model=normal_model)
 
     @property
     def faces(self) -> np.ndarray:
@@ -211,15 +225,13 @@ class Reconstructor:
         else:
             from mgt.train_normals import estimate_normals
 
-            crop, K = crop_to_body(img, out.camera, out.body_vertices, self.input_size)
-            cam = Camera(K=K, R=out.camera.R, t=out.camera.t, width=self.input_size, height=self.input_size)
-            target = estimate_normals(self.normal_model, crop)
+            # the network's crop again: its intrinsics are crop_K = A K with A the image -> crop pixel map
+            a = (out.crop_K @ np.linalg.inv(out.camera.K))[:2]
+            cam = Camera(K=out.crop_K, R=out.camera.R, t=out.camera.t, width=self.input_size,
+                         height=self.input_size)
+            target = estimate_normals(self.normal_model, warp_crop(img, a, self.input_size))
             if m is not None:
-                import cv2
-
-                a = (K @ np.linalg.inv(out.camera.K))[:2]  # image -> crop pixel map (scale + shift)
-                m = cv2.warpAffine(m.astype(np.uint8), a, (self.input_size, self.input_size),
-                                   flags=cv2.INTER_NEAREST) > 0
+                m = warp_crop(m.astype(np.uint8), a, self.input_size, nearest=True) > 0
         verts, info = refine_mesh(out.vertices, self.faces, cam, target, m, self._fixed, cfg)
         timings = {**out.timings, "refine": time.perf_counter() - t0}
         timings["total"] = out.timings["total"] + timings["refine"]

@@ -61,21 +61,31 @@ def _cmd_export_registered(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_train(args: argparse.Namespace) -> int:
+def _run_config(args: argparse.Namespace, cls):
+    """(config, run folder) of ``mgt train`` / ``mgt train-normals``: a new run, or the run of ``--resume``."""
     from pathlib import Path
 
     from mgt.config import load_config
-    from mgt.train import TrainConfig, train
 
     if args.resume:
         run_dir = Path(args.resume)
         cfg_path = run_dir / "config.yaml"
         if not cfg_path.is_file():
             raise FileNotFoundError(f"{cfg_path}: not a run folder (no config.yaml)")
-        cfg = load_config(TrainConfig, cfg_path, args.overrides)
-    else:
-        cfg = load_config(TrainConfig, args.config, args.overrides)
-        run_dir = Path(args.run_dir)
+        return load_config(cls, cfg_path, args.overrides), run_dir
+    return load_config(cls, args.config, args.overrides), Path(args.run_dir)
+
+
+def _read_metrics(path):
+    from mgt.inputs import read_json
+
+    return read_json(path) if path else None
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from mgt.train import TrainConfig, train
+
+    cfg, run_dir = _run_config(args, TrainConfig)
     summary = train(cfg, run_dir, resume=bool(args.resume), progress=not args.no_progress,
                     stop_after=args.stop_after)
     print(f"trained to step {summary['steps']}; best validation loss {summary['best_val_loss']:.5g}; "
@@ -100,23 +110,16 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_export_weights(args: argparse.Namespace) -> int:
-    import json
-
     from mgt.weights import export_weights
 
-    metrics = json.loads(open(args.metrics).read()) if args.metrics else None
-    print(f"wrote {export_weights(args.checkpoint, args.out, metrics)}")
+    print(f"wrote {export_weights(args.checkpoint, args.out, _read_metrics(args.metrics))}")
     return 0
 
 
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
     from mgt.api import Reconstructor
 
-    recon = Reconstructor.from_pretrained(args.weights)
-    if args.normal_weights:
-        from mgt.train_normals import load_normal_model
-
-        recon._normal_model = load_normal_model(args.normal_weights)
+    recon = Reconstructor.from_pretrained(args.weights, normal_weights=args.normal_weights)
     out = recon.reconstruct(args.image, args.body, camera=args.camera, mask=args.mask, refine=args.refine,
                             normals=args.normals)
     files = out.save(args.out, image=args.image, mask=args.mask, overlay=not args.no_overlay)
@@ -130,30 +133,20 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
 
 
 def _cmd_train_normals(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
-    from mgt.config import load_config
     from mgt.train_normals import NormalTrainConfig, train_normals
 
-    if args.resume:
-        cfg = load_config(NormalTrainConfig, Path(args.resume) / "config.yaml", [])
-        summary = train_normals(cfg, args.resume, resume=True, progress=not args.no_progress,
-                                stop_after=args.stop_after)
-    else:
-        cfg = load_config(NormalTrainConfig, args.config, args.overrides)
-        summary = train_normals(cfg, args.run_dir, progress=not args.no_progress, stop_after=args.stop_after)
+    cfg, run_dir = _run_config(args, NormalTrainConfig)
+    summary = train_normals(cfg, run_dir, resume=bool(args.resume), progress=not args.no_progress,
+                            stop_after=args.stop_after)
     print(f"{summary['steps']} steps; best validation angular error {summary['best_val_angular_error_deg']:.2f} deg; "
           f"checkpoints in {summary['run_dir']}/checkpoints")
     return 0
 
 
 def _cmd_export_normals(args: argparse.Namespace) -> int:
-    import json
-
     from mgt.train_normals import export_normal_weights
 
-    metrics = json.loads(open(args.metrics).read()) if args.metrics else None
-    print(f"wrote {export_normal_weights(args.checkpoint, args.out, metrics)}")
+    print(f"wrote {export_normal_weights(args.checkpoint, args.out, _read_metrics(args.metrics))}")
     return 0
 
 

@@ -23,14 +23,17 @@ from mgt.io import atomic_write
 METRICS = ("p2s_cm", "chamfer_cm", "normal_deg")
 
 
-def model_from_checkpoint(path: str | Path, template=None):
-    """MGTNet with the weights of a checkpoint (full training checkpoint or shipped half-precision file)."""
+def model_from_checkpoint(path: str | Path, template=None, ckpt: dict | None = None):
+    """MGTNet with the weights of a checkpoint (full training checkpoint or shipped half-precision file).
+
+    ``ckpt``: the file's contents when the caller has already loaded them (``mgt.train.load_checkpoint``).
+    """
     from mgt.body import get_body_model
     from mgt.config import from_dict
     from mgt.model import MGTNet, ModelConfig
     from mgt.train import load_checkpoint
 
-    ckpt = load_checkpoint(path)
+    ckpt = load_checkpoint(path) if ckpt is None else ckpt
     cfg = from_dict(ModelConfig, ckpt["model_config"])
     if template is None:
         body = get_body_model(ckpt.get("body_model", "anny"))

@@ -78,43 +78,38 @@ def read_mask(mask, shape: tuple[int, int], name: str = "mask") -> np.ndarray | 
 
 
 # ---------------------------------------------------------------------------------------------- JSON
-def read_json(path: str | Path) -> dict:
-    """One JSON object from a file (clear errors for a missing, empty or malformed file)."""
+def _json_object(text: str | bytes, where: str) -> dict:
+    """Parse one JSON object; errors start with ``where`` (the file, and the line for JSON Lines)."""
+    try:
+        obj = json.loads(text)
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{where}: malformed JSON ({exc})") from exc
+    if not isinstance(obj, dict):
+        raise ValueError(f"{where}: expected a JSON object, got {type(obj).__name__}")
+    return obj
+
+
+def _existing(path: str | Path) -> Path:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file")
+    return path
+
+
+def read_json(path: str | Path) -> dict:
+    """One JSON object from a file (clear errors for a missing, empty or malformed file)."""
+    path = _existing(path)
     text = path.read_text()
     if not text.strip():
         raise ValueError(f"{path}: empty file")
-    try:
-        obj = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: malformed JSON ({exc})") from exc
-    if not isinstance(obj, dict):
-        raise ValueError(f"{path}: expected a JSON object, got {type(obj).__name__}")
-    return obj
+    return _json_object(text, str(path))
 
 
 def read_jsonl(path: str | Path) -> list[dict]:
     """A JSON Lines file: one object per non-empty line (errors name the line)."""
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such file")
-    out = []
-    with path.open() as fh:
-        for k, line in enumerate(fh, start=1):
-            if not line.strip():
-                continue
-            try:
-                obj = json.loads(line)
-            except json.JSONDecodeError as exc:
-                raise ValueError(f"{path}: line {k}: malformed JSON ({exc})") from exc
-            if not isinstance(obj, dict):
-                raise ValueError(f"{path}: line {k}: expected a JSON object, got {type(obj).__name__}")
-            out.append(obj)
-    if not out:
-        raise ValueError(f"{path}: no JSON objects")
-    return out
+    rows: list[dict] = []
+    JsonlFile(path, check=lambda k, obj: rows.append(obj))  # one pass that keeps the objects
+    return rows
 
 
 class JsonlFile:
@@ -125,14 +120,11 @@ class JsonlFile:
     """
 
     def __init__(self, path: str | Path, check=None):
-        self.path = Path(path)
-        if not self.path.is_file():
-            raise FileNotFoundError(f"{self.path}: no such file")
+        self.path = _existing(path)
         self.offsets: list[int] = []
         with self.path.open("rb") as fh:
-            k, pos = 0, 0
-            for line in fh:
-                k += 1
+            pos = 0
+            for k, line in enumerate(fh, start=1):
                 if line.strip():
                     obj = self._parse(line, k)
                     if check is not None:
@@ -143,13 +135,7 @@ class JsonlFile:
             raise ValueError(f"{self.path}: no JSON objects")
 
     def _parse(self, line: bytes, k: int) -> dict:
-        try:
-            obj = json.loads(line)
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ValueError(f"{self.path}: line {k}: malformed JSON ({exc})") from exc
-        if not isinstance(obj, dict):
-            raise ValueError(f"{self.path}: line {k}: expected a JSON object, got {type(obj).__name__}")
-        return obj
+        return _json_object(line, f"{self.path}: line {k}")
 
     def __len__(self) -> int:
         return len(self.offsets)

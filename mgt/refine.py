@@ -148,7 +148,7 @@ def refine(vertices: np.ndarray, faces: np.ndarray, camera: Camera, target_norma
     edges = unique_edges(f)
     h2 = float(np.mean(np.sum((v0[edges[:, 0]] - v0[edges[:, 1]]) ** 2, axis=1)))
     adj = adjacency(len(v0), edges).tocoo()
-    deg = np.asarray(adjacency(len(v0), edges).sum(1)).ravel()
+    deg = np.bincount(adj.row, minlength=len(v0)).astype(np.float64)
     lap_rows = torch.from_numpy(adj.row.astype(np.int64))
     lap_cols = torch.from_numpy(adj.col.astype(np.int64))
     lap_w = torch.from_numpy(1.0 / deg[adj.row])

@@ -189,7 +189,8 @@ def save_checkpoint(path: Path, model: MGTNet, optimizer, scheduler, step: int, 
     atomic_write(path, lambda tmp: torch.save(state, tmp))
 
 
-def load_checkpoint(path: str | Path) -> dict:
+def load_checkpoint(path: str | Path, model_key: str = "model", what: str = "an mgt checkpoint") -> dict:
+    """A checkpoint or weights dict (``model_key`` and ``model_config`` present), with clear errors."""
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
@@ -197,8 +198,8 @@ def load_checkpoint(path: str | Path) -> dict:
         ckpt = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as exc:  # noqa: BLE001 - unreadable file -> clear message
         raise ValueError(f"{path}: not a readable checkpoint ({exc})") from exc
-    if not isinstance(ckpt, dict) or "model" not in ckpt or "model_config" not in ckpt:
-        raise ValueError(f"{path}: not an mgt checkpoint")
+    if not isinstance(ckpt, dict) or model_key not in ckpt or "model_config" not in ckpt:
+        raise ValueError(f"{path}: not {what}")
     return ckpt
 
 

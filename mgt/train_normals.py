@@ -81,19 +81,20 @@ def load_normal_model(path: str | Path) -> NormalNet:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no normal-estimator weights (train with `mgt train-normals`)")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # noqa: BLE001
-        raise ValueError(f"{path}: not a readable weights file ({exc})") from exc
-    if not isinstance(ckpt, dict) or "normal_model" not in ckpt:
-        raise ValueError(f"{path}: not a normal-estimator checkpoint")
+    ckpt = _load(path)
     model = NormalNet(from_dict(NormalNetConfig, ckpt["model_config"]))
     model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in ckpt["normal_model"].items()})
     return model.eval()
 
 
+def _load(path: str | Path) -> dict:
+    from mgt.train import load_checkpoint
+
+    return load_checkpoint(path, model_key="normal_model", what="a normal-estimator checkpoint")
+
+
 def export_normal_weights(checkpoint: str | Path, out: str | Path, metrics: dict | None = None) -> Path:
-    ckpt = torch.load(checkpoint, map_location="cpu", weights_only=False)
+    ckpt = _load(checkpoint)
     state = {k: v.half() if v.is_floating_point() else v for k, v in ckpt["normal_model"].items()}
     n_bytes = sum(v.numel() * v.element_size() for v in state.values())
     if n_bytes > MAX_BYTES:
@@ -123,7 +124,7 @@ def train_normals(cfg: NormalTrainConfig, run_dir: str | Path, resume: bool = Fa
     last, best_path = run_dir / "checkpoints" / "last.pt", run_dir / "checkpoints" / "best.pt"
     step, best = 0, float("inf")
     if resume:
-        ck = torch.load(last, map_location="cpu", weights_only=False)
+        ck = _load(last)
         model.load_state_dict(ck["normal_model"])
         opt.load_state_dict(ck["optimizer"])
         sched.load_state_dict(ck["scheduler"])

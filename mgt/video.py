@@ -44,6 +44,15 @@ def _open_video(path: Path):
     return cap
 
 
+def _digest(path: Path) -> str:
+    """Short SHA-256 of a file, read in chunks (a bodies file of vertex arrays can be large)."""
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()[:16]
+
+
 def _file_sig(path: Path) -> str:
     st = path.stat()
     return f"{path.resolve()}:{st.st_size}:{int(st.st_mtime)}"
@@ -103,8 +112,8 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
             raise ValueError(f"{video} has {counted} frames but {bodies} has {n_frames} bodies")
         cams = _cameras(camera, n_frames, width, height)
         n, faces = recon.body_model.n_vertices, recon.faces
-        job = {"video": _file_sig(video), "bodies": hashlib.sha256(bodies.read_bytes()).hexdigest()[:16],
-               "camera": None if camera is None else hashlib.sha256(Path(camera).read_bytes()).hexdigest()[:16],
+        job = {"video": _file_sig(video), "bodies": _digest(bodies),
+               "camera": None if camera is None else _digest(Path(camera)),
                "weights": recon.source, "frames": n_frames, "vertices": n}
         part = out_dir / PARTIAL
         state_path = part / "progress.json"

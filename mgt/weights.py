@@ -29,7 +29,7 @@ def export_weights(checkpoint: str | Path, out: str | Path, metrics: dict | None
     if hierarchy is None:
         from mgt.evaluate import model_from_checkpoint
 
-        hierarchy = model_from_checkpoint(checkpoint).hierarchy_hash
+        hierarchy = model_from_checkpoint(checkpoint, ckpt=ckpt).hierarchy_hash
     state = {k: v.half() if v.is_floating_point() else v for k, v in ckpt["model"].items()}
     payload = {
         "format": WEIGHTS_FORMAT,
