@@ -1,5 +1,5 @@
 # Default training configuration of MGTNet (mgt train --config configs/default.yaml [key=value ...]).
-# Every key is a field of mgt.train.TrainConfig (nested: mgt.model.ModelConfig, LossConfig, Augment);
+# Every key is a field of mgt.training.train.TrainConfig (nested: mgt.model.ModelConfig, LossConfig, Augment);
 # tests/test_config.py checks that this file equals the code defaults.
 data: data/synth          # folder written by `mgt generate`
 train_split: train

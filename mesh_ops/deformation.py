@@ -31,10 +31,11 @@ import scipy.sparse as sp
 import torch
 
 from mesh_ops import checks
+from mesh_ops.cotangent import cotangent_weights, positive_weights
+from mesh_ops.normals import vertex_face_incidence, vertex_normals
 from mesh_ops.rotations import SYM_INDEX, exp_so3_entries, log_so3, polar, sym_pack
 from mesh_ops.sparse_solve import SparseCholesky, SparseMatrix, solve
 from mesh_ops.topology import array_hash, bfs_levels, connected_components, unique_edges
-from mesh_ops.weights import cotangent_weights, positive_weights, vertex_face_incidence, vertex_normals
 
 NORMAL_ROW_SCALE = 0.3
 IDENTITY_DR = np.array([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0, 1.0])

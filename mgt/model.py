@@ -277,3 +277,15 @@ class MGTNet(nn.Module):
 
 def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
+
+
+def model_inputs(batch: dict) -> dict:
+    """MGTNet keyword arguments from a collated batch."""
+    return {
+        "image": batch["image"],
+        "body_dr": batch["dr_est"],
+        "K": batch["K"].float(),
+        "cam_R": batch["R"].float(),
+        "cam_t": batch["t"].float(),
+        "centroid": batch["est_body_vertices"].double().mean(1).float(),
+    }

@@ -15,7 +15,7 @@ from _bench import timed
 
 from mesh_ops import Reconstructor, encode
 from mgt.body import get_body_model
-from mgt.demo import random_params
+from mgt.cli.demo import random_params
 
 
 def main() -> None:

@@ -27,8 +27,8 @@ from _bench import timed
 CLIP_CODE = r"""
 import json, resource, sys, time
 import cv2, numpy as np
-from mgt.api import Reconstructor
-from mgt.video import run_video
+from mgt.inference.api import Reconstructor
+from mgt.inference.video import run_video
 from mgt.body import get_body_model
 from mgt.data.generate import GenerateConfig, synthesize
 root, frames, weights = sys.argv[1], int(sys.argv[2]), sys.argv[3]
@@ -47,10 +47,10 @@ print(json.dumps(rep))
 
 def reconstructor(weights: str | None):
     """Shipped/given weights, or the default architecture untrained (the same cost) when none exist."""
-    from mgt.api import Reconstructor
     from mgt.body import get_body_model
+    from mgt.checkpoints import DEFAULT_WEIGHTS
+    from mgt.inference.api import Reconstructor
     from mgt.model import MGTNet, ModelConfig
-    from mgt.weights import DEFAULT_WEIGHTS
 
     if weights or DEFAULT_WEIGHTS.is_file():
         return Reconstructor.from_pretrained(weights)

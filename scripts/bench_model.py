@@ -14,7 +14,7 @@ from _bench import timed
 
 from mesh_ops import encode
 from mgt.body import get_body_model
-from mgt.demo import random_params
+from mgt.cli.demo import random_params
 from mgt.model import MGTNet, ModelConfig, count_parameters
 
 

@@ -13,7 +13,7 @@ import numpy as np
 from _bench import timed
 
 from mgt.body import get_body_model
-from mgt.data.labels import SURFACE_LABELS
+from mgt.body.labels import SURFACE_LABELS
 from mgt.render.camera import sample_camera
 from mgt.render.lighting import random_sh
 from mgt.render.materials import random_background, surface_albedo

@@ -14,7 +14,7 @@ import torch
 
 from mgt.config import from_dict, to_dict
 from mgt.model import MGTNet, ModelConfig, count_parameters
-from mgt.train import TrainConfig, compute_loss, model_inputs
+from mgt.training.train import TrainConfig, compute_loss, model_inputs
 
 
 def main() -> None:

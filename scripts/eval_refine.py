@@ -32,13 +32,13 @@ def image_normal_error(vertices, faces, camera, target, mask) -> float:
 
 def main() -> None:
     from mgt.body import get_body_model
+    from mgt.checkpoints import model_from_checkpoint
     from mgt.config import load_config
     from mgt.data.dataset import ShardDataset
-    from mgt.evaluate import model_from_checkpoint
-    from mgt.metrics import evaluate_mesh
-    from mgt.refine import RefineConfig, fixed_vertices, refine
+    from mgt.evaluation.metrics import evaluate_mesh
+    from mgt.inference.refine import RefineConfig, fixed_vertices, refine
+    from mgt.model import model_inputs
     from mgt.render.camera import Camera
-    from mgt.train import model_inputs
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("data")
@@ -55,7 +55,8 @@ def main() -> None:
     model = model_from_checkpoint(args.weights)
     normal_model = None
     if args.source == "estimated":
-        from mgt.train_normals import DEFAULT_NORMAL_WEIGHTS, estimate_normals, load_normal_model
+        from mgt.checkpoints import DEFAULT_NORMAL_WEIGHTS, load_normal_model
+        from mgt.nn.unet import estimate_normals
 
         normal_model = load_normal_model(args.normal_weights or DEFAULT_NORMAL_WEIGHTS)
     fixed = fixed_vertices(body, cfg.exclude)

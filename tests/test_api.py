@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from mgt.api import BODY_FILL, Reconstructor, crop_to_body
-from mgt.inputs import DEFAULT_FOV_DEG, body_vertices, read_camera
+from mgt.inference.api import BODY_FILL, Reconstructor, crop_to_body
+from mgt.inference.inputs import DEFAULT_FOV_DEG, body_vertices, read_camera
 from mgt.model import MGTNet, ModelConfig
 from mgt.render.camera import Camera
 
@@ -115,7 +115,7 @@ def test_bad_camera_and_image(tmp_path):
         read_camera({"fov_deg": 40, "width": 11}, 10, 10)
     with pytest.raises(ValueError, match="rotation"):
         read_camera({"fov_deg": 40, "R": np.ones((3, 3)).tolist()}, 10, 10)
-    from mgt.inputs import read_image
+    from mgt.inference.inputs import read_image
 
     (tmp_path / "x.png").write_bytes(b"not a png")
     with pytest.raises(ValueError, match="x.png: not a readable image"):
@@ -142,9 +142,9 @@ def test_save_writes_all_exports_with_the_template_order(body, sample, tmp_path)
 def test_cli_reconstruct_and_errors(body, sample, tmp_path, capsys):
     import cv2
 
+    from mgt.checkpoints import export_weights
     from mgt.cli import main
     from mgt.config import to_dict
-    from mgt.weights import export_weights
 
     recon = _recon(body)
     ckpt = tmp_path / "ckpt.pt"

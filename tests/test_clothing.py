@@ -5,8 +5,9 @@ import pytest
 import torch
 from scipy.spatial import cKDTree
 
+from mesh_ops.normals import face_normals
 from mesh_ops.topology import adjacency, unique_edges
-from mesh_ops.weights import face_normals
+from mgt.body.labels import LABEL_NAMES, SURFACE_LABELS
 from mgt.data.clothing import (
     GARMENTS,
     ClothingConfig,
@@ -14,7 +15,6 @@ from mgt.data.clothing import (
     outfit_offsets,
     sample_outfit,
 )
-from mgt.data.labels import LABEL_NAMES, SURFACE_LABELS
 
 CFG = ClothingConfig()
 SKIRTISH = (SURFACE_LABELS["skirt"], SURFACE_LABELS["dress"])

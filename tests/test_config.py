@@ -46,7 +46,7 @@ def test_unknown_keys_and_bad_files_raise(tmp_path):
 def test_shipped_default_yaml_equals_code_defaults():
     from pathlib import Path
 
-    from mgt.train import TrainConfig
+    from mgt.training.train import TrainConfig
 
     path = Path(__file__).resolve().parents[1] / "configs" / "default.yaml"
     assert load_config(TrainConfig, path) == TrainConfig()

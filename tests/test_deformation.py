@@ -6,6 +6,7 @@ from scipy.spatial.transform import Rotation
 from shapes import bend, closed_tube, twist
 
 from mesh_ops import Reconstructor, encode, identity_dr
+from mesh_ops.cotangent import cotangent_weights, positive_weights
 from mesh_ops.deformation import (
     NORMAL_ROW_SCALE,
     choose_branch,
@@ -14,7 +15,6 @@ from mesh_ops.deformation import (
 )
 from mesh_ops.rotations import exp_so3, sym_unpack
 from mesh_ops.topology import unique_edges
-from mesh_ops.weights import cotangent_weights, positive_weights
 
 
 def _diag(v):

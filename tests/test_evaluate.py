@@ -2,10 +2,11 @@ import json
 
 import pytest
 
+from mgt.checkpoints import model_from_checkpoint
 from mgt.data.generate import GenerateConfig, generate_split
-from mgt.evaluate import evaluate, markdown_table, model_from_checkpoint
+from mgt.evaluation.evaluate import evaluate, markdown_table
 from mgt.model import ModelConfig
-from mgt.train import TrainConfig, train
+from mgt.training.train import TrainConfig, train
 
 TINY = ModelConfig(width=4, latent=8, heads=2, norm="instance", afen_width=4)
 
@@ -59,8 +60,8 @@ def test_model_from_checkpoint_restores_weights_and_checks_topology(run, body):
 
 
 def test_export_weights_and_reconstruction_demo(run, tmp_path):
+    from mgt.checkpoints import export_weights
     from mgt.cli import main
-    from mgt.weights import export_weights
 
     _, ckpt = run
     w = export_weights(ckpt, tmp_path / "w.pt", metrics={"p2s_cm": 1.0})

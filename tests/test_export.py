@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from mgt.export import MAX_ANIMATION_FRAMES, read_animated_glb, save_colored_mesh, write_animated_glb
+from mgt.inference.export import MAX_ANIMATION_FRAMES, read_animated_glb, save_colored_mesh, write_animated_glb
 
 TETRA_V = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
 TETRA_F = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])

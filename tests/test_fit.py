@@ -1,11 +1,11 @@
 """Body fitting to 2D keypoints on synthetic samples, the COCO regressor, sequences and the fit-body CLI.
 
-What is measured (``mgt.fit.body_errors``): MPJPE = mean 3D error (cm) of the 17 COCO keypoints after translating
+What is measured (``mgt.fitting.fit.body_errors``): MPJPE = mean 3D error (cm) of the 17 COCO keypoints after translating
 the fitted body so that its mid-hip (mean of COCO 11, 12) coincides with the GT one; vertex error = mean per-vertex
 distance (cm, same template vertex order) after the same translation. The baseline is the rest pose (default
 phenotype, zero bone rotations) with the GT global orientation, placed the same way. Keypoints: the GT body's COCO
 keypoints projected with the sample camera, 1.5 px Gaussian noise per coordinate on 128 x 128 images (about 3 px
-at 256), confidences in [0.6, 1] (``mgt.fit.synthetic_keypoints``).
+at 256), confidences in [0.6, 1] (``mgt.fitting.fit.synthetic_keypoints``).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import torch
 
-from mgt.fit import (
+from mgt.fitting.fit import (
     FitConfig,
     body_errors,
     body_keypoints,
@@ -65,8 +65,8 @@ def test_regressor_matches_annys_coco_regressor(body):
     """On the template the regressor equals Anny's (the eyes: refitted off the eyeballs, < 2 mm)."""
     import anny
 
-    from mgt.fit import _anny_full_vertices
-    from mgt.keypoints import COCO17_NAMES
+    from mgt.fitting.fit import _anny_full_vertices
+    from mgt.fitting.keypoints import COCO17_NAMES
 
     w = keypoint_regressor(body)
     assert w.shape == (17, body.n_vertices)
@@ -87,7 +87,7 @@ def test_regressor_matches_annys_coco_regressor(body):
 
 def test_fast_keypoints_equal_posing_the_mesh(body):
     """The forward-kinematics keypoints of the fixed-phenotype stages equal those of the posed mesh."""
-    from mgt.fit import _AnnyKeypoints
+    from mgt.fitting.fit import _AnnyKeypoints
 
     rng = np.random.default_rng(2)
     p = body.default_params(2)
@@ -225,7 +225,7 @@ def test_sequence_is_smooth_and_bridges_missing_frames(body, samples):
 
 
 def test_body_json_round_trip(body, fits):
-    from mgt.inputs import body_vertices
+    from mgt.inference.inputs import body_vertices
 
     params = fits[0][0]
     d = json.loads(json.dumps(params_to_json(params, body)))
@@ -235,7 +235,7 @@ def test_body_json_round_trip(body, fits):
 
 
 def _cli(argv):
-    from mgt.fit_cli import add_parser
+    from mgt.cli.fit import add_parser
 
     parser = argparse.ArgumentParser(prog="mgt")
     add_parser(parser.add_subparsers(dest="command", required=True))
@@ -246,8 +246,8 @@ def _cli(argv):
 def test_cli_image_and_video(body, samples, tmp_path, capsys):
     import cv2
 
-    from mgt.inputs import body_vertices, read_jsonl
-    from mgt.keypoints import BODY25_TO_COCO17
+    from mgt.fitting.keypoints import BODY25_TO_COCO17
+    from mgt.inference.inputs import body_vertices, read_jsonl
 
     s = samples[0]
     image = tmp_path / "frame.png"

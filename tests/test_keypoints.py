@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from mgt.keypoints import (
+from mgt.fitting.keypoints import (
     BODY25_NAMES,
     BODY25_TO_COCO17,
     COCO17_FLIP,

@@ -1,4 +1,4 @@
-"""Tests of mgt.metrics: sampling, P2S / Chamfer (cross-checked with MeshLab), ICP, normal error, heatmaps."""
+"""Tests of mgt.evaluation.metrics: sampling, P2S / Chamfer (cross-checked with MeshLab), ICP, normal error, heatmaps."""
 
 from __future__ import annotations
 

@@ -5,7 +5,14 @@ import pytest
 import torch
 import trimesh
 
-from mgt.refine import RefineConfig, fixed_vertices, pixel_normals, read_normal_map, refine, vertex_normals_torch
+from mgt.inference.refine import (
+    RefineConfig,
+    fixed_vertices,
+    pixel_normals,
+    read_normal_map,
+    refine,
+    vertex_normals_torch,
+)
 from mgt.render.camera import Camera
 from mgt.render.raycast import render
 
@@ -20,7 +27,7 @@ def test_vertex_normals_match_trimesh():
     got = vertex_normals_torch(torch.from_numpy(v), torch.from_numpy(m.faces)).numpy()
     ref = trimesh.Trimesh(v, m.faces, process=False).vertex_normals  # area weighting like ours
     assert np.degrees(np.arccos(np.clip((got * ref).sum(1), -1, 1))).max() < 5  # trimesh weights by angle
-    from mesh_ops.weights import vertex_normals
+    from mesh_ops.normals import vertex_normals
 
     np.testing.assert_allclose(got, vertex_normals(v, m.faces), atol=1e-10)
 

@@ -11,7 +11,7 @@ import pytest
 import trimesh
 from shapes import fillpoly_silhouette
 
-from mgt.data.labels import SURFACE_LABELS
+from mgt.body.labels import SURFACE_LABELS
 from mgt.render.camera import Camera, sample_camera
 from mgt.render.lighting import constant_sh, directional_sh, random_sh, sh_irradiance
 from mgt.render.materials import random_background, surface_albedo

@@ -3,8 +3,7 @@
 import numpy as np
 import torch
 
-from mgt.train_normals import DEFAULT_NORMAL_WEIGHTS
-from mgt.weights import DEFAULT_WEIGHTS, MAX_BYTES
+from mgt.checkpoints import DEFAULT_NORMAL_WEIGHTS, DEFAULT_WEIGHTS, MAX_BYTES
 
 
 def test_shipped_reconstruction_weights_load_and_match_the_template(body):
@@ -21,8 +20,8 @@ def test_shipped_reconstruction_weights_load_and_match_the_template(body):
 
 
 def test_shipped_normal_estimator_is_small_and_loads():
-    from mgt.train_normals import MAX_BYTES as NORMAL_MAX
-    from mgt.train_normals import load_normal_model
+    from mgt.checkpoints import NORMAL_MAX_BYTES as NORMAL_MAX
+    from mgt.checkpoints import load_normal_model
 
     assert DEFAULT_NORMAL_WEIGHTS.is_file() and DEFAULT_NORMAL_WEIGHTS.stat().st_size <= NORMAL_MAX
     model = load_normal_model(DEFAULT_NORMAL_WEIGHTS)
@@ -31,7 +30,7 @@ def test_shipped_normal_estimator_is_small_and_loads():
 
 
 def test_representation_demo_still_runs(tmp_path):
-    from mgt.demo import run_demo
+    from mgt.cli.demo import run_demo
 
     report = run_demo(tmp_path, seed=1)
     assert report["round_trip_error_mm"]["max"] < 1e-6

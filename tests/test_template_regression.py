@@ -72,8 +72,8 @@ def test_hierarchy_is_pinned(body, threads):
 
 @pytest.fixture(scope="module")
 def output(body):
-    from mgt.api import Reconstructor
     from mgt.data.generate import GenerateConfig, synthesize
+    from mgt.inference.api import Reconstructor
     from mgt.model import MGTNet, ModelConfig
 
     torch.manual_seed(0)
@@ -107,9 +107,9 @@ def test_exports_reimport_in_the_same_vertex_order(body, output, tmp_path):
 
 
 def test_refined_outputs_keep_the_template(body, output):
-    from mgt.api import Reconstructor
+    from mgt.inference.api import Reconstructor
+    from mgt.inference.refine import RefineConfig
     from mgt.model import MGTNet, ModelConfig
-    from mgt.refine import RefineConfig
 
     out, s = output
     model = MGTNet(ModelConfig(width=4, latent=8, heads=2, norm="instance", afen_width=4), body.template_vertices,

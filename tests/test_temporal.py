@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from mgt.temporal import OneEuroFilter, one_euro
+from mgt.inference.temporal import OneEuroFilter, one_euro
 
 
 def test_first_frame_passes_through_unchanged(rng):

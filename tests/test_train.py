@@ -10,9 +10,10 @@ import pytest
 import torch
 
 from mesh_ops import encode
+from mgt.checkpoints import load_checkpoint
 from mgt.data.shards import write_shard
 from mgt.model import ModelConfig
-from mgt.train import TrainConfig, batch_indices, load_checkpoint, train
+from mgt.training.train import TrainConfig, batch_indices, train
 
 SMALL = dict(width=4, latent=8, heads=2, norm="instance", afen_width=4)
 

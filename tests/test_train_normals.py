@@ -4,15 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from mgt.nn.unet import NormalNet, NormalNetConfig, angular_error_deg
-from mgt.train_normals import (
-    NormalTrainConfig,
-    estimate_normals,
-    evaluate_normals,
-    export_normal_weights,
-    load_normal_model,
-    train_normals,
-)
+from mgt.checkpoints import export_normal_weights, load_normal_model
+from mgt.nn.unet import NormalNet, NormalNetConfig, angular_error_deg, estimate_normals
+from mgt.training.normals import NormalTrainConfig, evaluate_normals, train_normals
 
 SMALL = NormalNetConfig(base=8, levels=3, groups=4, scale=0.5)
 

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from mgt.api import Reconstructor
+from mgt.inference.api import Reconstructor
+from mgt.inference.video import run_video
 from mgt.model import MGTNet, ModelConfig
-from mgt.video import run_video
 
 SMALL = dict(width=4, latent=8, heads=2, norm="instance", afen_width=4)
 FRAMES = 5
@@ -54,7 +54,7 @@ def _run(recon, clip, out, **kw):
 def test_video_outputs_share_the_template_topology(recon, clip, tmp_path, body):
     import cv2
 
-    from mgt.export import read_animated_glb
+    from mgt.inference.export import read_animated_glb
 
     rep = _run(recon, clip, tmp_path / "v", batch=2, ply=True)
     data = np.load(tmp_path / "v" / "vertices.npz")
@@ -105,7 +105,7 @@ def test_interrupted_video_resumes_from_the_last_finished_frame(recon, clip, tmp
 
 
 def test_smoothing_is_the_one_euro_filter_of_the_raw_sequence(recon, clip, tmp_path):
-    from mgt.temporal import one_euro
+    from mgt.inference.temporal import one_euro
 
     _run(recon, clip, tmp_path / "raw", overlay=False)
     _run(recon, clip, tmp_path / "smooth", overlay=False, smooth={"min_cutoff": 0.5, "beta": 0.0})

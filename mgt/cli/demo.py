@@ -75,13 +75,13 @@ def run_reconstruction_demo(weights: str | Path, out_dir: str | Path, seed: int 
     import cv2
 
     from mgt.body import get_body_model
+    from mgt.checkpoints import model_from_checkpoint
     from mgt.data.dataset import to_tensors
     from mgt.data.generate import GenerateConfig, synthesize
-    from mgt.evaluate import model_from_checkpoint
-    from mgt.metrics import evaluate_mesh, heatmap_colors, icp_align, per_vertex_error
+    from mgt.evaluation.metrics import evaluate_mesh, heatmap_colors, icp_align, per_vertex_error
+    from mgt.model import model_inputs
     from mgt.render.camera import Camera
     from mgt.render.views import headlight_image
-    from mgt.train import model_inputs
 
     out_dir = Path(out_dir)
     body = get_body_model("anny")
@@ -120,11 +120,11 @@ def run_reconstruction_demo(weights: str | Path, out_dir: str | Path, seed: int 
 
 
 def run_image_demo(weights, image, body, out_dir: str | Path, camera=None, mask=None) -> dict:
-    """Reconstruct the user's ``image`` with ``body`` (see ``mgt.inputs``); write meshes, a PNG and a report."""
+    """Reconstruct the user's ``image`` with ``body`` (see ``mgt.inference.inputs``); write meshes, a PNG and a report."""
     import cv2
 
-    from mgt.api import Reconstructor
-    from mgt.inputs import read_image
+    from mgt.inference.api import Reconstructor
+    from mgt.inference.inputs import read_image
     from mgt.render.views import overlay_image
 
     out_dir = Path(out_dir)

@@ -3,7 +3,7 @@
 One image:  ``mgt fit-body IMAGE --keypoints K.json [--mask M.png] [--camera CAM.json] [--person-index N]
 --out BODY.json``. A video: ``mgt fit-body VIDEO_OR_FRAME --keypoints K.jsonl [--camera CAM.json|CAMS.jsonl]
 --out BODIES.jsonl`` (one body per line, in frame order). The image (or video) gives the image size, which the
-default camera (``mgt.inputs.read_camera(None, w, h)``), normalised MediaPipe landmarks and the mask check need.
+default camera (``mgt.inference.inputs.read_camera(None, w, h)``), normalised MediaPipe landmarks and the mask check need.
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ def _media_size(path: str) -> tuple[int, int, int | None]:
         if w < 1 or h < 1:
             raise ValueError(f"{p}: the video reports no frame size")
         return w, h, (n if n > 0 else None)
-    from mgt.inputs import read_image
+    from mgt.inference.inputs import read_image
 
     img = read_image(p)
     return int(img.shape[1]), int(img.shape[0]), None
@@ -42,7 +42,7 @@ def _media_size(path: str) -> tuple[int, int, int | None]:
 
 def _cameras(camera: str | None, width: int, height: int, frames: int | None):
     """One Camera, or a list of ``frames`` cameras from a .jsonl file."""
-    from mgt.inputs import read_camera, read_jsonl
+    from mgt.inference.inputs import read_camera, read_jsonl
 
     if camera is not None and Path(camera).suffix.lower() == ".jsonl":
         if frames is None:
@@ -68,7 +68,7 @@ def _write_jsonl(path: str, rows: list[dict]) -> Path:
 
 
 def _config(args: argparse.Namespace):
-    from mgt.fit import FitConfig
+    from mgt.fitting.fit import FitConfig
 
     cfg = FitConfig()
     if args.no_phenotype:
@@ -90,9 +90,9 @@ def run_fit_body(args: argparse.Namespace) -> int:
     import numpy as np
 
     from mgt.body import get_body_model
-    from mgt.fit import fit_body, fit_sequence, params_to_json
-    from mgt.inputs import read_json, read_mask
-    from mgt.keypoints import keypoints_in_image, read_keypoints, read_keypoints_sequence
+    from mgt.fitting.fit import fit_body, fit_sequence, params_to_json
+    from mgt.fitting.keypoints import keypoints_in_image, read_keypoints, read_keypoints_sequence
+    from mgt.inference.inputs import read_json, read_mask
 
     kp_path = Path(args.keypoints)
     video = kp_path.suffix.lower() == ".jsonl"
@@ -146,7 +146,7 @@ def run_fit_body(args: argparse.Namespace) -> int:
 
 def add_parser(sub) -> argparse.ArgumentParser:
     """Register ``fit-body`` on an argparse sub-parsers object; ``func`` is set to ``run_fit_body``."""
-    from mgt.keypoints import FORMATS
+    from mgt.fitting.keypoints import FORMATS
 
     p = sub.add_parser(
         "fit-body", help="fit the body model to 2D keypoints (OpenPose / COCO / MediaPipe) for reconstruct / video",

@@ -8,12 +8,12 @@ import sys
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from mgt.demo import print_reconstruction_report, print_report, run_demo, run_reconstruction_demo
-    from mgt.weights import DEFAULT_WEIGHTS
+    from mgt.checkpoints import DEFAULT_WEIGHTS
+    from mgt.cli.demo import print_reconstruction_report, print_report, run_demo, run_reconstruction_demo
 
     weights = args.weights or (DEFAULT_WEIGHTS if DEFAULT_WEIGHTS.is_file() else None)
     if args.image is not None or args.body is not None:
-        from mgt.demo import run_image_demo
+        from mgt.cli.demo import run_image_demo
 
         if args.image is None or args.body is None:
             raise ValueError("--image and --body go together")
@@ -77,13 +77,13 @@ def _run_config(args: argparse.Namespace, cls):
 
 
 def _read_metrics(path):
-    from mgt.inputs import read_json
+    from mgt.inference.inputs import read_json
 
     return read_json(path) if path else None
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from mgt.train import TrainConfig, train
+    from mgt.training.train import TrainConfig, train
 
     cfg, run_dir = _run_config(args, TrainConfig)
     summary = train(cfg, run_dir, resume=bool(args.resume), progress=not args.no_progress,
@@ -94,7 +94,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from mgt.evaluate import evaluate, markdown_table
+    from mgt.evaluation.evaluate import evaluate, markdown_table
 
     models = {}
     for item in args.model:
@@ -110,14 +110,14 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _cmd_export_weights(args: argparse.Namespace) -> int:
-    from mgt.weights import export_weights
+    from mgt.checkpoints import export_weights
 
     print(f"wrote {export_weights(args.checkpoint, args.out, _read_metrics(args.metrics))}")
     return 0
 
 
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
-    from mgt.api import Reconstructor
+    from mgt.inference.api import Reconstructor
 
     recon = Reconstructor.from_pretrained(args.weights, normal_weights=args.normal_weights)
     out = recon.reconstruct(args.image, args.body, camera=args.camera, mask=args.mask, refine=args.refine,
@@ -133,7 +133,7 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
 
 
 def _cmd_train_normals(args: argparse.Namespace) -> int:
-    from mgt.train_normals import NormalTrainConfig, train_normals
+    from mgt.training.normals import NormalTrainConfig, train_normals
 
     cfg, run_dir = _run_config(args, NormalTrainConfig)
     summary = train_normals(cfg, run_dir, resume=bool(args.resume), progress=not args.no_progress,
@@ -144,15 +144,15 @@ def _cmd_train_normals(args: argparse.Namespace) -> int:
 
 
 def _cmd_export_normals(args: argparse.Namespace) -> int:
-    from mgt.train_normals import export_normal_weights
+    from mgt.checkpoints import export_normal_weights
 
     print(f"wrote {export_normal_weights(args.checkpoint, args.out, _read_metrics(args.metrics))}")
     return 0
 
 
 def _cmd_video(args: argparse.Namespace) -> int:
-    from mgt.api import Reconstructor
-    from mgt.video import run_video
+    from mgt.inference.api import Reconstructor
+    from mgt.inference.video import run_video
 
     smooth = {"min_cutoff": args.min_cutoff, "beta": args.beta} if args.smooth else None
     recon = Reconstructor.from_pretrained(args.weights)
@@ -224,7 +224,7 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Train MGTNet on data made by `mgt generate`. Multi-process: "
                         "`torchrun --nproc_per_node 2 -m mgt.cli train ...` (gloo backend on CPU).")
     tr.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. steps=500 model.blocks=1")
-    tr.add_argument("--config", default=None, help="YAML file over the defaults of mgt.train.TrainConfig")
+    tr.add_argument("--config", default=None, help="YAML file over the defaults of mgt.training.train.TrainConfig")
     tr.add_argument("--run-dir", default="runs/default", help="output folder of a new run (default: %(default)s)")
     tr.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue the run in RUN_DIR exactly")
     tr.add_argument("--stop-after", type=int, default=None, metavar="N", help="stop after N steps of this run")
@@ -292,7 +292,7 @@ def build_parser() -> argparse.ArgumentParser:
                         description="Train the U-Net normal-map estimator on renders made by `mgt generate` "
                         "(loss 1 - cos inside the person mask); --resume continues exactly.")
     tn.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="config overrides, e.g. steps=500 model.base=24")
-    tn.add_argument("--config", default=None, help="YAML file over mgt.train_normals.NormalTrainConfig")
+    tn.add_argument("--config", default=None, help="YAML file over mgt.training.normals.NormalTrainConfig")
     tn.add_argument("--run-dir", default="runs/normals", help="output folder of a new run (default: %(default)s)")
     tn.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue the run in RUN_DIR exactly")
     tn.add_argument("--stop-after", type=int, default=None, metavar="N")
@@ -305,7 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
     xn.add_argument("--metrics", default=None, help="JSON file of evaluation figures to store beside the weights")
     xn.set_defaults(func=_cmd_export_normals)
 
-    from mgt.fit_cli import add_parser as add_fit_body
+    from mgt.cli.fit import add_parser as add_fit_body
 
     add_fit_body(sub)
 

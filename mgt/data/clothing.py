@@ -5,7 +5,7 @@ REST-pose vertices of one phenotype, so ``body.pose(params, rest_offsets=offsets
 
 * ``sample_outfit(rng, cfg)`` draws a JSON-serialisable outfit description (which garments, lengths, fit, folds).
 * ``outfit_offsets(body, phenotype, outfit, cfg)`` turns it into per-vertex rest offsets (n, 3) and surface labels
-  (n,) (``mgt.data.labels.SURFACE_LABELS``; the outermost layer at each vertex). Deterministic given the outfit.
+  (n,) (``mgt.body.labels.SURFACE_LABELS``; the outermost layer at each vertex). Deterministic given the outfit.
 
 Garments are placed with body-relative coordinates so they fit every phenotype:
 
@@ -36,9 +36,9 @@ import numpy as np
 import scipy.sparse as sp
 import torch
 
+from mesh_ops.normals import face_normals, vertex_face_incidence, vertex_normals
 from mesh_ops.topology import adjacency, unique_edges
-from mesh_ops.weights import face_normals, vertex_face_incidence, vertex_normals
-from mgt.data.labels import SURFACE_LABELS
+from mgt.body.labels import SURFACE_LABELS
 
 # Garment names in their canonical order inside an outfit (also the order of precedence on exact ties).
 GARMENTS = ("top", "jacket", "dress", "trousers", "shorts", "skirt", "hair", "shoes")

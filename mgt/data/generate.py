@@ -100,7 +100,7 @@ def synthesize(body, cfg: GenerateConfig, seed: int, split: str, index: int) -> 
     with torch.no_grad():
         est_body = body.pose(est)[0].numpy()
     canonical = ref + offsets
-    albedo = surface_albedo(canonical, labels, rng)
+    albedo = surface_albedo(canonical, labels, rng, faces=faces)
     shot = render(clothed, faces, camera, vertex_colors=albedo, sh=random_sh(rng),
                   background=random_background(rng, cfg.height, cfg.width), supersample=cfg.supersample)
     dr_est = encode(ref, faces, est_body)

@@ -6,7 +6,7 @@ Predictors:
     <name> (GT body)    the same checkpoint fed the ground-truth body instead of the estimate (upper bound)
 
 For each predictor and sample: P2S and Chamfer (cm) and normal error, without and with rigid ICP
-alignment (``mgt.metrics.evaluate_mesh``). Outputs ``results.json`` (per sample and summary),
+alignment (``mgt.evaluation.metrics.evaluate_mesh``). Outputs ``results.json`` (per sample and summary),
 ``results.md`` (mean +- std table) and optional error heat maps (per-vertex distance to the GT surface after ICP).
 """
 
@@ -18,42 +18,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from mgt.checkpoints import model_from_checkpoint
 from mgt.io import atomic_write
 
 METRICS = ("p2s_cm", "chamfer_cm", "normal_deg")
 
 
-def model_from_checkpoint(path: str | Path, template=None, ckpt: dict | None = None):
-    """MGTNet with the weights of a checkpoint (full training checkpoint or shipped half-precision file).
-
-    ``ckpt``: the file's contents when the caller has already loaded them (``mgt.train.load_checkpoint``).
-    """
-    from mgt.body import get_body_model
-    from mgt.config import from_dict
-    from mgt.model import MGTNet, ModelConfig
-    from mgt.train import load_checkpoint
-
-    ckpt = load_checkpoint(path) if ckpt is None else ckpt
-    cfg = from_dict(ModelConfig, ckpt["model_config"])
-    if template is None:
-        body = get_body_model(ckpt.get("body_model", "anny"))
-        template = (body.template_vertices, body.faces)
-    model = MGTNet(cfg, template[0], template[1])
-    if ckpt.get("template") not in (None, model.topology):
-        raise ValueError(f"{path}: trained on another template topology ({ckpt['template'][:12]}...), "
-                         f"this body model has {model.topology[:12]}...")
-    if ckpt.get("hierarchy") not in (None, model.hierarchy_hash):
-        raise ValueError(f"{path}: trained with another sampling hierarchy ({ckpt['hierarchy'][:12]}...) than this "
-                         f"machine builds for the template ({model.hierarchy_hash[:12]}...): a different pymeshlab "
-                         "version? Install the pinned versions (see pyproject.toml) or retrain")
-    state = {k: v.float() if v.is_floating_point() else v for k, v in ckpt["model"].items()}
-    model.load_state_dict(state)
-    return model.eval()
-
-
 def _predict(model, batch: dict, body_dr: torch.Tensor, body_vertices: torch.Tensor) -> np.ndarray:
     """Final-block vertices (B, n, 3) for the given input body (its DR and vertices, for the centroid)."""
-    from mgt.train import model_inputs
+    from mgt.model import model_inputs
 
     inputs = model_inputs(batch)
     inputs["body_dr"] = body_dr.float()
@@ -72,7 +45,7 @@ def evaluate(data: str | Path, split: str, models: dict[str, str], count: int | 
     from mesh_ops import encode
     from mgt.body import get_body_model
     from mgt.data.dataset import ShardDataset
-    from mgt.metrics import evaluate_mesh, icp_align, per_vertex_error, render_heatmap
+    from mgt.evaluation.metrics import evaluate_mesh, icp_align, per_vertex_error, render_heatmap
 
     ds = ShardDataset(data, split)
     body = get_body_model(ds.manifest["body_model"] if ds.manifest else "anny")

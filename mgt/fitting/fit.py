@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from mgt.body.base import BodyModel, BodyParams
-from mgt.keypoints import N_KEYPOINTS, check_keypoints
+from mgt.fitting.keypoints import N_KEYPOINTS, check_keypoints
 from mgt.render.camera import Camera
 
 log = logging.getLogger(__name__)
@@ -139,7 +139,7 @@ def _anny_regressor(body: BodyModel) -> np.ndarray:
     model = body._model
     reg = anny.KeypointsRegressor.coco(model)
     labels = list(reg.labels)
-    from mgt.keypoints import COCO17_NAMES
+    from mgt.fitting.keypoints import COCO17_NAMES
 
     missing = [n for n in COCO17_NAMES if n not in labels]
     if missing:
@@ -799,7 +799,7 @@ def fit_body(keypoints, camera: Camera, body_model: BodyModel, mask=None, init=N
 
     Args:
         keypoints: (17, 3) COCO-17 keypoints (u, v pixels; confidence in [0, 1], 0 = missing), e.g. from
-            ``mgt.keypoints.read_keypoints``.
+            ``mgt.fitting.keypoints.read_keypoints``.
         camera: the image's ``Camera`` (world -> camera; the body is placed in world coordinates).
         body_model: the body model (Anny).
         mask: optional (H, W) person mask (non-zero = person) of the camera's image size: the projected body is
@@ -834,7 +834,7 @@ def fit_sequence(keypoints, cameras, body_model: BodyModel, masks=None, init=Non
     ``info["copied"]``).
 
     Args:
-        keypoints: (T, 17, 3) keypoints (``mgt.keypoints.read_keypoints_sequence``).
+        keypoints: (T, 17, 3) keypoints (``mgt.fitting.keypoints.read_keypoints_sequence``).
         cameras: one ``Camera`` for all frames or a list of T.
         body_model: the body model.
         masks: optional list of T masks (or None entries).
@@ -902,7 +902,7 @@ def fit_sequence(keypoints, cameras, body_model: BodyModel, masks=None, init=Non
 
 def params_to_json(params: BodyParams, body_model: BodyModel) -> dict:
     """The body JSON object (``docs/formats.md``) of one body: ``BodyParams.to_dict`` without the batch dimension
-    plus ``"body_model"``; ``mgt.inputs.body_vertices`` reads it."""
+    plus ``"body_model"``; ``mgt.inference.inputs.body_vertices`` reads it."""
     if params.batch_size != 1:
         raise ValueError(f"params: expected one body, got a batch of {params.batch_size}")
     d = params.index(0).to_dict()
@@ -952,9 +952,9 @@ def body_errors(body: BodyModel, pred: BodyParams, gt: BodyParams, p2s_count: in
     Returns:
         dict: ``mpjpe_cm`` (mean 3D error of the 17 COCO keypoints), ``pa_mpjpe_cm`` (the same after the best
         similarity transform of the keypoints: pose without the scale / depth ambiguity), ``v2v_cm`` (mean vertex
-        error, same vertex order), ``p2s_cm`` (``mgt.metrics.p2s``: GT-surface samples to the predicted surface).
+        error, same vertex order), ``p2s_cm`` (``mgt.evaluation.metrics.p2s``: GT-surface samples to the predicted surface).
     """
-    from mgt.metrics import p2s
+    from mgt.evaluation.metrics import p2s
 
     with torch.no_grad():
         vp, vg = body.pose(pred)[0].numpy(), body.pose(gt)[0].numpy()

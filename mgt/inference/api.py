@@ -8,7 +8,7 @@
 
 The network sees a square crop of ``input_size`` pixels around the projected body (the body fills
 ``BODY_FILL`` of its side, as in the training renders); the camera intrinsics follow the crop exactly, so the
-output lives in the coordinates of the given body and camera. Input formats: ``mgt.inputs`` and
+output lives in the coordinates of the given body and camera. Input formats: ``mgt.inference.inputs`` and
 ``docs/formats.md``.
 """
 
@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mgt.inputs import body_vertices, read_camera, read_image, read_mask
+from mgt.inference.inputs import body_vertices, read_camera, read_image, read_mask
 from mgt.render.camera import Camera
 
 INPUT_SIZE = 256  # side of the network's input crop (the training renders' size)
@@ -56,8 +56,8 @@ class Reconstruction:
     refine_info: dict | None = None
 
     def vertex_colors(self, image, mask=None) -> np.ndarray:
-        """(n, 3) float colours in [0, 1] sampled from ``image`` where vertices are visible (see ``mgt.colors``)."""
-        from mgt.colors import vertex_colors_from_image
+        """(n, 3) float colours in [0, 1] sampled from ``image`` where vertices are visible (see ``mgt.inference.colors``)."""
+        from mgt.inference.colors import vertex_colors_from_image
 
         img = read_image(image)
         return vertex_colors_from_image(self.vertices, self.faces, self.camera, img,
@@ -71,7 +71,7 @@ class Reconstruction:
         """
         import cv2
 
-        from mgt.export import save_colored_mesh
+        from mgt.inference.export import save_colored_mesh
         from mgt.io import atomic_write
         from mgt.render.views import overlay_image
 
@@ -156,7 +156,7 @@ class Reconstructor:
     def normal_model(self):
         """The normal-map estimator (loaded on first use from ``mgt/assets/normals_default.pt``)."""
         if self._normal_model is None:
-            from mgt.train_normals import DEFAULT_NORMAL_WEIGHTS, load_normal_model
+            from mgt.checkpoints import DEFAULT_NORMAL_WEIGHTS, load_normal_model
 
             self._normal_model = load_normal_model(DEFAULT_NORMAL_WEIGHTS)
         return self._normal_model
@@ -168,9 +168,7 @@ class Reconstructor:
         ``normal_weights``: the normal estimator for ``refine`` (default: the shipped one, loaded on first use).
         """
         from mgt.body import get_body_model
-        from mgt.evaluate import model_from_checkpoint
-        from mgt.train import load_checkpoint
-        from mgt.weights import DEFAULT_WEIGHTS
+        from mgt.checkpoints import DEFAULT_WEIGHTS, load_checkpoint, model_from_checkpoint
 
         path = Path(path) if path is not None else DEFAULT_WEIGHTS
         if not path.is_file():
@@ -181,7 +179,7 @@ class Reconstructor:
         model = model_from_checkpoint(path, template=(body.template_vertices, body.faces), ckpt=meta)
         normal_model = None
         if normal_weights is not None:
-            from mgt.train_normals import load_normal_model
+            from mgt.checkpoints import load_normal_model
 
             normal_model = load_normal_model(normal_weights)
         return cls(model, body, input_size=int(meta.get("input_size", INPUT_SIZE)), source=str(path),
@@ -197,12 +195,12 @@ class Reconstructor:
 
         Args:
             image: path or (H, W, 3) RGB array; body: body parameters (``BodyParams``/dict/JSON path) or a
-            body mesh in template topology (array/mesh path); camera: None (``mgt.inputs.DEFAULT_FOV_DEG``
+            body mesh in template topology (array/mesh path); camera: None (``mgt.inference.inputs.DEFAULT_FOV_DEG``
             guess, body in camera coordinates), a dict/JSON path or a ``Camera``; mask: optional person mask
             (path or (H, W) array), used where colours are sampled and (with ``refine``) where normals count.
-            refine: add detail with the normal-map stage (``mgt.refine``); normals: the target normal map
-            for it (path or (H, W, 3) array of the image's size, encoding in ``mgt.refine``); default: the
-            shipped normal estimator on the network's crop. refine_cfg: ``mgt.refine.RefineConfig``.
+            refine: add detail with the normal-map stage (``mgt.inference.refine``); normals: the target normal map
+            for it (path or (H, W, 3) array of the image's size, encoding in ``mgt.inference.refine``); default: the
+            shipped normal estimator on the network's crop. refine_cfg: ``mgt.inference.refine.RefineConfig``.
         """
         out = self.reconstruct_batch([(image, body, camera, mask)])[0]
         if refine or normals is not None:
@@ -211,8 +209,8 @@ class Reconstructor:
 
     def refine(self, out: Reconstruction, image, mask=None, normals=None, cfg=None) -> Reconstruction:
         """``out`` with its vertices refined against a normal map (see ``reconstruct``); topology unchanged."""
-        from mgt.refine import fixed_vertices, read_normal_map
-        from mgt.refine import refine as refine_mesh
+        from mgt.inference.refine import fixed_vertices, read_normal_map
+        from mgt.inference.refine import refine as refine_mesh
 
         t0 = time.perf_counter()
         img = read_image(image)
@@ -223,7 +221,7 @@ class Reconstructor:
             cam = out.camera
             target = read_normal_map(normals, img.shape[:2])
         else:
-            from mgt.train_normals import estimate_normals
+            from mgt.nn.unet import estimate_normals
 
             # the network's crop again: its intrinsics are crop_K = A K with A the image -> crop pixel map
             a = (out.crop_K @ np.linalg.inv(out.camera.K))[:2]

@@ -273,7 +273,7 @@ def _animated_gltf(n_frames: int, n: int, m: int, fps: float, colors: np.ndarray
     primitive: dict = {"attributes": attributes, "indices": indices, "mode": _TRIANGLES}
     mesh: dict = {"name": "mesh", "primitives": [primitive]}
     gltf: dict = {
-        "asset": {"version": "2.0", "generator": "mgt.export"},
+        "asset": {"version": "2.0", "generator": "mgt.inference.export"},
         "extras": {"fps": fps, "frames": n_frames},
         "scene": 0,
         "scenes": [{"nodes": [0]}],

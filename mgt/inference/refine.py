@@ -57,7 +57,7 @@ def fixed_vertices(body_model, groups=("face", "hand")) -> np.ndarray:
     points forward, i.e. towards -Y for Anny, by more than 0.3), and any other region name of
     ``body_model.regions()``.
     """
-    from mesh_ops.weights import vertex_normals
+    from mesh_ops.normals import vertex_normals
 
     regions = body_model.regions()
     out = np.zeros(body_model.n_vertices, dtype=bool)
@@ -95,7 +95,7 @@ def read_normal_map(normals, shape: tuple[int, int], name: str = "normals") -> n
     """
     from pathlib import Path
 
-    from mgt.inputs import imread
+    from mgt.inference.inputs import imread
 
     if isinstance(normals, (str, Path)):
         img = imread(normals, what="normal-map")

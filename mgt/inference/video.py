@@ -6,7 +6,7 @@ file is replaced atomically after every batch, so an interrupted run continues f
 (the same command again). When all frames are done the outputs are written, each atomically:
 
     vertices.npz      frames x n x 3 float32 ``vertices``, the shared ``faces``, ``fps``
-    sequence.glb      one mesh with a morph target per frame and a step animation (``mgt.export``)
+    sequence.glb      one mesh with a morph target per frame and a step animation (``mgt.inference.export``)
     overlay.mp4       the mesh rendered over each frame (longer side at most ``overlay_size`` pixels)
     frames/NNNNNN.ply optional per-frame meshes (``ply=True``)
     report.json       counts, timings and frames/s
@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mgt.inputs import JsonlFile, read_camera, read_json, read_jsonl
+from mgt.inference.inputs import JsonlFile, read_camera, read_json, read_jsonl
 from mgt.io import atomic_write
 
 PARTIAL = ".partial"
@@ -86,8 +86,8 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
     """Reconstruct all frames of ``video``; see the module docstring for the outputs.
 
     Args:
-        recon: ``mgt.api.Reconstructor``; video: file OpenCV reads; bodies: JSON Lines, one body per frame
-            (``mgt.inputs`` formats); camera: None, a JSON camera for all frames or a JSONL file per frame.
+        recon: ``mgt.inference.api.Reconstructor``; video: file OpenCV reads; bodies: JSON Lines, one body per frame
+            (``mgt.inference.inputs`` formats); camera: None, a JSON camera for all frames or a JSONL file per frame.
         batch: frames per network pass; smooth: None, or One-Euro parameters (``min_cutoff``, ``beta``,
             ``d_cutoff``) for the vertex trajectories.
     Returns:
@@ -157,7 +157,7 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
                 raw[k + j] = r.vertices.astype(np.float32)
             raw.flush()
             if ply:
-                from mgt.export import save_colored_mesh
+                from mgt.inference.export import save_colored_mesh
 
                 for j, r in enumerate(results):
                     save_colored_mesh(out_dir / "frames" / f"{k + j:06d}.ply", r.vertices, faces)
@@ -181,13 +181,13 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
 def _finish(raw_path: Path, out_dir: Path, faces, fps: float, video: Path, cams, smooth, overlay: bool,
             overlay_size: int, progress: bool) -> dict:
     """Filter (optional) and write vertices.npz, sequence.glb and overlay.mp4 from the raw memory map."""
-    from mgt.export import write_animated_glb
+    from mgt.inference.export import write_animated_glb
 
     t0 = time.perf_counter()
     raw = np.load(raw_path, mmap_mode="r")
     seq = raw
     if smooth:
-        from mgt.temporal import OneEuroFilter
+        from mgt.inference.temporal import OneEuroFilter
 
         filt = OneEuroFilter(fps=fps, **smooth)
         seq = np.lib.format.open_memmap(raw_path.with_name("smoothed.npy"), mode="w+", dtype=np.float32,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
@@ -65,3 +66,15 @@ def angular_error_deg(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tens
     cos = (pred * target).sum(1, keepdim=True).clamp(-1.0, 1.0)
     ang = torch.rad2deg(torch.arccos(cos)) * mask
     return ang.sum((1, 2, 3)) / mask.sum((1, 2, 3)).clamp_min(1.0)
+
+
+def estimate_normals(model: NormalNet, image: np.ndarray) -> np.ndarray:
+    """(H, W, 3) float camera-space normals for an (H, W, 3) uint8 RGB image (H, W padded internally)."""
+    h, w = image.shape[:2]
+    m = round(2 ** (model.cfg.levels - 1) / model.cfg.scale)
+    ph, pw = (-h) % m, (-w) % m
+    x = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].float() / 255.0
+    x = F.pad(x, (0, pw, 0, ph), mode="replicate")
+    with torch.no_grad():
+        n = model(x)[0, :, :h, :w]
+    return n.permute(1, 2, 0).double().numpy()

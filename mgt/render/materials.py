@@ -15,7 +15,7 @@ import math
 import cv2
 import numpy as np
 
-from mgt.data.labels import SURFACE_LABELS
+from mgt.body.labels import SURFACE_LABELS
 
 GARMENT_LABELS = tuple(SURFACE_LABELS[k] for k in ("top", "jacket", "trousers", "shorts", "skirt", "dress"))
 PATTERNS = ("plain", "stripes_h", "stripes_v", "checks", "dots", "noise")
@@ -156,10 +156,10 @@ def surface_albedo(canonical_vertices, labels, rng: np.random.Generator, faces=N
     Args:
         canonical_vertices: (n, 3) rest-pose positions (template frame, Z up, metres); patterns are
             functions of these, so they stay attached to the garment when the body moves.
-        labels: (n,) int surface labels (``mgt.data.labels.SURFACE_LABELS``).
+        labels: (n,) int surface labels (``mgt.body.labels.SURFACE_LABELS``).
         rng: numpy Generator.
-        faces: (m, 3) int triangles for the one-ring pre-filter of patterns; None uses the body model's
-            template faces when ``n`` matches it, otherwise patterns are point-sampled at the vertices.
+        faces: (m, 3) int triangles for the one-ring pre-filter of patterns; None point-samples the patterns
+            at the vertices (the result depends only on the arguments, never on what ran before).
     Returns:
         (n, 3) float64 colours in [0, 1]: one skin tone, one hair colour, one shoe colour, and for each garment
         label a base colour with a pattern (plain, horizontal/vertical stripes of period 1-6 cm, checks,
@@ -182,8 +182,6 @@ def surface_albedo(canonical_vertices, labels, rng: np.random.Generator, faces=N
     if not np.isin(lab, valid).all():
         raise ValueError(f"labels: values must be in {valid.tolist()}, got {np.setdiff1d(lab, valid).tolist()}")
     n = len(p)
-    if faces is None:
-        faces = _template_faces(n)
     if faces is not None:
         faces = np.asarray(faces)
         if faces.ndim != 2 or faces.shape[1] != 3 or not np.issubdtype(faces.dtype, np.integer):
@@ -230,18 +228,6 @@ def surface_albedo(canonical_vertices, labels, rng: np.random.Generator, faces=N
             mix = f(p[idx])
         out[idx] = base[None] * (1.0 - mix[:, None]) + second[None] * mix[:, None]
     return np.clip(out, 0.0, 1.0)
-
-
-def _template_faces(n: int):
-    """The default body model's faces when it has ``n`` vertices and is already built, else None."""
-    try:
-        from mgt.body import _CACHE
-    except ImportError:  # pragma: no cover
-        return None
-    for body in _CACHE.values():
-        if getattr(body, "n_vertices", None) == n:
-            return np.asarray(body.faces)
-    return None
 
 
 # ---------------------------------------------------------------------------- backgrounds

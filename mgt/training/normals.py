@@ -13,16 +13,11 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import torch
 
 from mgt.config import to_dict
 from mgt.io import atomic_write
 from mgt.nn.unet import NormalNet, NormalNetConfig, angular_error_deg
-
-NORMALS_FORMAT = "mgt-normals-1"
-MAX_BYTES = 10 * 2**20
-DEFAULT_NORMAL_WEIGHTS = Path(__file__).resolve().parent / "assets" / "normals_default.pt"
 
 
 @dataclass
@@ -74,36 +69,6 @@ def evaluate_normals(model: NormalNet, ds, count: int | None = None, batch_size:
     return {"angular_error_deg": float(e.mean()), "angular_error_std": float(e.std()), "samples": int(n)}
 
 
-def load_normal_model(path: str | Path) -> NormalNet:
-    """NormalNet from a training checkpoint or an exported weights file."""
-    from mgt.config import from_dict
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no normal-estimator weights (train with `mgt train-normals`)")
-    ckpt = _load(path)
-    model = NormalNet(from_dict(NormalNetConfig, ckpt["model_config"]))
-    model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in ckpt["normal_model"].items()})
-    return model.eval()
-
-
-def _load(path: str | Path) -> dict:
-    from mgt.train import load_checkpoint
-
-    return load_checkpoint(path, model_key="normal_model", what="a normal-estimator checkpoint")
-
-
-def export_normal_weights(checkpoint: str | Path, out: str | Path, metrics: dict | None = None) -> Path:
-    ckpt = _load(checkpoint)
-    state = {k: v.half() if v.is_floating_point() else v for k, v in ckpt["normal_model"].items()}
-    n_bytes = sum(v.numel() * v.element_size() for v in state.values())
-    if n_bytes > MAX_BYTES:
-        raise ValueError(f"{checkpoint}: {n_bytes / 2**20:.1f} MiB in float16, over the 10 MiB cap")
-    payload = {"format": NORMALS_FORMAT, "normal_model": state, "model_config": ckpt["model_config"],
-               "train_config": ckpt.get("config"), "step": ckpt.get("step"), "metrics": metrics or {}}
-    return atomic_write(out, lambda tmp: torch.save(payload, tmp))
-
-
 def train_normals(cfg: NormalTrainConfig, run_dir: str | Path, resume: bool = False, progress: bool = True,
                   stop_after: int | None = None) -> dict:
     """Train (or resume) the normal estimator into ``run_dir``; returns a summary."""
@@ -111,7 +76,7 @@ def train_normals(cfg: NormalTrainConfig, run_dir: str | Path, resume: bool = Fa
     from tqdm import tqdm
 
     from mgt.data.dataset import ShardDataset
-    from mgt.train import _Logger, _raise_on_sigterm, _rng_state, _set_rng_state, batch_indices, lr_factor
+    from mgt.training.train import _Logger, _raise_on_sigterm, _rng_state, _set_rng_state, batch_indices, lr_factor
 
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -188,17 +153,3 @@ def train_normals(cfg: NormalTrainConfig, run_dir: str | Path, resume: bool = Fa
     summary = {"steps": step, "best_val_angular_error_deg": best, "run_dir": str(run_dir)}
     atomic_write(run_dir / "summary.json", lambda tmp: Path(tmp).write_text(json.dumps(summary, indent=2)))
     return summary
-
-
-def estimate_normals(model: NormalNet, image: np.ndarray) -> np.ndarray:
-    """(H, W, 3) float camera-space normals for an (H, W, 3) uint8 RGB image (H, W padded internally)."""
-    from torch.nn import functional as F
-
-    h, w = image.shape[:2]
-    m = round(2 ** (model.cfg.levels - 1) / model.cfg.scale)
-    ph, pw = (-h) % m, (-w) % m
-    x = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1)[None].float() / 255.0
-    x = F.pad(x, (0, pw, 0, ph), mode="replicate")
-    with torch.no_grad():
-        n = model(x)[0, :, :h, :w]
-    return n.permute(1, 2, 0).double().numpy()

@@ -126,18 +126,6 @@ def lr_factor(step: int, cfg: TrainConfig) -> float:
     return cfg.lr_min_ratio + (1 - cfg.lr_min_ratio) * 0.5 * (1 + math.cos(math.pi * min(1.0, t)))
 
 
-def model_inputs(batch: dict) -> dict:
-    """MGTNet keyword arguments from a collated batch."""
-    return {
-        "image": batch["image"],
-        "body_dr": batch["dr_est"],
-        "K": batch["K"].float(),
-        "cam_R": batch["R"].float(),
-        "cam_t": batch["t"].float(),
-        "centroid": batch["est_body_vertices"].double().mean(1).float(),
-    }
-
-
 def compute_loss(out: dict, batch: dict, cfg: TrainConfig, representation: str) -> tuple[torch.Tensor, dict]:
     """Total loss and its parts (floats) for one batch."""
     parts = {}

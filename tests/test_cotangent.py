@@ -2,8 +2,9 @@ import igl
 import numpy as np
 import trimesh
 
+from mesh_ops.cotangent import cotangent_weights, positive_weights
+from mesh_ops.normals import vertex_normals
 from mesh_ops.topology import unique_edges
-from mesh_ops.weights import cotangent_weights, positive_weights, vertex_normals
 
 
 def _random_mesh(rng):
