@@ -18,7 +18,6 @@ model:
   afen_width: 8           # AFEN channels (paper: 3)
   feature_channels: 9     # AFEN output (paper: 9)
   out_init_scale: 0.01
-  extra: {}
 loss:
   dr_weight: 1.0          # paper eq. 3
   vertex_weight: 0.01     # vertex term (cm^2) for DR models

@@ -13,19 +13,19 @@ import torch
 
 
 def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted face normals (cross products, length = 2 x area).
+    """Area-weighted face normals: the cross products ``(v1 - v0) x (v2 - v0)``, of length 2 x area.
 
     Args:
-        vertices: (..., n, 3); faces: (m, 3).
+        vertices: (..., n, 3) float; faces: (m, 3) int, counter-clockwise triangles (right-hand rule).
     Returns:
-        (..., m, 3).
+        (..., m, 3), not normalised (zero for degenerate faces).
     """
     a = vertices[..., faces[:, 0], :]
     return np.cross(vertices[..., faces[:, 1], :] - a, vertices[..., faces[:, 2], :] - a)
 
 
 def vertex_face_incidence(n: int, faces: np.ndarray) -> sp.csr_matrix:
-    """Sparse (n, m) 0/1 matrix with a 1 where vertex i is a corner of face f."""
+    """Sparse (n, m) float64 0/1 CSR matrix with a 1 where vertex i is a corner of face f (topology only)."""
     m = len(faces)
     rows = np.asarray(faces).reshape(-1)
     cols = np.repeat(np.arange(m), 3)
@@ -58,9 +58,11 @@ def vertex_normals_torch(vertices: torch.Tensor, faces: torch.Tensor) -> torch.T
     """Differentiable unit vertex normals (same definition as ``vertex_normals``).
 
     Args:
-        vertices: (..., n, 3) float tensor; faces: (m, 3) int64 tensor.
+        vertices: (..., n, 3) float tensor; faces: (m, 3) int64 tensor on the same device.
     Returns:
-        (..., n, 3) unit vectors (zero where all incident faces are degenerate); the gradient is finite there.
+        (..., n, 3) unit vectors, dtype of ``vertices``. Where the summed normal vanishes (all incident faces
+        degenerate, or none) the output is zero: the length is clamped at 1e-20, so values and gradients stay
+        finite (no NaN), although the gradient there is large.
     """
     a = vertices[..., faces[:, 0], :]
     fn = torch.cross(vertices[..., faces[:, 1], :] - a, vertices[..., faces[:, 2], :] - a, dim=-1)  # (..., m, 3)

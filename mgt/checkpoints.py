@@ -23,6 +23,7 @@ from pathlib import Path
 
 import torch
 
+from mgt.errors import CheckpointError
 from mgt.io import atomic_write
 
 WEIGHTS_FORMAT = "mgt-weights-1"
@@ -37,22 +38,24 @@ MGT_KEY = "model"
 NORMAL_KEY = "normal_model"
 
 
-class CheckpointError(ValueError):
-    """A checkpoint or weights file that cannot be used (the message names the file)."""
-
-
 def _safe_load(path: Path) -> object:
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - every failure becomes one clear message naming the file
         msg = str(exc)
-        if "Weights only load failed" in msg or "Unsupported global" in msg or "Unsupported operand" in msg:
+        try:  # scans the pickle's opcodes; runs nothing
+            unsafe = torch.serialization.get_unsafe_globals_in_checkpoint(path)
+        except Exception:  # noqa: BLE001 - not a zip / pickle at all
+            unsafe = []
+        if unsafe or "GLOBAL" in msg or "Unsupported global" in msg:
+            names = f" ({', '.join(unsafe[:3])})" if unsafe else ""
             raise CheckpointError(
                 f"{path}: refused to load: the file contains Python objects other than tensors and plain "
-                "containers (mgt never writes such files; it may be unsafe). Nothing in it was run."
+                f"containers{names}; mgt never writes such files and this one may be unsafe. Nothing in it was run."
             ) from None
-        first = msg.strip().splitlines()[0] if msg.strip() else type(exc).__name__
-        raise CheckpointError(f"{path}: not a readable checkpoint ({first})") from None
+        detail = msg.split("WeightsUnpickler error:", 1)[1] if "WeightsUnpickler error:" in msg else msg
+        detail = next((line.strip() for line in detail.splitlines() if line.strip()), type(exc).__name__)
+        raise CheckpointError(f"{path}: not a readable checkpoint ({detail[:200]})") from None
 
 
 def load_checkpoint(path: str | Path, model_key: str = MGT_KEY, what: str = "an mgt checkpoint") -> dict:
@@ -144,8 +147,11 @@ def model_from_checkpoint(path: str | Path, template=None, ckpt: dict | None = N
     from mgt.model import MGTNet, ModelConfig
 
     ckpt = load_checkpoint(path) if ckpt is None else ckpt
+    model_config = dict(ckpt["model_config"])
+    if model_config.get("extra", None) in ({}, None):  # a never-read field of early weights files (shipped ones too)
+        model_config.pop("extra", None)
     try:
-        cfg = from_dict(ModelConfig, ckpt["model_config"], where=f"{path}: model_config")
+        cfg = from_dict(ModelConfig, model_config)
     except (TypeError, ValueError) as exc:
         raise CheckpointError(f"{path}: invalid model_config ({exc})") from None
     if template is None:
@@ -183,7 +189,7 @@ def normal_model_from_checkpoint(path: str | Path, ckpt: dict | None = None):
             raise FileNotFoundError(f"{path}: no normal-estimator weights (train with `mgt train-normals`)")
         ckpt = load_normal_checkpoint(path)
     try:
-        cfg = from_dict(NormalNetConfig, ckpt["model_config"], where=f"{path}: model_config")
+        cfg = from_dict(NormalNetConfig, ckpt["model_config"])
     except (TypeError, ValueError) as exc:
         raise CheckpointError(f"{path}: invalid model_config ({exc})") from None
     model = NormalNet(cfg)

@@ -39,3 +39,141 @@ def save_mesh(path: str | os.PathLike, vertices, faces) -> Path:
     mesh = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces), process=False)
     suffix = Path(path).suffix.lstrip(".").lower()
     return atomic_write(path, lambda tmp: mesh.export(tmp, file_type=suffix))
+
+
+# ---------------------------------------------------------------------------- images and OpenCV paths
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+MAX_IMAGE_PIXELS = 200_000_000  # an image header claiming more is refused before anything is decoded
+
+
+def read_bytes(path: str | os.PathLike, what: str = "file") -> bytes:
+    """The bytes of ``path``; missing files, folders and unreadable files are errors naming the path."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such {what}")
+    if path.is_dir():
+        raise ValueError(f"{path}: is a folder, expected a {what}")
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        raise OSError(f"{path}: cannot read the {what} ({exc.strerror})") from None
+
+
+def image_header_size(data: bytes, where: str) -> tuple[int, int]:
+    """(width, height) from an encoded image's header (Pillow reads the header only; nothing is decoded)."""
+    import io as _io
+
+    from PIL import Image
+
+    limit = Image.MAX_IMAGE_PIXELS
+    Image.MAX_IMAGE_PIXELS = None  # we apply our own limit below, with a clearer message
+    try:
+        with Image.open(_io.BytesIO(data)) as im:
+            return int(im.size[0]), int(im.size[1])
+    except Exception as exc:  # noqa: BLE001 - any header problem: not an image we can read
+        raise ValueError(f"{where}: not a readable image ({type(exc).__name__})") from None
+    finally:
+        Image.MAX_IMAGE_PIXELS = limit
+
+
+def decode_image(data: bytes, where: str, color: bool = True, max_side: int | None = None):
+    """Decode image bytes to uint8 RGB (H, W, 3) or grey (H, W), checking the header first.
+
+    Args:
+        data: the encoded file; where: the name used in errors (the path).
+        color: RGB (True) or single channel (False).
+        max_side: when the longer side exceeds this, decode reduced by 2, 4 or 8 (JPEG: at decode time) and
+            resize so that the longer side is ``max_side``; None keeps the size.
+    Returns:
+        (array, scale): the image and the factor its pixel coordinates were multiplied by (1.0 when kept).
+    Raises:
+        ValueError: not an image, or a header claiming more than ``MAX_IMAGE_PIXELS`` pixels.
+    """
+    import cv2
+    import numpy as np
+
+    w, h = image_header_size(data, where)
+    if w < 1 or h < 1:
+        raise ValueError(f"{where}: the image is empty ({w} x {h} pixels)")
+    if w * h > MAX_IMAGE_PIXELS:
+        raise ValueError(f"{where}: {w} x {h} pixels, over the limit of {MAX_IMAGE_PIXELS / 1e6:.0f} megapixels")
+    flag = cv2.IMREAD_COLOR if color else cv2.IMREAD_GRAYSCALE
+    if max_side is not None and max(w, h) > max_side:
+        reduce = 1
+        while reduce < 8 and max(w, h) // (reduce * 2) >= max_side:
+            reduce *= 2
+        flag = {1: flag, 2: cv2.IMREAD_REDUCED_COLOR_2 if color else cv2.IMREAD_REDUCED_GRAYSCALE_2,
+                4: cv2.IMREAD_REDUCED_COLOR_4 if color else cv2.IMREAD_REDUCED_GRAYSCALE_4,
+                8: cv2.IMREAD_REDUCED_COLOR_8 if color else cv2.IMREAD_REDUCED_GRAYSCALE_8}[reduce]
+    arr = cv2.imdecode(np.frombuffer(data, np.uint8), flag | cv2.IMREAD_IGNORE_ORIENTATION)
+    if arr is None or arr.size == 0:
+        raise ValueError(f"{where}: not a readable image (OpenCV could not decode it)")
+    scale = 1.0
+    if max_side is not None and max(arr.shape[:2]) > max_side:
+        f = max_side / max(arr.shape[:2])
+        arr = cv2.resize(arr, (max(1, round(arr.shape[1] * f)), max(1, round(arr.shape[0] * f))),
+                         interpolation=cv2.INTER_AREA)
+    if arr.shape[:2] != (h, w):
+        scale = arr.shape[1] / w
+    if color:
+        arr = cv2.cvtColor(arr, cv2.COLOR_BGR2RGB)
+    return np.ascontiguousarray(arr), scale
+
+
+def write_image(path: str | os.PathLike, image, rgb: bool = True, params: tuple = ()) -> Path:
+    """Encode ``image`` (uint8 (H, W, 3) RGB, or BGR with ``rgb=False``, or (H, W) grey) by the suffix of
+    ``path`` and write it atomically. OpenCV never sees the path (any file name the OS accepts works)."""
+    import cv2
+    import numpy as np
+
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in IMAGE_SUFFIXES:
+        raise ValueError(f"{path}: the file name must end in one of {', '.join(IMAGE_SUFFIXES)}")
+    img = np.asarray(image)
+    if img.ndim == 3 and rgb:
+        img = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
+    ok, buf = cv2.imencode(suffix, img, list(params))
+    if not ok:
+        raise ValueError(f"{path}: OpenCV could not encode a {img.shape} {img.dtype} image as {suffix}")
+    data = buf.tobytes()
+    return atomic_write(path, lambda tmp: Path(tmp).write_bytes(data))
+
+
+class opencv_path:
+    """``with opencv_path(p) as s:`` a ``str`` OpenCV can open for ``p`` (video capture / writer).
+
+    OpenCV crashes on file names that are not valid UTF-8 (legal on Linux); for those, ``s`` is a link with a
+    plain name in a temporary folder (removed on exit) that points at ``p`` (or, for a file still to be
+    written, at its folder).
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.tmpdir = None
+
+    def __enter__(self) -> str:
+        text = str(self.path)
+        try:
+            text.encode("utf-8")
+            return text
+        except UnicodeEncodeError:
+            pass
+        self.tmpdir = tempfile.mkdtemp(prefix="mgt-path-")
+        link_dir = Path(self.tmpdir) / "d"
+        os.symlink(os.fsencode(str(self.path.resolve().parent)), link_dir)
+        name = self.path.name
+        try:
+            name.encode("utf-8")
+        except UnicodeEncodeError:
+            name = "file" + "".join(self.path.suffixes[-1:]).encode("utf-8", "replace").decode()
+            link = Path(self.tmpdir) / name
+            os.symlink(os.fsencode(str(self.path.resolve())), link)
+            return str(link)
+        return str(link_dir / name)
+
+    def __exit__(self, *exc) -> None:
+        if self.tmpdir is not None:
+            import shutil
+
+            shutil.rmtree(self.tmpdir, ignore_errors=True)

@@ -13,7 +13,7 @@ and predicts per-vertex offsets.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import scipy.sparse as sp
@@ -44,7 +44,6 @@ class ModelConfig:
     afen_width: int = 8  # AFEN channels (the paper keeps 3; 8 trains 25% faster than 16 on 2 cores)
     feature_channels: int = 9  # AFEN output channels (3 taps x 3)
     out_init_scale: float = 0.01  # scale of the last convolution's initial weights (small: start near the input)
-    extra: dict = field(default_factory=dict)  # room for later options without breaking old configs
 
     def __post_init__(self):
         self.ratios = tuple(int(r) for r in self.ratios)

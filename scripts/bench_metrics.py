@@ -1,4 +1,4 @@
-"""Benchmark of the reconstruction metrics (mgt.evaluation.metrics) on the 13348-vertex Anny body (prints figures; not a test).
+"""Benchmark of the reconstruction metrics (mgt.evaluation.metrics) on the 13348-vertex Anny body (not a test).
 
 Usage: python scripts/bench_metrics.py [--repeats 5] [--count 10000] [--size 256]
 Times P2S and Chamfer (``count`` surface samples, libigl AABB distances), surface sampling alone, ICP (5 degrees +
@@ -15,8 +15,8 @@ import time
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from mgt import metrics as M
 from mgt.body import get_body_model
+from mgt.evaluation import metrics as M
 
 
 def timed(fn, repeats: int) -> tuple[float, object]:

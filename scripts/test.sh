@@ -1,5 +1,7 @@
 #!/usr/bin/env bash
-# Run the linter and the whole test suite (creates/updates .venv first). Extra arguments go to pytest.
+# Run the linter, the import-layer contracts and the whole test suite (creates/updates .venv first).
+# Extra arguments go to pytest, e.g. `bash scripts/test.sh -m "not slow"` for the quick inner loop.
 source "$(dirname "${BASH_SOURCE[0]}")/_env.sh"
 ruff check .
+lint-imports --no-cache
 python -m pytest -q "$@"

@@ -5,7 +5,9 @@ import json
 import numpy as np
 import pytest
 import torch
+from test_template_regression import PINNED
 
+from mesh_ops.topology import faces_hash
 from mgt.inference.api import BODY_FILL, Reconstructor, crop_to_body
 from mgt.inference.inputs import DEFAULT_FOV_DEG, body_vertices, read_camera
 from mgt.model import MGTNet, ModelConfig
@@ -14,12 +16,10 @@ from mgt.render.camera import Camera
 SMALL = dict(width=4, latent=8, heads=2, norm="instance", afen_width=4)
 
 
-@pytest.fixture(scope="module")
-def sample(body):
-    from mgt.data.generate import GenerateConfig, synthesize
-
-    s, _ = synthesize(body, GenerateConfig(width=96, height=96, supersample=1), 0, "apitest", 0)
-    return s
+@pytest.fixture
+def sample(tiny_sample):
+    """A generated 64 x 64 sample (the session's shared ``tiny_data``)."""
+    return tiny_sample
 
 
 def _recon(body, scale=0.01, seed=0):
@@ -37,7 +37,8 @@ def test_identity_network_returns_the_input_body(body, sample):
     recon = _recon(body, scale=0.0)
     est = sample["est_body_vertices"].astype(np.float64)
     out = recon.reconstruct(sample["image"], est, camera=_camera(sample))
-    assert out.vertices.shape == (body.n_vertices, 3) and np.array_equal(out.faces, body.faces)
+    assert out.vertices.shape == (body.n_vertices, 3)
+    assert faces_hash(out.faces) == PINNED["faces_hash"]  # the template's faces, unchanged (not just body.faces)
     assert np.abs(out.vertices - est).max() < 2e-4  # float32 network path, exact DR encode
     assert len(out.blocks) == 2 and np.array_equal(out.blocks[-1], out.vertices)
     assert set(out.timings) >= {"body", "encode", "network", "total"}
@@ -58,11 +59,11 @@ def test_crop_frames_the_body_and_keeps_projections_exact(body, sample, rng):
     # a crop pixel shows the image at the corresponding point: map crop pixel centres back and compare
     a = K @ np.linalg.inv(cam.K)  # crop = a * image (an axis-aligned scale + shift)
     u0, v0 = (np.array([20.0, 40.0]) - a[:2, 2]) / np.diag(a)[:2]
-    if 0 <= u0 < 159 and 0 <= v0 < 119:
-        import cv2
+    assert 0 <= u0 < 159 and 0 <= v0 < 119, (u0, v0)  # the checked pixel lies inside the image
+    import cv2
 
-        ref = cv2.getRectSubPix(img.astype(np.float32), (1, 1), (float(u0), float(v0)))[0, 0]
-        assert np.abs(crop[40, 20].astype(np.float64) - ref).max() <= 60  # area-averaged random pixels
+    ref = cv2.getRectSubPix(img.astype(np.float32), (1, 1), (float(u0), float(v0)))[0, 0]
+    assert np.abs(crop[40, 20].astype(np.float64) - ref).max() <= 60  # area-averaged random pixels
 
 
 def test_default_camera_is_the_documented_fov_guess():
@@ -168,3 +169,27 @@ def test_cli_reconstruct_and_errors(body, sample, tmp_path, capsys):
     assert "body.json" in capsys.readouterr().err
     after = {p.name: p.read_bytes() for p in (tmp_path / "out").iterdir()}
     assert after == before  # the failed run left the earlier outputs intact and no temporary files
+
+
+def test_refine_uses_the_configs_fixed_vertex_groups(body, sample):
+    """``RefineConfig.exclude`` decides which vertices stay fixed (it used to be ignored for the defaults)."""
+    from mgt.inference.refine import RefineConfig, fixed_vertices
+
+    recon = _recon(body)
+    out = recon.reconstruct(sample["image"], sample["est_body_vertices"], camera=_camera(sample))
+    normals = sample["normal"].astype(np.float64) / 127.0
+    face_hand = fixed_vertices(body, ("face", "hand"))
+
+    def moved(exclude):
+        r = recon.refine(out, sample["image"], mask=sample["mask"], normals=normals,
+                         cfg=RefineConfig(iterations=3, exclude=exclude))
+        return np.abs(r.vertices - out.vertices).max(axis=1) > 0
+
+    default = moved(("face", "hand"))
+    assert default.any() and not default[face_hand].any()
+    free = moved(())
+    assert free[face_hand].any()  # nothing fixed: face and hand vertices move too
+    head = fixed_vertices(body, ("head",))
+    assert not moved(("head",))[head].any()
+    with pytest.raises(ValueError, match="unknown vertex group 'nope'"):
+        moved(("nope",))

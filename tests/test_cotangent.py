@@ -3,7 +3,6 @@ import numpy as np
 import trimesh
 
 from mesh_ops.cotangent import cotangent_weights, positive_weights
-from mesh_ops.normals import vertex_normals
 from mesh_ops.topology import unique_edges
 
 
@@ -34,12 +33,3 @@ def test_positive_weights_are_positive_continuous_and_identity_slope():
     assert (y > 0).all()
     assert np.abs(np.diff(y)).max() < 0.011
     np.testing.assert_allclose(positive_weights(np.array([0.0, 1.0, -1.0])), [1.0, 2.0, np.exp(-1.0)])
-
-
-def test_vertex_normals_match_libigl_area_weighting_and_batch(rng):
-    v, f = _random_mesh(rng)
-    ref = igl.per_vertex_normals(v, f, igl.PER_VERTEX_NORMALS_WEIGHTING_TYPE_AREA)
-    np.testing.assert_allclose(vertex_normals(v, f), ref, atol=1e-10)
-    batch = np.stack([v, 2 * v + 1])
-    out = vertex_normals(batch, f)
-    np.testing.assert_allclose(out[0], out[1], atol=1e-12)

@@ -3,7 +3,6 @@ import json
 import pytest
 
 from mgt.checkpoints import model_from_checkpoint
-from mgt.data.generate import GenerateConfig, generate_split
 from mgt.evaluation.evaluate import evaluate, markdown_table
 from mgt.model import ModelConfig
 from mgt.training.train import TrainConfig, train
@@ -12,14 +11,12 @@ TINY = ModelConfig(width=4, latent=8, heads=2, norm="instance", afen_width=4)
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory, body):
-    root = tmp_path_factory.mktemp("evaldata")
-    cfg = GenerateConfig(width=48, height=48, shard_size=2)
-    for split in ("train", "val"):
-        generate_split(root, split, 2, seed=3, cfg=cfg, workers=1, progress=False)
-    tcfg = TrainConfig(data=str(root), model=TINY, batch_size=2, steps=2, val_every=2, val_samples=2, warmup_steps=1)
-    train(tcfg, root / "run", progress=False)
-    return root, root / "run" / "checkpoints" / "last.pt"
+def run(tmp_path_factory, tiny_data):
+    out = tmp_path_factory.mktemp("evalrun")
+    tcfg = TrainConfig(data=str(tiny_data), model=TINY, batch_size=2, steps=2, val_every=2, val_samples=2,
+                       warmup_steps=1)
+    train(tcfg, out / "run", progress=False)
+    return tiny_data, out / "run" / "checkpoints" / "last.pt"
 
 
 def test_evaluate_table_json_and_heatmaps(run, tmp_path):

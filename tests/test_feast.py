@@ -8,7 +8,10 @@ import torch
 
 from mgt.nn.feast import FeaStConv, feast_conv, neighbour_index
 
-pyg_nn = pytest.importorskip("torch_geometric.nn")
+
+def _pyg_nn():
+    """torch_geometric.nn, or skip the calling test (only the comparisons with torch_geometric need it)."""
+    return pytest.importorskip("torch_geometric.nn")
 
 
 def _icosphere_edges():
@@ -38,6 +41,7 @@ def _assert_close(actual: torch.Tensor, expected: torch.Tensor, tol: float = 1e-
 
 
 def _compare_with_pyg(edges, n, B, c_in, c_out, heads, seed=0, bias=True, weight_scale=1.0, dtype=torch.float32):
+    pyg_nn = _pyg_nn()
     torch.manual_seed(seed)
     ref = pyg_nn.FeaStConv(c_in, c_out, heads, bias=bias).to(dtype)
     with torch.no_grad():
@@ -144,6 +148,7 @@ def test_float64_matches_torch_geometric():
 
 
 def test_state_dict_is_interchangeable_with_torch_geometric():
+    pyg_nn = _pyg_nn()
     n, edges = _icosphere_edges()
     torch.manual_seed(0)
     ref = pyg_nn.FeaStConv(5, 6, 4)
@@ -268,9 +273,12 @@ def test_rejects_bad_construction():
         FeaStConv(2, 2, 1, neighbours=(idx, mask[:, :1]))
     with pytest.raises(ValueError, match="positive"):
         FeaStConv(0, 2, 1, edges, 2)
-    ref = pyg_nn.FeaStConv(3, 2, 2)
+
+
+def test_rejects_torch_geometric_layer_of_other_sizes():
+    ref = _pyg_nn().FeaStConv(3, 2, 2)
     with pytest.raises(ValueError, match="in, out, heads"):
-        FeaStConv(2, 2, 1, edges, 2).load_torch_geometric(ref)
+        FeaStConv(2, 2, 1, np.array([[0, 1]]), 2).load_torch_geometric(ref)
 
 
 def test_functional_rejects_bad_shapes():

@@ -1,11 +1,11 @@
 """Body fitting to 2D keypoints on synthetic samples, the COCO regressor, sequences and the fit-body CLI.
 
-What is measured (``mgt.fitting.fit.body_errors``): MPJPE = mean 3D error (cm) of the 17 COCO keypoints after translating
-the fitted body so that its mid-hip (mean of COCO 11, 12) coincides with the GT one; vertex error = mean per-vertex
-distance (cm, same template vertex order) after the same translation. The baseline is the rest pose (default
-phenotype, zero bone rotations) with the GT global orientation, placed the same way. Keypoints: the GT body's COCO
-keypoints projected with the sample camera, 1.5 px Gaussian noise per coordinate on 128 x 128 images (about 3 px
-at 256), confidences in [0.6, 1] (``mgt.fitting.fit.synthetic_keypoints``).
+What is measured (``mgt.evaluation.fit_benchmark.body_errors``): MPJPE = mean 3D error (cm) of the 17 COCO
+keypoints after translating the fitted body so that its mid-hip (mean of COCO 11, 12) coincides with the GT one;
+vertex error = mean per-vertex distance (cm, same template vertex order) after the same translation. The baseline is
+the rest pose (default phenotype, zero bone rotations) with the GT global orientation, placed the same way.
+Keypoints: the GT body's COCO keypoints projected with the sample camera, 1.5 px Gaussian noise per coordinate on
+128 x 128 images (about 3 px at 256), confidences in [0.6, 1] (``mgt.evaluation.fit_benchmark.synthetic_keypoints``).
 """
 
 from __future__ import annotations
@@ -17,16 +17,15 @@ import numpy as np
 import pytest
 import torch
 
+from mgt.evaluation.fit_benchmark import body_errors, synthetic_keypoints
 from mgt.fitting.fit import (
     FitConfig,
-    body_errors,
     body_keypoints,
     fit_body,
     fit_sequence,
     keypoint_regressor,
     params_to_json,
     project_points,
-    synthetic_keypoints,
 )
 
 SEED, INDICES, SIZE, NOISE_PX = 1, (0, 1, 2, 3), 128, 1.5
@@ -65,7 +64,7 @@ def test_regressor_matches_annys_coco_regressor(body):
     """On the template the regressor equals Anny's (the eyes: refitted off the eyeballs, < 2 mm)."""
     import anny
 
-    from mgt.fitting.fit import _anny_full_vertices
+    from mgt.body.anny_keypoints import anny_full_vertices
     from mgt.fitting.keypoints import COCO17_NAMES
 
     w = keypoint_regressor(body)
@@ -77,7 +76,7 @@ def test_regressor_matches_annys_coco_regressor(body):
     phen = rng.uniform(0.1, 0.9, (2, len(body.phenotype_labels)))
     rot = rng.normal(0.0, 0.15, (2, len(body.bone_labels), 3))
     rot[:, [body.bone_labels.index("eye.L"), body.bone_labels.index("eye.R")]] = 0.0  # the fit never moves them
-    full = _anny_full_vertices(body._model, phen, rot)
+    full = anny_full_vertices(body._model, phen, rot)
     want = np.einsum("kv,bvd->bkd", full_w, full)
     got = np.einsum("kn,bnd->bkd", w, full[:, body.index_map])
     err = np.linalg.norm(got - want, axis=-1)
@@ -85,9 +84,17 @@ def test_regressor_matches_annys_coco_regressor(body):
     assert np.delete(err, [1, 2], axis=1).max() < 1e-6  # the ears carry ~1e-7 of weight off the template
 
 
+def test_keypoint_regressor_is_the_body_models(body):
+    """The fit reads the regressor and the fast path through the body model's public methods (built once)."""
+    assert keypoint_regressor(body) is body.keypoint_regressor()
+    assert body.keypoint_kinematics() is body.keypoint_kinematics()
+    with pytest.raises(ValueError, match="expected a BodyModel"):
+        keypoint_regressor(None)
+
+
 def test_fast_keypoints_equal_posing_the_mesh(body):
     """The forward-kinematics keypoints of the fixed-phenotype stages equal those of the posed mesh."""
-    from mgt.fitting.fit import _AnnyKeypoints
+    from mgt.body.anny_keypoints import AnnyKeypoints
 
     rng = np.random.default_rng(2)
     p = body.default_params(2)
@@ -95,7 +102,7 @@ def test_fast_keypoints_equal_posing_the_mesh(body):
     p.bone_rotations = torch.as_tensor(rng.normal(0.0, 0.3, (2, len(body.bone_labels), 3)))
     with torch.no_grad():
         want = body_keypoints(body, p)
-        got = _AnnyKeypoints(body, keypoint_regressor(body)).keypoints(p.bone_rotations, p.phenotype)
+        got = AnnyKeypoints(body, keypoint_regressor(body)).keypoints(p.bone_rotations, p.phenotype)
     np.testing.assert_allclose(got.numpy(), want.numpy(), atol=1e-9)
 
 
@@ -124,7 +131,7 @@ def test_reprojection_error_is_small(body, samples, fits):
 
 
 def test_half_the_keypoints_dropped_and_low_confidence(body, samples):
-    from mgt.data.poses import within_limits
+    from mgt.body.skeleton import within_limits
 
     s = samples[1]
     kp, camera, gt = synthetic_keypoints(body, s["arrays"], np.random.default_rng(3), noise_px=NOISE_PX, drop=0.5)

@@ -15,11 +15,10 @@ from mgt.render.camera import Camera
 SMALL = dict(width=64, height=64, shard_size=2)
 
 
-@pytest.fixture(scope="module")
-def data(tmp_path_factory, body):
-    root = tmp_path_factory.mktemp("synth")
-    generate_split(root, "test", 3, seed=5, cfg=GenerateConfig(**SMALL), workers=1, progress=False)
-    return root
+@pytest.fixture
+def data(tiny_data):
+    """The shared data set (conftest ``tiny_data``); its ``test`` split: 3 samples, shards of 2, seed 5."""
+    return tiny_data
 
 
 def test_same_seed_gives_the_identical_sample(body):
@@ -69,8 +68,8 @@ def test_mask_matches_the_projected_ground_truth(data, body):
         assert mask.sum() > 200  # the person fills a good part of the image
 
 
-def test_resume_and_workers_give_the_same_data(data, tmp_path):
-    cfg = GenerateConfig(**SMALL)
+def test_resume_and_workers_give_the_same_data(data, tiny_data_config, tmp_path):
+    cfg = tiny_data_config
     root = tmp_path / "again"
     generate_split(root, "test", 3, seed=5, cfg=cfg, workers=2, progress=False)
     shutil.rmtree(root / "test" / "shard_00001")  # as if interrupted before the last shard
@@ -145,3 +144,53 @@ def test_registered_bad_inputs_name_the_file(data, body, tmp_path):
     (folder / "cameras.json").write_text(json.dumps({"default": {"K": np.eye(3).tolist()}}))
     with pytest.raises(ValueError, match=r"0000\.png: not a readable image"):
         RegisteredDataset(folder).raw(0)
+
+
+_SAMPLE_IN_FRESH_PROCESS = """
+import sys
+import numpy as np
+from mgt.body import get_body_model
+from mgt.data.generate import GenerateConfig, synthesize
+
+out, warm = sys.argv[1], sys.argv[2] == "warm"
+cfg = GenerateConfig(width=64, height=64, supersample=1)
+body = get_body_model("anny")
+if warm:  # touch every cache and global generator a sample could (wrongly) depend on
+    import random
+
+    import torch
+    import trimesh
+
+    from mgt.render.camera import Camera
+    from mgt.render.raycast import render
+
+    sphere = trimesh.creation.icosphere(2)
+    cam = Camera(K=[[60.0, 0, 31.5], [0, 60.0, 31.5], [0, 0, 1]], R=np.eye(3), t=[0.0, 0.0, 3.0], width=64, height=64)
+    render(sphere.vertices, sphere.faces, cam, vertex_colors=np.full((len(sphere.vertices), 3), 0.3))
+    synthesize(body, cfg, 99, "val", 1)  # another sample first (other seed, split and index)
+    np.random.seed(1)
+    torch.manual_seed(1)
+    random.seed(1)
+arrays, meta = synthesize(body, cfg, 7, "train", 2)
+np.savez(out, **arrays)
+"""
+
+
+def test_sample_is_a_pure_function_of_seed_split_index_and_config(tmp_path):
+    """A sample is bit-identical in a fresh process and in one that has rendered other things first."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    files = {}
+    for mode in ("fresh", "warm"):
+        files[mode] = tmp_path / f"{mode}.npz"
+        proc = subprocess.run([sys.executable, "-c", _SAMPLE_IN_FRESH_PROCESS, str(files[mode]), mode],
+                              capture_output=True, text=True, env=env, timeout=600)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    a, b = np.load(files["fresh"]), np.load(files["warm"])
+    assert set(a.files) == set(b.files) >= {"image", "mask", "normal", "depth", "dr_gt", "dr_est", "gt_vertices"}
+    for k in a.files:
+        assert a[k].dtype == b[k].dtype and a[k].shape == b[k].shape, k
+        assert a[k].tobytes() == b[k].tobytes(), f"{k} differs between a fresh and a used process"

@@ -1,4 +1,4 @@
-"""Tests of mgt.evaluation.metrics: sampling, P2S / Chamfer (cross-checked with MeshLab), ICP, normal error, heatmaps."""
+"""mgt.evaluation.metrics: sampling, P2S / Chamfer (cross-checked with MeshLab), ICP, normal error, heatmaps."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from mgt import metrics as M
+from mgt.evaluation import metrics as M
 
 
 @pytest.fixture(scope="module")

@@ -128,3 +128,14 @@ def test_body_template_model_builds_and_runs(body, tmp_path):
         out = model(torch.rand(b, 3, 128, 128), dr, K, cam_R=rot, cam_t=torch.tensor([[0.0, 0.0, 4.0]]))
     assert out["vertices"][-1].shape == (1, body.n_vertices, 3)
     assert out["valid"].all()
+
+
+def test_model_config_has_no_unused_extra_field():
+    """``ModelConfig.extra`` was never read: it is gone, and configs naming it are refused like any unknown key."""
+    import dataclasses
+
+    from mgt.config import from_dict
+
+    assert "extra" not in {f.name for f in dataclasses.fields(ModelConfig)}
+    with pytest.raises(ValueError, match="unknown key"):
+        from_dict(ModelConfig, {"width": 4, "extra": {}})

@@ -6,6 +6,10 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from mgt.body import BodyParams
+from mgt.body import collision as C
+from mgt.body import skeleton as S
+from mgt.data import estimator as E
+from mgt.data import phenotypes as PH
 from mgt.data import poses as P
 
 SAMPLES_PER_CATEGORY = 6
@@ -57,16 +61,16 @@ def test_every_category_gives_finite_poses_within_the_limits(body, samples):
     for cat, (rots, verts, _) in samples.items():
         assert rots.shape == (SAMPLES_PER_CATEGORY, len(body.bone_labels), 3) and rots.dtype == np.float64, cat
         assert np.isfinite(rots).all() and np.isfinite(verts).all(), cat
-        assert P.within_limits(body, rots, tol_deg=1e-6).all(), cat
-        np.testing.assert_allclose(P.clip_to_limits(body, rots), rots, atol=1e-9)
+        assert S.within_limits(body, rots, tol_deg=1e-6).all(), cat
+        np.testing.assert_allclose(S.clip_to_limits(body, rots), rots, atol=1e-9)
         assert np.abs(rots).max() < np.pi, cat
     # the left/right mirror keeps the limits; a rotation past a limit is detected and clipped back
-    lo, hi = P.joint_limits(body)
+    lo, hi = S.joint_limits(body)
     bad = np.zeros((len(body.bone_labels), 3))
     knee = _jidx(body, "lowerleg01.L")
     bad[knee, 0] = -0.5  # knee hyperextension: +x flexes the knee, so -0.5 rad is 20 deg past the limit
-    assert not P.within_limits(body, bad)
-    assert np.isclose(P.anatomical_angles(body, P.clip_to_limits(body, bad))[knee, 0], lo[knee, 0])
+    assert not S.within_limits(body, bad)
+    assert np.isclose(S.anatomical_angles(body, S.clip_to_limits(body, bad))[knee, 0], lo[knee, 0])
     np.testing.assert_array_equal(lo[knee], lo[_jidx(body, "lowerleg01.R")])
 
 
@@ -74,10 +78,10 @@ def test_random_category_and_phenotype_are_accepted(body):
     rng = np.random.default_rng(3)
     cats = set()
     for _ in range(6):
-        ph = P.sample_phenotype(rng)
+        ph = PH.sample_phenotype(rng)
         rot, cat = P.sample_pose(body, rng, phenotype=ph)
         cats.add(cat)
-        assert cat in P.POSE_CATEGORIES and P.within_limits(body, rot)
+        assert cat in P.POSE_CATEGORIES and S.within_limits(body, rot)
     assert len(cats) >= 3
 
 
@@ -89,15 +93,15 @@ def test_knees_and_elbows_bend_only_the_anatomical_way(body, samples):
                 thigh = j[_jidx(body, f"lowerleg01.{s}")] - j[_jidx(body, f"upperleg01.{s}")]
                 shin = j[_jidx(body, f"foot.{s}")] - j[_jidx(body, f"lowerleg01.{s}")]
                 frame = _world_rotation(body, rot, LEG_CHAIN, s)
-                axis = frame.apply(P.JOINT_FRAMES["knee"][0])
+                axis = frame.apply(S.JOINT_FRAMES["knee"][0])
                 angle = np.degrees(np.arctan2(np.cross(thigh, shin) @ axis, thigh @ shin))
                 assert -2.0 < angle < 155.0, (cat, s, angle)
                 if angle > 25:  # the ankle lies behind the knee, on the back side of the thigh
-                    assert (shin @ frame.apply(-P.FORWARD)) > 0, (cat, s)
+                    assert (shin @ frame.apply(-S.FORWARD)) > 0, (cat, s)
                 # elbow: the forearm turns forward from the upper arm, never past straight
                 upper = j[_jidx(body, f"lowerarm01.{s}")] - j[_jidx(body, f"upperarm01.{s}")]
                 fore = j[_jidx(body, f"wrist.{s}")] - j[_jidx(body, f"lowerarm01.{s}")]
-                hinge = P.JOINT_FRAMES["elbow"][0] * (1 if s == "L" else np.array([1, -1, -1]))
+                hinge = S.JOINT_FRAMES["elbow"][0] * (1 if s == "L" else np.array([1, -1, -1]))
                 axis = _world_rotation(body, rot, ARM_CHAIN, s).apply(hinge)
                 angle = np.degrees(np.arctan2(np.cross(upper, fore) @ axis, upper @ fore))
                 assert -2.0 < angle < 150.0, (cat, s, angle)
@@ -123,7 +127,7 @@ def test_sampling_is_deterministic_per_seed(body):
     c = P.sample_pose(body, np.random.default_rng(8))[0]
     np.testing.assert_array_equal(a[0], b[0])
     assert not np.allclose(a[0], c)
-    for f in (P.sample_global, P.sample_phenotype):
+    for f in (P.sample_global, PH.sample_phenotype):
         np.testing.assert_array_equal(f(np.random.default_rng(5)), f(np.random.default_rng(5)))
 
 
@@ -149,8 +153,8 @@ def test_walking_puts_one_foot_in_front_and_running_leans_with_bent_knees(body, 
     gap = np.abs(j[:, _jidx(body, "foot.L"), 1] - j[:, _jidx(body, "foot.R"), 1])
     assert gap.min() > 0.1, gap
     def knee_flexion(rots):  # absolute, degrees, (S, 2)
-        knees = P.anatomical_angles(body, rots)[:, [_jidx(body, "lowerleg01.L"), _jidx(body, "lowerleg01.R")], 0]
-        return np.degrees(knees) + P.REST_KNEE_FLEXION_DEG
+        knees = S.anatomical_angles(body, rots)[:, [_jidx(body, "lowerleg01.L"), _jidx(body, "lowerleg01.R")], 0]
+        return np.degrees(knees) + S.REST_KNEE_FLEXION_DEG
 
     rots, _, j = samples["running"]
     run, walk = knee_flexion(rots).max(axis=1), knee_flexion(samples["walking"][0]).max(axis=1)
@@ -161,7 +165,7 @@ def test_walking_puts_one_foot_in_front_and_running_leans_with_bent_knees(body, 
 def test_facing_direction(body):
     v, j = _pose(body, np.zeros((1, len(body.bone_labels), 3)))
     toes = j[0, _jidx(body, "toe3-1.L")] - j[0, _jidx(body, "foot.L")]
-    assert toes @ P.FORWARD > 0.1 and j[0, _jidx(body, "upperarm01.L")] @ P.LEFT > 0
+    assert toes @ S.FORWARD > 0.1 and j[0, _jidx(body, "upperarm01.L")] @ S.LEFT > 0
     face = v[0, body.regions()["head"]]
     assert face[:, 1].min() < j[0, _jidx(body, "head"), 1] - 0.08  # the nose points to -Y
     assert face[:, 1].max() < j[0, _jidx(body, "head"), 1] + 0.12
@@ -173,7 +177,7 @@ def random_bodies(body):
     rng = np.random.default_rng(11)
     ph, rots, glob = [], [], []
     for _ in range(100):
-        ph.append(P.sample_phenotype(rng))
+        ph.append(PH.sample_phenotype(rng))
         rots.append(P.sample_pose(body, rng, phenotype=ph[-1])[0])
         glob.append(P.sample_global(rng))
     trans = np.zeros((100, 3))
@@ -183,34 +187,34 @@ def random_bodies(body):
 
 def test_self_intersection_proxy_holds_on_random_poses(body, random_bodies):
     rots, ph = random_bodies.bone_rotations.numpy(), random_bodies.phenotype.numpy()
-    depth = np.concatenate([P.self_intersection_depth(body, rots[i : i + 25], ph[i : i + 25]) for i in (0, 25, 50, 75)])
+    depth = np.concatenate([C.self_intersection_depth(body, rots[i : i + 25], ph[i : i + 25]) for i in (0, 25, 50, 75)])
     assert depth.shape == (100,)
-    assert (depth <= P.SELF_INTERSECTION_TOLERANCE).all(), np.sort(depth)[-5:]
+    assert (depth <= C.SELF_INTERSECTION_TOLERANCE).all(), np.sort(depth)[-5:]
 
 
 def test_self_intersection_proxy_flags_broken_poses(body):
     n = len(body.bone_labels)
-    lo, hi = P.joint_limits(body)
+    lo, hi = S.joint_limits(body)
     ok = np.zeros((n, 3))
     hand_in_belly = ok.copy()  # elbow flexed 90 deg with the upper arm rotated inward and hanging
-    arm = P._aim(P._ARM_DOWN, P._arm_dir(15, 40), 90)
+    arm = P._aim(S._ARM_DOWN, P._arm_dir(15, 40), 90)
     hand_in_belly[_jidx(body, "upperarm01.L")] = arm
-    hand_in_belly[_jidx(body, "lowerarm01.L")] = P.JOINT_FRAMES["elbow"][0] * np.radians(60)
+    hand_in_belly[_jidx(body, "lowerarm01.L")] = S.JOINT_FRAMES["elbow"][0] * np.radians(60)
     legs_through = ok.copy()  # both thighs adducted 25 deg: the legs cross through each other
     legs_through[_jidx(body, "upperleg01.L"), 1] = np.radians(25)  # +y adducts the left hip
     legs_through[_jidx(body, "upperleg01.R"), 1] = -np.radians(25)
-    depth = P.self_intersection_depth(body, np.stack([ok, hand_in_belly, legs_through]))
+    depth = C.self_intersection_depth(body, np.stack([ok, hand_in_belly, legs_through]))
     assert depth[0] < 0.005
-    assert (depth[1:] > 2 * P.SELF_INTERSECTION_TOLERANCE).all(), depth
+    assert (depth[1:] > 2 * C.SELF_INTERSECTION_TOLERANCE).all(), depth
 
 
 def test_sample_global_yaw_and_tilt():
     rng = np.random.default_rng(0)
     g = np.stack([P.sample_global(rng) for _ in range(300)])
     r = Rotation.from_rotvec(g)
-    up = r.apply(P.UP)
+    up = r.apply(S.UP)
     assert np.degrees(np.arccos(np.clip(up[:, 2], -1, 1))).max() < 12  # small tilt
-    fwd = r.apply(P.FORWARD)
+    fwd = r.apply(S.FORWARD)
     yaw = np.arctan2(fwd[:, 0], -fwd[:, 1])
     assert yaw.min() < -2.8 and yaw.max() > 2.8  # full turn
     g = np.stack([P.sample_global(rng, yaw_range=(0.5, 0.6), tilt_sigma_deg=0.0) for _ in range(20)])
@@ -220,9 +224,9 @@ def test_sample_global_yaw_and_tilt():
 
 def test_sample_phenotype_covers_children_to_elderly(body):
     rng = np.random.default_rng(0)
-    ph = np.stack([P.sample_phenotype(rng) for _ in range(300)])
+    ph = np.stack([PH.sample_phenotype(rng) for _ in range(300)])
     assert ph.shape == (300, 6) and (ph >= 0).all() and (ph <= 1).all()
-    years = P.age_years(ph[:, 1])
+    years = PH.age_years(ph[:, 1])
     assert years.min() < 5 and years.max() > 75 and ((years > 18) & (years < 64)).mean() > 0.4
     assert ph[:, 0].min() < 0.1 and ph[:, 0].max() > 0.9
     heights = []
@@ -246,9 +250,9 @@ def test_estimator_error_is_realistic(body, random_bodies):
     n = 50
     truth = random_bodies.index(slice(0, n))
     before = {f.name: getattr(truth, f.name).clone() for f in dataclasses.fields(truth)}
-    cfg = P.EstimatorErrorConfig()
+    cfg = E.EstimatorErrorConfig()
     cam = np.array([0.0, -4.0, 0.3])
-    est = P.estimator_error(body, truth, np.random.default_rng(0), cfg, camera_center=cam)
+    est = E.estimator_error(body, truth, np.random.default_rng(0), cfg, camera_center=cam)
     for name, value in before.items():  # the input is untouched
         assert torch.equal(getattr(truth, name), value), name
     assert est.batch_size == n and est.bone_rotations.dtype == torch.float64
@@ -294,13 +298,13 @@ def test_estimator_error_is_realistic(body, random_bodies):
 
 def test_estimator_error_without_camera_keeps_translation(body, random_bodies):
     truth = random_bodies.index(slice(60, 62))
-    est = P.estimator_error(body, truth, np.random.default_rng(1))
+    est = E.estimator_error(body, truth, np.random.default_rng(1))
     assert torch.equal(est.translation, truth.translation)
-    zero = P.EstimatorErrorConfig(
+    zero = E.EstimatorErrorConfig(
         trunk_sigma_deg=0, limb_sigma_deg=0, twist_sigma_deg=0, extremity_sigma_deg=0, digit_sigma_deg=0,
         global_tilt_sigma_deg=0, global_yaw_sigma_deg=0, phenotype_sigma=(0,) * 6,
     )  # fmt: skip
-    same = P.estimator_error(body, truth, np.random.default_rng(1), zero)
+    same = E.estimator_error(body, truth, np.random.default_rng(1), zero)
     np.testing.assert_allclose(same.bone_rotations.numpy(), truth.bone_rotations.numpy(), atol=1e-12)
     np.testing.assert_allclose(same.phenotype.numpy(), truth.phenotype.numpy(), atol=1e-12)
 
@@ -317,30 +321,30 @@ def test_bad_inputs_raise(body):
     with pytest.raises(ValueError, match="phenotype"):
         P.sample_pose(body, rng, "standing", phenotype=np.zeros(3))
     with pytest.raises(ValueError, match="bone_rotations"):
-        P.within_limits(body, np.zeros((n, 2)))
+        S.within_limits(body, np.zeros((n, 2)))
     with pytest.raises(ValueError, match="bone_rotations"):
-        P.self_intersection_depth(body, np.zeros((5, 3)))
+        C.self_intersection_depth(body, np.zeros((5, 3)))
     with pytest.raises(ValueError, match="bone_rotations"):
-        P.clip_to_limits(body, np.full((n, 3), np.nan))
+        S.clip_to_limits(body, np.full((n, 3), np.nan))
     with pytest.raises(ValueError, match="yaw_range"):
         P.sample_global(rng, yaw_range=(1.0, -1.0))
     with pytest.raises(ValueError, match="yaw_range"):
         P.sample_global(rng, yaw_range=0.3)
     with pytest.raises(ValueError, match="rng"):
-        P.sample_phenotype(None)
+        PH.sample_phenotype(None)
 
     truth = body.default_params(1)
     with pytest.raises(ValueError, match="params"):
-        P.estimator_error(body, {"phenotype": 0}, rng)
+        E.estimator_error(body, {"phenotype": 0}, rng)
     broken = body.default_params(1)
     broken.bone_rotations = torch.zeros(1, 5, 3, dtype=torch.float64)
     with pytest.raises(ValueError, match="bone_rotations"):
-        P.estimator_error(body, broken, rng)
+        E.estimator_error(body, broken, rng)
     with pytest.raises(ValueError, match="camera_center"):
-        P.estimator_error(body, truth, rng, camera_center=np.zeros(2))
+        E.estimator_error(body, truth, rng, camera_center=np.zeros(2))
     with pytest.raises(ValueError, match="cfg"):
-        P.estimator_error(body, truth, rng, cfg="default")
+        E.estimator_error(body, truth, rng, cfg="default")
     with pytest.raises(ValueError, match="cfg.depth_range"):
-        P.estimator_error(body, truth, rng, P.EstimatorErrorConfig(depth_range=(0.2, 0.1)))
+        E.estimator_error(body, truth, rng, E.EstimatorErrorConfig(depth_range=(0.2, 0.1)))
     with pytest.raises(ValueError, match="cfg.phenotype_sigma"):
-        P.estimator_error(body, truth, rng, P.EstimatorErrorConfig(phenotype_sigma=(0.1,)))
+        E.estimator_error(body, truth, rng, E.EstimatorErrorConfig(phenotype_sigma=(0.1,)))

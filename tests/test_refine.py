@@ -5,31 +5,13 @@ import pytest
 import torch
 import trimesh
 
-from mgt.inference.refine import (
-    RefineConfig,
-    fixed_vertices,
-    pixel_normals,
-    read_normal_map,
-    refine,
-    vertex_normals_torch,
-)
+from mgt.inference.refine import RefineConfig, fixed_vertices, pixel_normals, read_normal_map, refine
 from mgt.render.camera import Camera
 from mgt.render.raycast import render
 
 
 def _camera(size=64):
     return Camera.look_at(eye=(0.0, -3.0, 0.0), target=(0.0, 0.0, 0.0), fov_deg=30.0, width=size, height=size)
-
-
-def test_vertex_normals_match_trimesh():
-    m = trimesh.creation.icosphere(2)
-    v = m.vertices * [1.0, 1.3, 0.8]
-    got = vertex_normals_torch(torch.from_numpy(v), torch.from_numpy(m.faces)).numpy()
-    ref = trimesh.Trimesh(v, m.faces, process=False).vertex_normals  # area weighting like ours
-    assert np.degrees(np.arccos(np.clip((got * ref).sum(1), -1, 1))).max() < 5  # trimesh weights by angle
-    from mesh_ops.normals import vertex_normals
-
-    np.testing.assert_allclose(got, vertex_normals(v, m.faces), atol=1e-10)
 
 
 def test_pixel_normal_gradient_matches_finite_differences():

@@ -12,7 +12,7 @@ import trimesh
 from shapes import fillpoly_silhouette
 
 from mgt.body.labels import SURFACE_LABELS
-from mgt.render.camera import Camera, sample_camera
+from mgt.render.camera import Camera, centered_K, focal_from_fov, framing_distance, sample_camera
 from mgt.render.lighting import constant_sh, directional_sh, random_sh, sh_irradiance
 from mgt.render.materials import random_background, surface_albedo
 from mgt.render.raycast import rasterize_ids, render
@@ -394,3 +394,17 @@ def test_random_background():
                                   random_background(np.random.default_rng(3), 8, 8))
     with pytest.raises(ValueError, match="height"):
         random_background(np.random.default_rng(0), 0, 8)
+
+
+def test_intrinsics_helpers_and_framing_distance(rng):
+    assert focal_from_fov(90.0, 200) == pytest.approx(100.0)
+    np.testing.assert_allclose(centered_K(100.0, 200, 120), [[100, 0, 99.5], [0, 100, 59.5], [0, 0, 1]])
+    cam = Camera.look_at((0.0, -3.0, 0.0), (0.0, 0.0, 0.0), fov_deg=40.0, width=64, height=48)
+    np.testing.assert_allclose(cam.K, centered_K(focal_from_fov(40.0, 64), 64, 48))
+    # at the framing distance every point projects inside the allowed box and one touches its edge
+    rel = rng.normal(size=(50, 3))
+    ax, ay = 0.3, 0.2
+    d = framing_distance(rel, ax, ay)
+    z = rel[:, 2] + d
+    ratio = np.maximum(np.abs(rel[:, 0]) / (ax * z), np.abs(rel[:, 1]) / (ay * z))
+    assert (z > 0).all() and ratio.max() == pytest.approx(1.0)

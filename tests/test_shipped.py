@@ -1,8 +1,9 @@
 """The shipped weights: present, small, half precision, matching this template and hierarchy, loadable."""
 
-import numpy as np
 import torch
+from test_template_regression import PINNED
 
+from mesh_ops.topology import faces_hash
 from mgt.checkpoints import DEFAULT_NORMAL_WEIGHTS, DEFAULT_WEIGHTS, MAX_BYTES
 
 
@@ -15,7 +16,9 @@ def test_shipped_reconstruction_weights_load_and_match_the_template(body):
     assert payload["metrics"]["test_split_200"]["MGTNet (2 blocks, shipped)"]["p2s_cm_icp"]["mean"] > 0
     rec = mgt.Reconstructor.from_pretrained()  # checks template topology and hierarchy hash
     assert rec.model.hierarchy_hash == payload["hierarchy"]
-    assert np.array_equal(rec.faces, body.faces)
+    assert faces_hash(rec.faces) == PINNED["faces_hash"] == rec.model.topology
+    # early weights files (the shipped one too) store the since-removed, never-read ModelConfig.extra: still loads
+    assert payload["model_config"].get("extra", {}) == {}
     assert (DEFAULT_WEIGHTS.parent / "MODEL_CARD.md").is_file()
 
 

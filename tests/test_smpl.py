@@ -306,6 +306,17 @@ def test_dr_round_trip_on_the_smpl_template(smpl):
         np.testing.assert_allclose(out, v, rtol=0, atol=1e-8)
 
 
+def test_no_keypoint_regressor(smpl):
+    """SMPL has no COCO-17 regressor: the interface says so and the fit refuses the model with a clear error."""
+    from mgt.fitting.fit import keypoint_regressor
+
+    with pytest.raises(NotImplementedError, match="SMPLBody"):
+        smpl.keypoint_regressor()
+    assert smpl.keypoint_kinematics() is None
+    with pytest.raises(ValueError, match="no COCO keypoint regressor for the 'smpl' model"):
+        keypoint_regressor(smpl)
+
+
 def test_bad_params_raise(smpl):
     p = smpl.default_params(1)
     p.bone_rotations = torch.zeros(1, 24, 3, dtype=torch.float64)

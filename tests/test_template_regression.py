@@ -49,6 +49,7 @@ def test_template_geometry_is_pinned(body):
                                                                   PINNED[key])
 
 
+@pytest.mark.slow  # rebuilds the hierarchy in a fresh process (no cache)
 @pytest.mark.parametrize("threads", [1, 2])
 def test_hierarchy_is_pinned(body, threads):
     """Also independent of the thread count (torch's round-off in the rest pose once changed it)."""
@@ -71,22 +72,21 @@ def test_hierarchy_is_pinned(body, threads):
 
 
 @pytest.fixture(scope="module")
-def output(body):
-    from mgt.data.generate import GenerateConfig, synthesize
+def output(body, tiny_sample):
     from mgt.inference.api import Reconstructor
     from mgt.model import MGTNet, ModelConfig
 
     torch.manual_seed(0)
     model = MGTNet(ModelConfig(width=4, latent=8, heads=2, norm="instance", afen_width=4, out_init_scale=0.3),
                    body.template_vertices, body.faces)
-    s, _ = synthesize(body, GenerateConfig(width=64, height=64, supersample=1), 0, "regression", 0)
+    s = tiny_sample
     cam = {"K": s["K"].tolist(), "R": s["R"].tolist(), "t": s["t"].tolist()}
     return Reconstructor(model, body).reconstruct(s["image"], s["est_body_vertices"], camera=cam), s
 
 
 def test_reconstruct_outputs_have_the_template_faces_and_round_trip(body, output):
     out, s = output
-    assert np.array_equal(out.faces, body.faces), "reconstruct returned faces other than the template's"
+    assert faces_hash(out.faces) == PINNED["faces_hash"], "reconstruct returned faces other than the template's"
     assert all(b.shape == (body.n_vertices, 3) for b in out.blocks)
     assert np.abs(out.vertices - s["est_body_vertices"]).max() > 1e-3  # the network did change the body
     dr = encode(body.template_vertices, body.faces, out.vertices)
@@ -117,6 +117,6 @@ def test_refined_outputs_keep_the_template(body, output):
     normals = s["normal"].astype(np.float64) / 127.0
     refined = Reconstructor(model, body).refine(out, s["image"], mask=s["mask"], normals=normals,
                                                 cfg=RefineConfig(iterations=5))
-    assert np.array_equal(refined.faces, body.faces) and refined.vertices.shape == (body.n_vertices, 3)
+    assert faces_hash(refined.faces) == PINNED["faces_hash"] and refined.vertices.shape == (body.n_vertices, 3)
     assert np.isfinite(refined.vertices).all() and np.abs(refined.vertices - out.vertices).max() > 0
     assert refined.refine_info["pixels"] > 0 and "refine" in refined.timings

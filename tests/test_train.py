@@ -86,6 +86,7 @@ def _train_losses(run_dir: Path) -> list[float]:
     return [float(r["value"]) for r in rows if r["split"] == "train" and r["key"] == "loss"]
 
 
+@pytest.mark.slow
 def test_two_process_ddp_matches_one_process(data, tmp_path, body):
     """torchrun with 2 gloo processes of batch 1 follows the curve of one process with batch 2."""
     with socket.socket() as s:
@@ -112,6 +113,7 @@ def test_two_process_ddp_matches_one_process(data, tmp_path, body):
     np.testing.assert_allclose(ddp, single, rtol=2e-2)  # then the same curve (Adam amplifies round-off)
 
 
+@pytest.mark.slow
 def test_sigterm_saves_a_resumable_checkpoint(data, tmp_path):
     """A background run killed with SIGTERM leaves last.pt at a finished step (SIGINT is ignored there)."""
     import signal
@@ -131,3 +133,71 @@ def test_sigterm_saves_a_resumable_checkpoint(data, tmp_path):
     assert proc.returncode == 130, err[-2000:]
     ckpt = load_checkpoint(run / "checkpoints" / "last.pt")
     assert ckpt["step"] >= 1
+
+
+def test_resume_refuses_another_model_config_a_weights_file_and_cleans_temporaries(data, tmp_path):
+    from mgt.checkpoints import export_weights
+    from mgt.errors import CheckpointError
+
+    run = tmp_path / "r"
+    train(_cfg(data, steps=3), run, progress=False)
+    with pytest.raises(CheckpointError, match=r"another model config; differing fields: model\.width: 4 -> 8"):
+        train(_cfg(data, model=ModelConfig(**{**SMALL, "width": 8})), run, resume=True, progress=False)
+    stale = run / "checkpoints" / ".last.abc123.tmp.pt"
+    stale.write_bytes(b"half a checkpoint")
+    weights = export_weights(run / "checkpoints" / "last.pt", tmp_path / "w.pt")
+    (run / "checkpoints" / "last.pt").write_bytes(weights.read_bytes())
+    with pytest.raises(CheckpointError, match="a weights file, not a training checkpoint"):
+        train(_cfg(data), run, resume=True, progress=False)
+    assert not stale.exists()  # temporaries of a killed save are removed at the next start
+
+
+def _with_nan(src: Path, dst: Path, split: str) -> Path:
+    """A copy of the data whose ``split`` has NaN in its ground-truth vertices."""
+    import shutil
+
+    shutil.copytree(src, dst)
+    f = next((dst / split).glob("shard_*/gt_vertices.npy"))
+    arr = np.load(f)
+    arr[0, 0, 0] = np.nan
+    np.save(f, arr)
+    return dst
+
+
+def test_non_finite_losses_stop_with_the_step(data, tmp_path):
+    from mgt.errors import TrainingError
+
+    bad_train = _with_nan(data, tmp_path / "bad_train", "train")
+    with pytest.raises(TrainingError, match=r"non-finite training loss at step \d+"):
+        train(_cfg(bad_train), tmp_path / "r1", progress=False)
+    bad_val = _with_nan(data, tmp_path / "bad_val", "val")
+    with pytest.raises(TrainingError, match=r"non-finite validation value at step 3 .*'val' split"):
+        train(_cfg(bad_val), tmp_path / "r2", progress=False)
+
+
+@pytest.mark.parametrize("kw, match", [
+    ({"grad_clip": float("nan")}, "grad_clip must be a finite number"),
+    ({"threads": -1}, "threads must be >= 0"),
+    ({"steps": 0}, "steps must be >= 1"),
+    ({"batch_size": 2.5}, "batch_size must be an integer"),
+    ({"lr": -1.0}, "lr must be > 0"),
+    ({"lr_min_ratio": 2.0}, r"lr_min_ratio must be in \[0, 1\]"),
+])
+def test_config_values_are_checked(kw, match):
+    with pytest.raises(ValueError, match=match):
+        TrainConfig(**kw)
+
+
+def test_rng_state_round_trips_through_a_safe_load(tmp_path):
+    import random
+
+    from mgt.training.harness import rng_state, set_rng_state
+
+    state = rng_state()
+    torch.save(state, tmp_path / "rng.pt")
+    expected = (torch.rand(3), np.random.rand(3), random.random())  # noqa: NPY002 - the global streams saved
+    set_rng_state(torch.load(tmp_path / "rng.pt", weights_only=True))
+    got = (torch.rand(3), np.random.rand(3), random.random())  # noqa: NPY002
+    torch.testing.assert_close(got[0], expected[0])
+    np.testing.assert_array_equal(got[1], expected[1])
+    assert got[2] == expected[2]

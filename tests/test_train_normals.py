@@ -12,16 +12,8 @@ SMALL = NormalNetConfig(base=8, levels=3, groups=4, scale=0.5)
 
 
 @pytest.fixture(scope="module")
-def data(body, tmp_path_factory):
-    from mgt.data.generate import GenerateConfig, synthesize
-    from mgt.data.shards import write_shard
-
-    root = tmp_path_factory.mktemp("ndata")
-    cfg = GenerateConfig(width=32, height=32, supersample=1)
-    for split, count in (("train", 4), ("val", 2)):
-        samples = [synthesize(body, cfg, 0, split, i)[0] for i in range(count)]
-        write_shard(root / split / "shard_00000", samples, [{"index": k} for k in range(count)])
-    return root
+def data(tiny_data):
+    return tiny_data  # the session's shared generated data (64 x 64, 4 train / 2 val samples)
 
 
 def _cfg(data, **kw):

@@ -15,15 +15,14 @@ FRAMES = 5
 
 
 @pytest.fixture(scope="module")
-def clip(body, tmp_path_factory):
+def clip(tiny_sample, tmp_path_factory):
     """A 5-frame MP4 of a synthetic subject whose body turns a little each frame, with its JSONL files."""
     import cv2
 
-    from mgt.data.generate import GenerateConfig, synthesize
-
     root = tmp_path_factory.mktemp("clip")
-    s, _ = synthesize(body, GenerateConfig(width=80, height=64, supersample=1), 0, "videotest", 0)
-    writer = cv2.VideoWriter(str(root / "clip.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 10.0, (80, 64))
+    s = tiny_sample
+    h, w = s["image"].shape[:2]
+    writer = cv2.VideoWriter(str(root / "clip.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 10.0, (w, h))
     est = s["est_body_vertices"].astype(np.float64)
     c = est.mean(0)
     lines = []

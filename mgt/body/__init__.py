@@ -1,7 +1,13 @@
 """Body models behind one interface. ``get_body_model(name)`` returns a cached instance.
 
 Backends: ``anny`` (default, open) and ``smpl`` (SMPL from a user-supplied ``.pkl`` / ``.npz`` model file at
-``$MGT_SMPL_PATH``, never shipped; see ``mgt.body.smpl``). Callers only use the ``BodyModel`` interface.
+``$MGT_SMPL_PATH``, never shipped; see ``mgt.body.smpl``). Callers only use the ``BodyModel`` interface
+(posing, skinning weights, regions, the COCO-17 ``keypoint_regressor``).
+
+Body knowledge beside the backends: ``mgt.body.skeleton`` (Anny's anatomical frames and joint limits:
+``joint_limits``, ``anatomical_angles``, ``clip_to_limits``, ``within_limits``), ``mgt.body.collision`` (the
+self-intersection estimate ``self_intersection_depth``), ``mgt.body.anny_keypoints`` (Anny's COCO-17 regressor and
+its forward-kinematics fast path) and ``mgt.body.labels``. May import mesh_ops and third-party packages only.
 """
 
 from __future__ import annotations

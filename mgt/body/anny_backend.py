@@ -1,4 +1,8 @@
-"""Anny body model (Apache-2.0; model data ships inside the ``anny`` wheel)."""
+"""Anny body model (Apache-2.0; model data ships inside the ``anny`` wheel).
+
+Owns ``AnnyBody``: the body-surface template, skinning weights, posing, and the COCO-17 keypoints
+(``keypoint_regressor`` / ``keypoint_kinematics``, built in ``mgt.body.anny_keypoints``).
+"""
 
 from __future__ import annotations
 
@@ -8,6 +12,7 @@ import numpy as np
 import torch
 
 from mesh_ops.topology import largest_component
+from mgt.body.anny_keypoints import AnnyKeypoints, coco17_regressor
 from mgt.body.base import BodyModel, BodyParams
 
 log = logging.getLogger(__name__)
@@ -66,6 +71,18 @@ class AnnyBody(BodyModel):
             np.add.at(dense, (np.repeat(np.arange(len(idx)), idx.shape[1]), idx.ravel()), w.ravel())
             self._weights = dense / dense.sum(axis=1, keepdims=True)
         return self._weights
+
+    def keypoint_regressor(self) -> np.ndarray:
+        """COCO-17 regressor (17, n) over the template vertices (``mgt.body.anny_keypoints.coco17_regressor``)."""
+        if getattr(self, "_keypoint_regressor", None) is None:
+            self._keypoint_regressor = coco17_regressor(self)
+        return self._keypoint_regressor
+
+    def keypoint_kinematics(self) -> AnnyKeypoints:
+        """COCO-17 keypoints of a fixed phenotype by forward kinematics (``mgt.body.anny_keypoints.AnnyKeypoints``)."""
+        if getattr(self, "_keypoint_kinematics", None) is None:
+            self._keypoint_kinematics = AnnyKeypoints(self, self.keypoint_regressor())
+        return self._keypoint_kinematics
 
     def rest_vertices(self, phenotype: torch.Tensor) -> torch.Tensor:
         """Rest-pose vertices for phenotypes (B, P): (B, n, 3) float64."""

@@ -24,6 +24,13 @@ REGION_PREFIXES = {
     "foot": ("foot", "toe"),
 }
 
+# The COCO-17 keypoints, in the row order of ``BodyModel.keypoint_regressor``; "left" is the person's left.
+COCO17_NAMES = (
+    "nose", "left_eye", "right_eye", "left_ear", "right_ear", "left_shoulder", "right_shoulder", "left_elbow",
+    "right_elbow", "left_wrist", "right_wrist", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle",
+    "right_ankle",
+)  # fmt: skip
+
 
 @dataclass
 class BodyParams:
@@ -160,6 +167,24 @@ class BodyModel(ABC):
     def skinning_weights(self) -> np.ndarray:
         """Dense linear-blend skinning weights (n, J) float64 in the template topology (rows sum to 1)."""
         raise NotImplementedError(f"{type(self).__name__} does not expose skinning weights")
+
+    def keypoint_regressor(self) -> np.ndarray:
+        """COCO-17 keypoint regressor: (17, n) float64 weights over the template vertices (rows sum to 1).
+
+        ``keypoints = W @ vertices``, rows in ``COCO17_NAMES`` order; built once per body model and cached (the
+        returned array is shared: do not modify it). Backends without one raise ``NotImplementedError``.
+        """
+        raise NotImplementedError(f"{type(self).__name__} has no COCO-17 keypoint regressor")
+
+    def keypoint_kinematics(self):
+        """Optional fast path for the COCO-17 keypoints of a fixed phenotype, or None (the default).
+
+        Backends that have one return an object (cached per body model) whose
+        ``keypoints(rotations (B, J, 3), phenotype (B, P)) -> (B, 17, 3)`` float64 gives the model-space keypoints
+        (no global orientation or translation) equal to ``keypoint_regressor() @ pose(...)``, differentiable in the
+        rotations but not in the phenotype, without skinning every vertex.
+        """
+        return None
 
     def regions(self) -> dict[str, np.ndarray]:
         """Body-part masks over template vertices, by each vertex's dominant bone.

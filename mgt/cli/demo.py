@@ -7,18 +7,20 @@ rebuilt body, and the halfway blend of the canonical and posed DRs) in the templ
 
 from __future__ import annotations
 
+import argparse
 import json
 import time
 from pathlib import Path
 
-import numpy as np
-import torch
-
-from mgt.io import atomic_write, save_mesh
+from mgt.cli.args import nonnegative_float, nonnegative_int
+from mgt.io import atomic_write, save_mesh, write_image
 
 
 def random_params(body, count: int, seed: int, bone_sigma: float = 0.3):
     """Random phenotypes, per-bone rotations (per-axis sigma, radians) and a random yaw."""
+    import numpy as np
+    import torch
+
     g = torch.Generator().manual_seed(seed)
     p = body.default_params(count)
     p.phenotype = torch.rand(count, len(body.phenotype_labels), generator=g, dtype=torch.float64)
@@ -29,6 +31,9 @@ def random_params(body, count: int, seed: int, bone_sigma: float = 0.3):
 
 
 def run_demo(out_dir: str | Path, seed: int = 0, bone_sigma: float = 0.3) -> dict:
+    """Pose a random body, encode it to the DR, rebuild it; write the meshes and return the figures."""
+    import numpy as np
+
     from mesh_ops import Reconstructor, encode, identity_dr
     from mgt.body import get_body_model
 
@@ -72,7 +77,8 @@ def run_demo(out_dir: str | Path, seed: int = 0, bone_sigma: float = 0.3) -> dic
 
 def run_reconstruction_demo(weights: str | Path, out_dir: str | Path, seed: int = 0) -> dict:
     """Reconstruct a held-out synthetic subject with trained weights; write meshes, a PNG and a report."""
-    import cv2
+    import numpy as np
+    import torch
 
     from mgt.body import get_body_model
     from mgt.checkpoints import model_from_checkpoint
@@ -110,8 +116,7 @@ def run_reconstruction_demo(weights: str | Path, out_dir: str | Path, seed: int 
     err = per_vertex_error(aligned, gt, faces)
     panels = [sample["image"], headlight_image(est, faces, cam), headlight_image(pred, faces, cam),
               headlight_image(gt, faces, cam), headlight_image(aligned, faces, cam, heatmap_colors(err, 0.05))]
-    sheet = cv2.cvtColor(np.concatenate(panels, axis=1), cv2.COLOR_RGB2BGR)
-    files["panel_png"] = atomic_write(out_dir / "demo.png", lambda tmp: cv2.imwrite(tmp, sheet))
+    files["panel_png"] = write_image(out_dir / "demo.png", np.concatenate(panels, axis=1))
     report = {"weights": str(weights), "seed": seed, "category": meta["category"],
               "network_seconds": t_net, "metrics": metrics, "files": {k: str(v) for k, v in files.items()},
               "panel": "input image | body estimate | reconstruction | ground truth | error after ICP (0-5 cm)"}
@@ -120,8 +125,8 @@ def run_reconstruction_demo(weights: str | Path, out_dir: str | Path, seed: int 
 
 
 def run_image_demo(weights, image, body, out_dir: str | Path, camera=None, mask=None) -> dict:
-    """Reconstruct the user's ``image`` with ``body`` (see ``mgt.inference.inputs``); write meshes, a PNG and a report."""
-    import cv2
+    """Reconstruct the user's ``image`` with ``body`` (``mgt.inference.inputs``); write meshes, a PNG, a report."""
+    import numpy as np
 
     from mgt.inference.api import Reconstructor
     from mgt.inference.inputs import read_image
@@ -134,8 +139,7 @@ def run_image_demo(weights, image, body, out_dir: str | Path, camera=None, mask=
     files = out.save(out_dir, image=img, mask=mask, overlay=False)
     panels = [img, overlay_image(img, out.body_vertices, out.faces, out.camera),
               overlay_image(img, out.vertices, out.faces, out.camera)]
-    sheet = cv2.cvtColor(np.concatenate(panels, axis=1), cv2.COLOR_RGB2BGR)
-    files["panel_png"] = atomic_write(out_dir / "demo.png", lambda tmp: cv2.imwrite(tmp, sheet))
+    files["panel_png"] = write_image(out_dir / "demo.png", np.concatenate(panels, axis=1))
     report = {"weights": str(recon.source), "image": str(image), "network_seconds": out.timings["network"],
               "timings_s": out.timings, "files": {k: str(v) for k, v in files.items()},
               "panel": "input image | body estimate | reconstruction"}
@@ -164,3 +168,42 @@ def print_report(report: dict) -> None:
     for name, path in report["files"].items():
         print(f"wrote {name:8s} {path}")
     print("(the full image-to-mesh reconstruction is not built yet; this shows the representation it rests on)")
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from mgt.checkpoints import DEFAULT_WEIGHTS
+
+    weights = args.weights or (DEFAULT_WEIGHTS if DEFAULT_WEIGHTS.is_file() else None)
+    if args.image is not None or args.body is not None:
+        if args.image is None or args.body is None:
+            raise ValueError("--image and --body go together")
+        print_reconstruction_report(run_image_demo(weights, args.image, args.body, args.out, camera=args.camera,
+                                                   mask=args.mask))
+    elif weights is not None:
+        print_reconstruction_report(run_reconstruction_demo(weights, args.out, seed=args.seed))
+    else:
+        print_report(run_demo(args.out, seed=args.seed, bone_sigma=args.bone_sigma))
+    return 0
+
+
+def add_parsers(sub) -> None:
+    demo = sub.add_parser(
+        "demo",
+        help="run the main job on the embedded default body model",
+        description="With the shipped weights: reconstruct a held-out synthetic subject (or --image with --body), "
+        "write the mesh (OBJ, GLB) and a PNG (input | body estimate | reconstruction | ground truth | error after "
+        "ICP), print the metrics. Without weights: the deformation-representation round trip on a random body.",
+    )
+    demo.add_argument("--out", default="outputs/demo", help="output folder (default: %(default)s)")
+    demo.add_argument("--seed", type=nonnegative_int, default=0, help="random seed of the body (default: %(default)s)")
+    demo.add_argument("--weights", default=None,
+                      help="trained weights or checkpoint; default: the shipped weights if present, else the "
+                      "deformation-representation demo")
+    demo.add_argument("--image", default=None, help="reconstruct this image instead of a synthetic subject")
+    demo.add_argument("--body", default=None, help="body estimate for --image (docs/formats.md)")
+    demo.add_argument("--camera", default=None, help="camera JSON for --image (default: a field-of-view guess)")
+    demo.add_argument("--mask", default=None, help="person mask for --image")
+    demo.add_argument("--bone-sigma", type=nonnegative_float, default=0.3,
+                      help="per-axis std of the random bone rotations in radians (default: %(default)s)")
+    demo.set_defaults(func=_cmd_demo)
+

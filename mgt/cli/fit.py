@@ -3,7 +3,8 @@
 One image:  ``mgt fit-body IMAGE --keypoints K.json [--mask M.png] [--camera CAM.json] [--person-index N]
 --out BODY.json``. A video: ``mgt fit-body VIDEO_OR_FRAME --keypoints K.jsonl [--camera CAM.json|CAMS.jsonl]
 --out BODIES.jsonl`` (one body per line, in frame order). The image (or video) gives the image size, which the
-default camera (``mgt.inference.inputs.read_camera(None, w, h)``), normalised MediaPipe landmarks and the mask check need.
+default camera (``mgt.inference.inputs.read_camera(None, w, h)``), normalised MediaPipe landmarks and the mask check
+need.
 """
 
 from __future__ import annotations

@@ -37,13 +37,13 @@ class Augment:
     shift: float = 0.0
 
     def __call__(self, sample: dict, rng: np.random.Generator) -> dict:
-        sample = colour_jitter(sample, rng, self)
+        sample = color_jitter(sample, rng, self)
         if self.crop_scale > 0 or self.shift > 0:
             sample = crop_and_scale(sample, rng, self.crop_scale, self.shift)
         return sample
 
 
-def colour_jitter(sample: dict, rng: np.random.Generator, aug: Augment) -> dict:
+def color_jitter(sample: dict, rng: np.random.Generator, aug: Augment) -> dict:
     """Brightness / contrast / saturation / hue changes of ``sample["image"]`` (H, W, 3) uint8."""
     if not (aug.brightness or aug.contrast or aug.saturation or aug.hue):
         return sample
@@ -62,6 +62,9 @@ def colour_jitter(sample: dict, rng: np.random.Generator, aug: Augment) -> dict:
     out = dict(sample)
     out["image"] = (np.clip(img, 0, 1) * 255 + 0.5).astype(np.uint8)
     return out
+
+
+colour_jitter = color_jitter  # the earlier spelling, kept for existing callers
 
 
 def crop_and_scale(sample: dict, rng: np.random.Generator, crop_scale: float, shift: float) -> dict:
@@ -113,7 +116,14 @@ class ShardDataset(Dataset):
             raise ValueError(f"{split_dir}: no complete shards")
         self.offsets = np.cumsum([0] + [len(s) for s in self.shards])
         manifest = split_dir / "manifest.json"
-        self.manifest = json.loads(manifest.read_text()) if manifest.exists() else None
+        self.manifest = None
+        if manifest.exists():
+            try:
+                self.manifest = json.loads(manifest.read_text())
+            except (ValueError, UnicodeDecodeError) as exc:
+                raise ValueError(f"{manifest}: unreadable manifest ({exc})") from None
+            if not isinstance(self.manifest, dict):
+                raise ValueError(f"{manifest}: not a JSON object")
         self.augment = augment
         self.seed = seed
         self.epoch = 0

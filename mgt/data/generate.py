@@ -23,7 +23,9 @@ import torch
 
 from mgt.config import to_dict
 from mgt.data.clothing import ClothingConfig, outfit_offsets, sample_outfit
-from mgt.data.poses import EstimatorErrorConfig, estimator_error, sample_global, sample_phenotype, sample_pose
+from mgt.data.estimator import EstimatorErrorConfig, estimator_error
+from mgt.data.phenotypes import sample_phenotype
+from mgt.data.poses import sample_global, sample_pose
 from mgt.data.shards import list_shards, remove_partial_shards, shard_name, write_shard
 from mgt.io import atomic_write
 
@@ -154,7 +156,8 @@ def generate_split(root: str | Path, split: str, count: int, seed: int, cfg: Gen
     """Generate (or resume) ``count`` samples of ``split`` under ``root``; returns the split manifest.
 
     Finished shards are kept and skipped; leftovers of an interrupted run are removed first. The manifest
-    (``<root>/<split>/manifest.json``) is written atomically at the end.
+    (``<root>/<split>/manifest.json``, atomic) is written before the first shard with the run's settings
+    (``"complete": false``) and again at the end with the shard list; a rerun with other settings is refused.
     """
     from tqdm import tqdm
 
@@ -170,11 +173,28 @@ def generate_split(root: str | Path, split: str, count: int, seed: int, cfg: Gen
     body = get_body_model(cfg.body_model)
     settings = {"seed": int(seed), "count": int(count), "config": to_dict(cfg), "data_version": DATA_VERSION,
                 "template_hash": body.template_hash(), "body_model": cfg.body_model}
+    keys = ("seed", "config", "data_version", "template_hash")
     if manifest_path.exists():
-        old = json.loads(manifest_path.read_text())
-        same = {k: old.get(k) for k in ("seed", "config", "data_version", "template_hash")}
-        if same != {k: settings[k] for k in same}:
-            raise ValueError(f"{manifest_path}: existing data was made with other settings; use another folder")
+        try:
+            old = json.loads(manifest_path.read_text())
+            if not isinstance(old, dict):
+                raise ValueError("not a JSON object")
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise ValueError(f"{manifest_path}: unreadable manifest ({exc}); remove the folder or choose another "
+                             "one") from None
+        differ = [k for k in keys if old.get(k) != settings[k]]
+        if differ:
+            raise ValueError(f"{manifest_path}: existing data was made with other settings ({', '.join(differ)} "
+                             "differ); use another folder")
+    else:
+        for p in list_shards(split_dir):  # shards of a run interrupted before manifests were written first
+            meta = json.loads((p / "meta.json").read_text())
+            if meta.get("seed") != int(seed) or meta.get("template_hash") != settings["template_hash"]:
+                raise ValueError(f"{p}: a shard of another run (seed {meta.get('seed')}) without a manifest; "
+                                 "use another folder")
+    # the manifest exists before the first shard, so an interrupted run can only be resumed with its settings
+    atomic_write(manifest_path, lambda tmp: Path(tmp).write_text(json.dumps(
+        {**settings, "split": split, "version": DATA_VERSION, "complete": False}, indent=2)))
     for p in remove_partial_shards(split_dir):
         log.info("removed the unfinished shard %s", p)
     n_shards = (count + cfg.shard_size - 1) // cfg.shard_size
@@ -203,7 +223,7 @@ def generate_split(root: str | Path, split: str, count: int, seed: int, cfg: Gen
     elapsed = time.perf_counter() - t0
     shards = list_shards(split_dir)
     size = sum(f.stat().st_size for p in shards for f in p.iterdir())
-    manifest = {**settings, "split": split, "version": DATA_VERSION,
+    manifest = {**settings, "split": split, "version": DATA_VERSION, "complete": True,
                 "shards": [{"name": p.name, "count": int(json.loads((p / "meta.json").read_text())["count"])}
                            for p in shards],
                 "bytes": int(size), "last_run": {"generated": made, "seconds": round(elapsed, 2)}}

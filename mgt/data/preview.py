@@ -31,19 +31,19 @@ def contact_sheet(root: str | Path, split: str, out: str | Path, count: int = 16
 
     from mgt.body import get_body_model
     from mgt.data.dataset import ShardDataset
-    from mgt.io import atomic_write
+    from mgt.io import write_image
 
+    for name, value in (("count", count), ("columns", columns), ("size", size)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"--{name} must be an integer >= 1, got {value!r}")
     ds = ShardDataset(root, split)
-    if count < 1:
-        raise ValueError(f"--count must be >= 1, got {count}")
+    if not 0 <= start < len(ds):
+        raise ValueError(f"start: {start} outside the {len(ds)} samples of {split}")
     count = min(count, len(ds) - start)
-    faces = get_body_model(ds.manifest["body_model"] if ds.manifest else "anny").faces
+    faces = get_body_model(ds.manifest.get("body_model", "anny") if ds.manifest else "anny").faces
     rows = [sample_panels(ds.raw(start + k), faces, size) for k in range(count)]
     blank = np.zeros_like(rows[0])
     while len(rows) % columns:
         rows.append(blank)
     grid = np.concatenate([np.concatenate(rows[r:r + columns], axis=1) for r in range(0, len(rows), columns)], axis=0)
-    out = Path(out)
-    bgr = cv2.cvtColor(grid, cv2.COLOR_RGB2BGR)
-    atomic_write(out, lambda tmp: cv2.imwrite(tmp, bgr, [cv2.IMWRITE_PNG_COMPRESSION, 9]))
-    return out
+    return write_image(out, grid, params=(cv2.IMWRITE_PNG_COMPRESSION, 9))

@@ -39,20 +39,15 @@ def _find(folder: Path, stem: str, suffixes) -> Path | None:
 
 def read_image(path: Path) -> np.ndarray:
     """RGB uint8 (H, W, 3); raises ValueError naming the file if it cannot be decoded."""
-    import cv2
+    from mgt.io import decode_image, read_bytes
 
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise ValueError(f"{path}: not a readable image")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return decode_image(read_bytes(path, "image"), str(path))[0]
 
 
 def read_mask(path: Path, shape: tuple[int, int]) -> np.ndarray:
-    import cv2
+    from mgt.io import decode_image, read_bytes
 
-    m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if m is None:
-        raise ValueError(f"{path}: not a readable mask image")
+    m = decode_image(read_bytes(path, "mask image"), str(path), color=False)[0]
     if m.shape != shape:
         raise ValueError(f"{path}: mask is {m.shape[1]}x{m.shape[0]}, image is {shape[1]}x{shape[0]}")
     return (m > 0).astype(np.uint8)
@@ -186,9 +181,7 @@ class RegisteredDataset(Dataset):
 
 def export_registered(samples, out_dir: str | Path, faces: np.ndarray) -> Path:
     """Write generated samples (dicts as from ``ShardDataset.raw``) in the registered-data layout."""
-    import cv2
-
-    from mgt.io import atomic_write, save_mesh
+    from mgt.io import atomic_write, save_mesh, write_image
 
     out = Path(out_dir)
     cams = {}
@@ -196,10 +189,8 @@ def export_registered(samples, out_dir: str | Path, faces: np.ndarray) -> Path:
         sid = f"{k:04d}"
         for sub in ("images", "masks", "meshes", "bodies"):
             (out / sub).mkdir(parents=True, exist_ok=True)
-        rgb = cv2.cvtColor(s["image"], cv2.COLOR_RGB2BGR)
-        atomic_write(out / "images" / f"{sid}.png", lambda tmp, rgb=rgb: cv2.imwrite(tmp, rgb))
-        mask = (s["mask"] > 0).astype(np.uint8) * 255
-        atomic_write(out / "masks" / f"{sid}.png", lambda tmp, mask=mask: cv2.imwrite(tmp, mask))
+        write_image(out / "images" / f"{sid}.png", s["image"])
+        write_image(out / "masks" / f"{sid}.png", (s["mask"] > 0).astype(np.uint8) * 255)
         save_mesh(out / "meshes" / f"{sid}.ply", s["gt_vertices"].astype(np.float64), faces)
         body = {key: np.asarray(s["est_" + key]).tolist()
                 for key in ("phenotype", "bone_rotations", "global_orient", "translation")}

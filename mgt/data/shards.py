@@ -2,7 +2,7 @@
 
 Layout of a split folder::
 
-    <root>/<split>/manifest.json          split summary (written when a generation run finishes)
+    <root>/<split>/manifest.json          split settings (written first) and summary (when the run finishes)
     <root>/<split>/shard_00000/meta.json  count, field shapes/dtypes, per-sample metadata (JSON)
     <root>/<split>/shard_00000/<field>.npy  arrays of shape (count, ...)
 

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from mgt.checkpoints import model_from_checkpoint
-from mgt.io import atomic_write
+from mgt.io import atomic_write, write_image
 
 METRICS = ("p2s_cm", "chamfer_cm", "normal_deg")
 
@@ -47,11 +47,16 @@ def evaluate(data: str | Path, split: str, models: dict[str, str], count: int | 
     from mgt.data.dataset import ShardDataset
     from mgt.evaluation.metrics import evaluate_mesh, icp_align, per_vertex_error, render_heatmap
 
+    if count is not None and (isinstance(count, bool) or not isinstance(count, int) or count < 1):
+        raise ValueError(f"count: expected an integer >= 1, got {count!r}")
+    loaded = {name: model_from_checkpoint(path) for name, path in models.items()}  # bad files fail before any work
     ds = ShardDataset(data, split)
-    body = get_body_model(ds.manifest["body_model"] if ds.manifest else "anny")
+    body = get_body_model(ds.manifest.get("body_model", "anny") if ds.manifest else "anny")
     faces = body.faces
     n = len(ds) if count is None else min(count, len(ds))
-    loaded = {name: model_from_checkpoint(path) for name, path in models.items()}
+    bad = [i for i in heatmaps if not 0 <= i < n]
+    if bad:
+        raise ValueError(f"heatmaps: sample indices {bad} outside the {n} evaluated samples")
     names = ["body estimate"] + list(loaded) + [f"{k} (GT body)" for k in loaded if gt_body_upper_bound]
     per_sample: dict[str, list[dict]] = {k: [] for k in names}
     heat = {}
@@ -107,7 +112,6 @@ def markdown_table(results: dict) -> str:
 
 
 def write_outputs(results: dict, heat: dict, out_dir: Path) -> None:
-    import cv2
 
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write(out_dir / "results.json", lambda tmp: Path(tmp).write_text(json.dumps(results, indent=1)))
@@ -115,4 +119,4 @@ def write_outputs(results: dict, heat: dict, out_dir: Path) -> None:
     for (i, name), img in heat.items():
         safe = "".join(c if c.isalnum() else "_" for c in name).strip("_")
         path = out_dir / "heatmaps" / f"sample{i:04d}_{safe}.png"
-        atomic_write(path, lambda tmp, img=img: cv2.imwrite(tmp, cv2.cvtColor(img, cv2.COLOR_RGB2BGR)))
+        write_image(path, img)

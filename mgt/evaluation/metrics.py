@@ -24,8 +24,9 @@ import igl
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from mesh_ops.checks import check_points, to_numpy
-from mgt.render.camera import Camera
+from mesh_ops.alignment import rigid_transform
+from mesh_ops.checks import check_array, check_mesh, check_points, positive_float, positive_int
+from mgt.render.camera import Camera, focal_from_fov, framing_distance
 from mgt.render.lighting import constant_sh, directional_sh
 from mgt.render.raycast import render
 
@@ -50,36 +51,17 @@ _COLORMAPS = {"viridis": cv2.COLORMAP_VIRIDIS, "turbo": cv2.COLORMAP_TURBO, "inf
 # ---------------------------------------------------------------------------- input checks
 
 
+def _mesh(v, f, v_name: str, f_name: str) -> tuple[np.ndarray, np.ndarray]:
+    """(n, 3) float64 C-contiguous finite vertices (n >= 3), (m, 3) int64 faces (degenerate triangles allowed)."""
+    return check_mesh(v, f, v_name, f_name, min_vertices=3, allow_degenerate=True)
+
+
 def _vertices(x, name: str) -> np.ndarray:
     """(n, 3) float64 C-contiguous finite vertices (n >= 3)."""
     v = check_points(x, name, batched=False)
     if len(v) < 3:
-        raise ValueError(f"{name}: expected at least 3 vertices, got {len(v)}")
+        raise ValueError(f"{name}: expected at least 3 vertices, got shape {tuple(v.shape)}")
     return np.ascontiguousarray(v)
-
-
-def _faces(x, n_vertices: int, name: str) -> np.ndarray:
-    """(m, 3) int64 C-contiguous triangle indices in [0, n_vertices) (degenerate triangles are allowed)."""
-    if x is None:
-        raise ValueError(f"{name}: required (an (m, 3) integer array)")
-    f = to_numpy(x, name)
-    if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
-        raise ValueError(f"{name}: expected a non-empty (m, 3) triangle array, got shape {tuple(f.shape)}")
-    if np.issubdtype(f.dtype, np.floating):
-        if not np.isfinite(f).all() or (f != np.round(f)).any():
-            raise ValueError(f"{name}: indices must be integers")
-    elif not np.issubdtype(f.dtype, np.integer):
-        raise ValueError(f"{name}: expected integer indices, got dtype {f.dtype}")
-    f = np.ascontiguousarray(f, dtype=np.int64)
-    lo, hi = int(f.min()), int(f.max())
-    if lo < 0 or hi >= n_vertices:
-        raise ValueError(f"{name}: indices must lie in [0, {n_vertices - 1}], found range [{lo}, {hi}]")
-    return f
-
-
-def _mesh(v, f, v_name: str, f_name: str) -> tuple[np.ndarray, np.ndarray]:
-    v = _vertices(v, v_name)
-    return v, _faces(f, len(v), f_name)
 
 
 def _pair(pred_v, gt_v, faces, pred_faces, gt_faces):
@@ -92,9 +74,7 @@ def _pair(pred_v, gt_v, faces, pred_faces, gt_faces):
 
 
 def _count(x, name: str = "count") -> int:
-    if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or int(x) < 1:
-        raise ValueError(f"{name}: expected a positive integer, got {x!r}")
-    return int(x)
+    return positive_int(x, name)
 
 
 def _rng(seed) -> np.random.Generator:
@@ -103,16 +83,6 @@ def _rng(seed) -> np.random.Generator:
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or int(seed) < 0:
         raise ValueError(f"seed: expected a non-negative integer or a numpy Generator, got {seed!r}")
     return np.random.default_rng(int(seed))
-
-
-def _positive(x, name: str) -> float:
-    try:
-        val = float(x)
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"{name}: expected a positive number, got {x!r}") from e
-    if not (math.isfinite(val) and val > 0):
-        raise ValueError(f"{name}: expected a positive finite number, got {x!r}")
-    return val
 
 
 def _views(views) -> tuple[float, ...]:
@@ -225,16 +195,6 @@ def chamfer(pred_v, gt_v, faces=None, count: int = 10000, seed=0, *, pred_faces=
 # ---------------------------------------------------------------------------- rigid alignment
 
 
-def _kabsch(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Least-squares rotation R (3, 3) (det +1) and translation t (3,) with ``dst ~ src @ R.T + t``."""
-    ms, md = src.mean(0), dst.mean(0)
-    H = (src - ms).T @ (dst - md)
-    U, _, Vt = np.linalg.svd(H)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T)) or 1.0])
-    R = Vt.T @ D @ U.T
-    return R, md - R @ ms
-
-
 def _to_params(R: np.ndarray, t: np.ndarray, diag: float) -> np.ndarray:
     """(6,) rotation vector and translation / ``diag`` of a rigid transform (the space ICP is accelerated in)."""
     return np.concatenate([Rotation.from_matrix(R).as_rotvec(), t / diag])
@@ -308,7 +268,7 @@ def icp_align(pred_v, gt_v, faces=None, iterations: int = 30, count: int = 5000,
             R, t = _from_params(x, diag)
             err, closest = match(R, t)
         e_prev = err
-        R_new, t_new = _kabsch(src, closest)
+        R_new, t_new, _ = rigid_transform(src, closest)
         step = float(np.max(np.linalg.norm(src @ (R_new - R).T + (t_new - t), axis=1)))
         R, t = R_new, t_new
         if step <= tol * diag:
@@ -369,7 +329,7 @@ def orbit_cameras(vertices, views=(0, 90, 180, 270), size: int = 256, fov_deg: f
         raise ValueError(f"fill: expected a value in (0, 1], got {fill!r}")
     centre = 0.5 * (v.min(0) + v.max(0))
     scale = float(np.linalg.norm(v.max(0) - v.min(0))) or 1.0
-    focal = width / (2.0 * math.tan(math.radians(fov) / 2.0))
+    focal = focal_from_fov(fov, width)
     ax, ay = fill * 0.5 * width / focal, fill * 0.5 * size / focal
     cams = []
     for az in views:
@@ -377,8 +337,7 @@ def orbit_cameras(vertices, views=(0, 90, 180, 270), size: int = 256, fov_deg: f
         away = np.array([math.sin(a), -math.cos(a), 0.0])
         R = Camera.look_at(centre + away * scale, centre, fov_deg=fov, width=width, height=size).R
         rel = (v - centre) @ R.T  # camera axes: x right, y down, z forward (away from the camera)
-        d = float(np.max(np.maximum(np.abs(rel[:, 0]) / ax, np.abs(rel[:, 1]) / ay) - rel[:, 2]))
-        d = max(d, float(np.max(-rel[:, 2])) + 1e-3 * scale)
+        d = max(framing_distance(rel, ax, ay), float(np.max(-rel[:, 2])) + 1e-3 * scale)
         cams.append(Camera.look_at(centre + away * d, centre, fov_deg=fov, width=width, height=size))
     return cams
 
@@ -502,16 +461,8 @@ def per_vertex_error(pred_v, gt_v, faces=None, *, gt_faces=None) -> np.ndarray:
 
 
 def _errors(errors, n: int | None = None) -> np.ndarray:
-    e = to_numpy(errors, "errors")
-    if e.ndim != 1 or (n is not None and len(e) != n):
-        want = "(n,)" if n is None else f"({n},)"
-        raise ValueError(f"errors: expected shape {want}, got {tuple(e.shape)}")
-    if not np.issubdtype(e.dtype, np.number) or np.issubdtype(e.dtype, np.complexfloating):
-        raise ValueError(f"errors: expected real numbers, got dtype {e.dtype}")
-    e = e.astype(np.float64)
-    if not np.isfinite(e).all():
-        raise ValueError("errors: contains NaN or inf")
-    return e
+    """(n,) finite float64 per-vertex errors."""
+    return check_array(errors, "errors", (n,))
 
 
 def heatmap_colors(errors, vmax: float, cmap: str = "viridis") -> np.ndarray:
@@ -524,7 +475,7 @@ def heatmap_colors(errors, vmax: float, cmap: str = "viridis") -> np.ndarray:
         (n, 3) float64 RGB in [0, 1].
     """
     e = _errors(errors)
-    vmax = _positive(vmax, "vmax")
+    vmax = positive_float(vmax, "vmax")
     if cmap not in _COLORMAPS:
         raise ValueError(f"cmap: expected one of {sorted(_COLORMAPS)}, got {cmap!r}")
     idx = np.round(np.clip(e / vmax, 0.0, 1.0) * 255.0).astype(np.uint8)
@@ -532,7 +483,7 @@ def heatmap_colors(errors, vmax: float, cmap: str = "viridis") -> np.ndarray:
     return bgr[:, ::-1].astype(np.float64) / 255.0
 
 
-def _colour_bar(height: int, width: int, vmax: float, cmap: str, unit_scale: float, unit: str) -> np.ndarray:
+def _color_bar(height: int, width: int, vmax: float, cmap: str, unit_scale: float, unit: str) -> np.ndarray:
     """(height, width, 3) uint8 white strip with a vertical colour bar from 0 (bottom) to vmax, ticks labelled."""
     strip = np.full((height, width, 3), 255, np.uint8)
     font, fs = cv2.FONT_HERSHEY_SIMPLEX, max(0.3, 0.4 * height / 384)
@@ -574,7 +525,7 @@ def render_heatmap(pred_v, faces, errors, vmax: float, views=(0, 90), size: int 
     """
     v, f = _mesh(pred_v, faces, "pred_v", "faces")
     e = _errors(errors, len(v))
-    vmax = _positive(vmax, "vmax")
+    vmax = positive_float(vmax, "vmax")
     views = _views(views)
     size = _count(size, "size")
     if size < 64:
@@ -582,7 +533,7 @@ def render_heatmap(pred_v, faces, errors, vmax: float, views=(0, 90), size: int 
     shading = float(shading)
     if not (0.0 <= shading <= 1.0):
         raise ValueError(f"shading: expected a value in [0, 1], got {shading!r}")
-    unit_scale = _positive(unit_scale, "unit_scale")
+    unit_scale = positive_float(unit_scale, "unit_scale")
     colors = heatmap_colors(e, vmax, cmap)
     bar_w = max(40, size // 6)
     panels = []
@@ -594,5 +545,5 @@ def render_heatmap(pred_v, faces, errors, vmax: float, views=(0, 90), size: int 
         out = render(v, f, cam, vertex_colors=colors, sh=sh, background=np.ones((size, w, 3)),
                      supersample=supersample)
         panels.append(out.rgb)
-    panels.append(_colour_bar(size, bar_w, vmax, cmap, unit_scale, unit))
+    panels.append(_color_bar(size, bar_w, vmax, cmap, unit_scale, unit))
     return np.concatenate(panels, axis=1)

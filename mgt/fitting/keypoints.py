@@ -29,16 +29,14 @@ Errors are ``ValueError`` (``FileNotFoundError`` for a missing file) naming the 
 
 from __future__ import annotations
 
-import json
+import logging
 from pathlib import Path
 
 import numpy as np
 
-COCO17_NAMES = (
-    "nose", "left_eye", "right_eye", "left_ear", "right_ear", "left_shoulder", "right_shoulder", "left_elbow",
-    "right_elbow", "left_wrist", "right_wrist", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle",
-    "right_ankle",
-)  # fmt: skip
+from mgt.body.base import COCO17_NAMES  # the body models' keypoint order (``BodyModel.keypoint_regressor``)
+from mgt.schemas import parse_json
+
 N_KEYPOINTS = len(COCO17_NAMES)
 # Index pairs of the COCO skeleton (for drawing and for the depth initialisation of the fit).
 COCO17_EDGES = (
@@ -75,7 +73,18 @@ MIN_CONFIDENCE = 0.1  # keypoints below this do not count for person selection (
 _NORMALISED_LIMIT = 3.0  # |normalised coordinate| beyond this: the file is probably in pixels
 
 
+log = logging.getLogger(__name__)
+
+
 # ---------------------------------------------------------------------------------------------- helpers
+class BadPerson:
+    """A person of a keypoint file whose values are invalid: kept in place (indices stay those of the file) and
+    skipped with a warning unless it is the person asked for."""
+
+    def __init__(self, message: str):
+        self.message = message
+
+
 def _check_finite(kp: np.ndarray, name: str) -> np.ndarray:
     if not np.isfinite(kp).all():
         raise ValueError(f"{name}: keypoints contain NaN or inf")
@@ -127,6 +136,13 @@ def _iou(a, b) -> float:
     return inter / union if union > 0 else 0.0
 
 
+def json_key(value) -> str:
+    """A hashable, printable key of any JSON value (e.g. a COCO ``image_id`` that is a list)."""
+    import json
+
+    return json.dumps(value, sort_keys=True)
+
+
 def _remap(src: np.ndarray, mapping: tuple[int, ...]) -> np.ndarray:
     return src[list(mapping)].copy()
 
@@ -168,25 +184,34 @@ def _openpose_people(obj: dict, name: str) -> list[np.ndarray]:
     out = []
     for i, person in enumerate(people):
         pname = f"{name}: people[{i}]"
-        if not isinstance(person, dict):
-            raise ValueError(f"{pname}: expected an object, got {type(person).__name__}")
-        key = "pose_keypoints_2d" if "pose_keypoints_2d" in person else "pose_keypoints"
-        if key not in person:
-            raise ValueError(f"{pname}: no 'pose_keypoints_2d'")
-        flat = _numbers(person[key], f"{pname}: {key}").ravel()
-        if flat.size == 3 * len(BODY25_NAMES):
-            mapping = BODY25_TO_COCO17
-        elif flat.size == 3 * len(OPENPOSE_COCO18_NAMES):
-            mapping = OPENPOSE_COCO18_TO_COCO17
-        elif flat.size == 0:
-            continue  # OpenPose writes empty lists for people without body keypoints (e.g. face-only runs)
-        else:
-            raise ValueError(f"{pname}: {key} has {flat.size} values; expected 75 (BODY_25) or 54 (COCO-18)")
-        kp = _remap(_check_finite(flat.reshape(-1, 3), pname), mapping)
-        kp[:, 2] = np.clip(kp[:, 2], 0.0, 1.0)
-        kp[kp[:, 2] <= 0, :] = 0.0  # OpenPose: (0, 0, 0) = not detected
-        out.append(kp)
+        try:
+            kp = _openpose_person(person, pname)
+        except ValueError as exc:
+            kp = BadPerson(str(exc))
+        if kp is not None:
+            out.append(kp)
     return out
+
+
+def _openpose_person(person, pname: str) -> np.ndarray | None:
+    if not isinstance(person, dict):
+        raise ValueError(f"{pname}: expected an object, got {type(person).__name__}")
+    key = "pose_keypoints_2d" if "pose_keypoints_2d" in person else "pose_keypoints"
+    if key not in person:
+        raise ValueError(f"{pname}: no 'pose_keypoints_2d'")
+    flat = _numbers(person[key], f"{pname}: {key}").ravel()
+    if flat.size == 3 * len(BODY25_NAMES):
+        mapping = BODY25_TO_COCO17
+    elif flat.size == 3 * len(OPENPOSE_COCO18_NAMES):
+        mapping = OPENPOSE_COCO18_TO_COCO17
+    elif flat.size == 0:
+        return None  # OpenPose writes empty lists for people without body keypoints (e.g. face-only runs)
+    else:
+        raise ValueError(f"{pname}: {key} has {flat.size} values; expected 75 (BODY_25) or 54 (COCO-18)")
+    kp = _remap(_check_finite(flat.reshape(-1, 3), pname), mapping)
+    kp[:, 2] = np.clip(kp[:, 2], 0.0, 1.0)
+    kp[kp[:, 2] <= 0, :] = 0.0  # OpenPose: (0, 0, 0) = not detected
+    return kp
 
 
 def _coco_people(obj, name: str) -> list[np.ndarray]:
@@ -196,28 +221,34 @@ def _coco_people(obj, name: str) -> list[np.ndarray]:
         anns = obj
     if not isinstance(anns, list):
         raise ValueError(f"{name}: 'annotations' must be a list, got {type(anns).__name__}")
-    ids = {a.get("image_id") for a in anns if isinstance(a, dict) and "image_id" in a}
+    ids = {json_key(a.get("image_id")) for a in anns if isinstance(a, dict) and "image_id" in a}
     if len(ids) > 1:
         raise ValueError(f"{name}: annotations of {len(ids)} images (image_id {sorted(map(str, ids))[:5]}...); keep "
                          "only the annotations of the image to fit")
     out = []
     for i, ann in enumerate(anns):
-        aname = f"{name}: annotation {i}"
-        if not isinstance(ann, dict) or "keypoints" not in ann:
-            raise ValueError(f"{aname}: expected an object with 'keypoints'")
-        kp = _numbers(ann["keypoints"], f"{aname}: keypoints")
-        if kp.size != 3 * N_KEYPOINTS:
-            raise ValueError(f"{aname}: 'keypoints' has {kp.size} values, expected 51 ([x, y, v] * 17)")
-        kp = _check_finite(kp.reshape(N_KEYPOINTS, 3).copy(), aname)
-        third = kp[:, 2]
-        if np.isin(third, (0.0, 1.0, 2.0)).all():  # visibility flags
-            kp[:, 2] = (third > 0).astype(np.float64)
-        else:  # detector scores
-            kp[:, 2] = np.clip(third, 0.0, 1.0)
-        if "score" in ann and not isinstance(ann["score"], (int, float)):
-            raise ValueError(f"{aname}: 'score' must be a number, got {type(ann['score']).__name__}")
-        out.append(kp)
+        try:
+            out.append(_coco_person(ann, f"{name}: annotation {i}"))
+        except ValueError as exc:
+            out.append(BadPerson(str(exc)))
     return out
+
+
+def _coco_person(ann, aname: str) -> np.ndarray:
+    if not isinstance(ann, dict) or "keypoints" not in ann:
+        raise ValueError(f"{aname}: expected an object with 'keypoints'")
+    kp = _numbers(ann["keypoints"], f"{aname}: keypoints")
+    if kp.size != 3 * N_KEYPOINTS:
+        raise ValueError(f"{aname}: 'keypoints' has {kp.size} values, expected 51 ([x, y, v] * 17)")
+    kp = _check_finite(kp.reshape(N_KEYPOINTS, 3).copy(), aname)
+    third = kp[:, 2]
+    if np.isin(third, (0.0, 1.0, 2.0)).all():  # visibility flags
+        kp[:, 2] = (third > 0).astype(np.float64)
+    else:  # detector scores
+        kp[:, 2] = np.clip(third, 0.0, 1.0)
+    if "score" in ann and not isinstance(ann["score"], (int, float)):
+        raise ValueError(f"{aname}: 'score' must be a number, got {type(ann['score']).__name__}")
+    return kp
 
 
 def _landmark_list(value, name: str) -> list[list]:
@@ -261,35 +292,43 @@ def _mediapipe_people(obj, name: str, image_size: tuple[int, int] | None) -> lis
         value = obj[key] if key != "landmark" else obj
     else:
         value = obj
+    if normalized and size is None:
+        raise ValueError(f"{name}: MediaPipe coordinates are normalised; the image size is needed (pass "
+                         "image_size or add image_width / image_height to the file)")
     out = []
     for i, lms in enumerate(_landmark_list(value, name)):
-        pname = f"{name}: person {i}"
-        if len(lms) != len(MEDIAPIPE33_NAMES):
-            raise ValueError(f"{pname}: {len(lms)} landmarks, expected 33 (MediaPipe Pose)")
-        rows = []
-        for j, lm in enumerate(lms):
-            if not isinstance(lm, dict) or "x" not in lm or "y" not in lm:
-                raise ValueError(f"{pname}: landmark {j} must be an object with 'x' and 'y'")
-            conf = lm.get("visibility", lm.get("presence", 1.0))
-            try:
-                rows.append([float(lm["x"]), float(lm["y"]), float(conf)])
-            except (TypeError, ValueError) as exc:
-                raise ValueError(f"{pname}: landmark {j} has non-numeric values") from exc
-        src = _check_finite(np.asarray(rows), pname)
-        if normalized:
-            if np.abs(src[:, :2]).max() > _NORMALISED_LIMIT:
-                raise ValueError(f"{pname}: coordinates up to {np.abs(src[:, :2]).max():.1f} are not normalised to "
-                                 "[0, 1]; for pixel coordinates add \"normalized\": false")
-            if size is None:
-                raise ValueError(f"{name}: MediaPipe coordinates are normalised; the image size is needed (pass "
-                                 "image_size or add image_width / image_height to the file)")
-            w, h = size
-            src[:, 0] = src[:, 0] * w - 0.5  # [0, 1] spans the image edges; pixel centres are at integers
-            src[:, 1] = src[:, 1] * h - 0.5
-        kp = _remap(src, MEDIAPIPE33_TO_COCO17)
-        kp[:, 2] = np.clip(kp[:, 2], 0.0, 1.0)
-        out.append(kp)
+        try:
+            out.append(_mediapipe_person(lms, f"{name}: person {i}", normalized, size))
+        except ValueError as exc:
+            out.append(BadPerson(str(exc)))
     return out
+
+
+def _mediapipe_person(lms, pname: str, normalized: bool, size) -> np.ndarray:
+    if not isinstance(lms, list) or len(lms) != len(MEDIAPIPE33_NAMES):
+        got = len(lms) if isinstance(lms, list) else type(lms).__name__
+        raise ValueError(f"{pname}: {got} landmarks, expected 33 (MediaPipe Pose)")
+    rows = []
+    for j, lm in enumerate(lms):
+        if not isinstance(lm, dict) or "x" not in lm or "y" not in lm:
+            raise ValueError(f"{pname}: landmark {j} must be an object with 'x' and 'y'")
+        conf = lm.get("visibility", lm.get("presence", 1.0))
+        try:
+            rows.append([float(lm["x"]), float(lm["y"]), float(conf)])
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{pname}: landmark {j} has non-numeric values") from exc
+    src = _check_finite(np.asarray(rows), pname)
+    if normalized:
+        worst = src[np.unravel_index(np.abs(src[:, :2]).argmax(), src[:, :2].shape)]
+        if np.abs(src[:, :2]).max() > _NORMALISED_LIMIT:
+            raise ValueError(f"{pname}: a coordinate of {worst:.6g} is not normalised to [0, 1] (beyond "
+                             f"+-{_NORMALISED_LIMIT:g}); for pixel coordinates add \"normalized\": false")
+        w, h = size
+        src[:, 0] = src[:, 0] * w - 0.5  # [0, 1] spans the image edges; pixel centres are at integers
+        src[:, 1] = src[:, 1] * h - 0.5
+    kp = _remap(src, MEDIAPIPE33_TO_COCO17)
+    kp[:, 2] = np.clip(kp[:, 2], 0.0, 1.0)
+    return kp
 
 
 def parse_people(obj, fmt: str = "auto", image_size: tuple[int, int] | None = None,
@@ -340,10 +379,17 @@ def select_person(people: list[np.ndarray], person_index: int | None = None, nam
         if not 0 <= int(person_index) < len(people):
             raise ValueError(f"{name}: person_index {person_index} out of range ({len(people)} people)")
         kp = people[int(person_index)]
+        if isinstance(kp, BadPerson):
+            raise ValueError(kp.message)
         if not (kp[:, 2] > 0).any():
             raise ValueError(f"{name}: person {person_index} has no keypoint with a confidence above 0")
         return int(person_index), kp
-    boxes = [keypoint_bbox(kp) for kp in people]
+    bad = [p for p in people if isinstance(p, BadPerson)]
+    for p in bad:
+        log.warning("skipped a person with invalid keypoints: %s", p.message)
+    if len(bad) == len(people):
+        raise ValueError(bad[0].message)
+    boxes = [None if isinstance(kp, BadPerson) else keypoint_bbox(kp) for kp in people]
     if all(b is None for b in boxes):
         raise ValueError(f"{name}: no person with a keypoint confidence >= {MIN_CONFIDENCE}")
     if previous_box is not None:
@@ -359,13 +405,10 @@ def select_person(people: list[np.ndarray], person_index: int | None = None, nam
 def _load_json(path: Path):
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such keypoint file")
-    text = path.read_text()
+    text = path.read_bytes()
     if not text.strip():
         raise ValueError(f"{path}: empty file")
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: malformed JSON ({exc})") from exc
+    return parse_json(text, str(path))
 
 
 def read_keypoints(source, *, fmt: str = "auto", person_index: int | None = None,
@@ -420,14 +463,11 @@ def read_keypoints_sequence(source, *, fmt: str = "auto", person_index: int | No
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no such keypoint file")
         frames = []
-        with path.open() as fh:
+        with path.open("rb") as fh:
             for line_no, line in enumerate(fh, start=1):
                 if not line.strip():
                     continue
-                try:
-                    frames.append(json.loads(line))
-                except json.JSONDecodeError as exc:
-                    raise ValueError(f"{path}: line {line_no}: malformed JSON ({exc})") from exc
+                frames.append(parse_json(line, f"{path}: line {line_no}"))
         if not frames:
             raise ValueError(f"{path}: empty file (expected one keypoint object per frame)")
     elif isinstance(source, (list, tuple)):

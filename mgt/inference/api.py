@@ -56,7 +56,10 @@ class Reconstruction:
     refine_info: dict | None = None
 
     def vertex_colors(self, image, mask=None) -> np.ndarray:
-        """(n, 3) float colours in [0, 1] sampled from ``image`` where vertices are visible (see ``mgt.inference.colors``)."""
+        """(n, 3) float colours in [0, 1] sampled from ``image`` where vertices are visible.
+
+        See ``mgt.inference.colors``.
+        """
         from mgt.inference.colors import vertex_colors_from_image
 
         img = read_image(image)
@@ -150,7 +153,7 @@ class Reconstructor:
         self.input_size = int(input_size)
         self.source = source
         self._normal_model = normal_model
-        self._fixed = None
+        self._fixed: dict[tuple[str, ...], np.ndarray] = {}  # fixed-vertex masks per ``RefineConfig.exclude``
 
     @property
     def normal_model(self):
@@ -209,14 +212,17 @@ class Reconstructor:
 
     def refine(self, out: Reconstruction, image, mask=None, normals=None, cfg=None) -> Reconstruction:
         """``out`` with its vertices refined against a normal map (see ``reconstruct``); topology unchanged."""
-        from mgt.inference.refine import fixed_vertices, read_normal_map
+        from mgt.inference.refine import RefineConfig, fixed_vertices, read_normal_map
         from mgt.inference.refine import refine as refine_mesh
 
+        cfg = cfg if cfg is not None else RefineConfig()
         t0 = time.perf_counter()
         img = read_image(image)
         m = read_mask(mask, img.shape[:2])
-        if self._fixed is None:
-            self._fixed = fixed_vertices(self.body_model)
+        groups = tuple(cfg.exclude)
+        if groups not in self._fixed:
+            self._fixed[groups] = fixed_vertices(self.body_model, groups)
+        fixed = self._fixed[groups]
         if normals is not None:
             cam = out.camera
             target = read_normal_map(normals, img.shape[:2])
@@ -230,7 +236,7 @@ class Reconstructor:
             target = estimate_normals(self.normal_model, warp_crop(img, a, self.input_size))
             if m is not None:
                 m = warp_crop(m.astype(np.uint8), a, self.input_size, nearest=True) > 0
-        verts, info = refine_mesh(out.vertices, self.faces, cam, target, m, self._fixed, cfg)
+        verts, info = refine_mesh(out.vertices, self.faces, cam, target, m, fixed, cfg)
         timings = {**out.timings, "refine": time.perf_counter() - t0}
         timings["total"] = out.timings["total"] + timings["refine"]
         return Reconstruction(vertices=verts, faces=out.faces, blocks=out.blocks, body_vertices=out.body_vertices,

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mesh_ops.checks import check_faces, check_finite, check_points, to_numpy
+from mesh_ops.checks import check_faces, check_finite, check_mesh, check_real, to_numpy
 from mgt.io import atomic_write
 
 __all__ = ["MAX_ANIMATION_FRAMES", "read_animated_glb", "save_colored_mesh", "write_animated_glb"]
@@ -53,10 +53,7 @@ _TYPE_SIZES = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 
 
 def _check_mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
     """(n, 3) float64 finite vertices and (m, 3) int64 faces indexing them."""
-    v = check_points(vertices, "vertices", batched=False)
-    if len(v) == 0:
-        raise ValueError("vertices: expected at least one vertex, got shape (0, 3)")
-    return v, check_faces(faces, len(v))
+    return check_mesh(vertices, faces)
 
 
 def _check_colors(colors, n: int) -> np.ndarray | None:
@@ -161,8 +158,7 @@ def write_animated_glb(path: str | os.PathLike, faces, frames, fps: float = 30.0
     """
     _suffix(path, ("glb",))
     arr = to_numpy(frames, "frames")
-    if not np.issubdtype(arr.dtype, np.number) or np.issubdtype(arr.dtype, np.complexfloating):
-        raise ValueError(f"frames: expected real numbers, got dtype {arr.dtype}")
+    check_real(arr, "frames")
     if arr.ndim != 3 or arr.shape[2] != 3 or arr.shape[0] == 0 or arr.shape[1] == 0:
         raise ValueError(f"frames: expected a non-empty (F, n, 3) array, got shape {tuple(arr.shape)}")
     n_frames, n = int(arr.shape[0]), int(arr.shape[1])

@@ -16,13 +16,14 @@ OpenCV camera coordinates, x right, y down, z forward), optional ``width``/``hei
 
 from __future__ import annotations
 
-import json
-import math
 from pathlib import Path
 
 import numpy as np
 
-from mgt.render.camera import Camera
+from mesh_ops.checks import check_array
+from mgt.io import read_bytes
+from mgt.render.camera import Camera, centered_K, focal_from_fov
+from mgt.schemas import MAX_JSON_BYTES, parse_json_object, validate_body, validate_camera
 
 DEFAULT_FOV_DEG = 37.0  # horizontal; the geometric mean of the training cameras (35-85 mm full-frame)
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".off", ".stl")
@@ -79,14 +80,8 @@ def read_mask(mask, shape: tuple[int, int], name: str = "mask") -> np.ndarray | 
 
 # ---------------------------------------------------------------------------------------------- JSON
 def _json_object(text: str | bytes, where: str) -> dict:
-    """Parse one JSON object; errors start with ``where`` (the file, and the line for JSON Lines)."""
-    try:
-        obj = json.loads(text)
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{where}: malformed JSON ({exc})") from exc
-    if not isinstance(obj, dict):
-        raise ValueError(f"{where}: expected a JSON object, got {type(obj).__name__}")
-    return obj
+    """Parse one JSON object safely (``mgt.schemas``); errors start with ``where`` (file, and line)."""
+    return parse_json_object(text, where)
 
 
 def _existing(path: str | Path) -> Path:
@@ -99,7 +94,10 @@ def _existing(path: str | Path) -> Path:
 def read_json(path: str | Path) -> dict:
     """One JSON object from a file (clear errors for a missing, empty or malformed file)."""
     path = _existing(path)
-    text = path.read_text()
+    if path.stat().st_size > MAX_JSON_BYTES:
+        raise ValueError(f"{path}: {path.stat().st_size / 2**20:.0f} MiB, over the {MAX_JSON_BYTES >> 20} MiB "
+                         "limit for a JSON file")
+    text = read_bytes(path, "JSON file")
     if not text.strip():
         raise ValueError(f"{path}: empty file")
     return _json_object(text, str(path))
@@ -147,22 +145,13 @@ class JsonlFile:
 
 
 # ---------------------------------------------------------------------------------------------- bodies
-def _float_array(value, name: str) -> np.ndarray:
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: expected numbers ({exc})") from exc
-    if not np.isfinite(arr).all():
-        raise ValueError(f"{name}: contains NaN or inf")
-    return arr
-
-
-def body_vertices(body, body_model, name: str = "body") -> np.ndarray:
+def body_vertices(body, body_model, name: str = "body", video: bool = False) -> np.ndarray:
     """The posed body's vertices (n, 3) float64 in template order from any supported body input.
 
     Args:
         body: see the module docstring; body_model: a ``mgt.body.BodyModel`` (the weights' template).
         name: how errors refer to the input (e.g. the file name and frame).
+        video: the object is a line of a video's bodies file (the key ``frame`` is allowed).
     """
     from mgt.body import BodyParams
 
@@ -178,15 +167,13 @@ def body_vertices(body, body_model, name: str = "body") -> np.ndarray:
         model_name = body.get("body_model")
         if model_name is not None and model_name != body_model.name:
             raise ValueError(f"{name}: body_model {model_name!r}, but the weights use {body_model.name!r}")
+        validate_body(body, name, body_model, video=video, vertex_count=False)  # the count: checked below
         if "vertices" in body:
-            return body_vertices(_float_array(body["vertices"], f"{name}: vertices"), body_model, name)
-        missing = [k for k in ("phenotype", "bone_rotations", "global_orient", "translation") if k not in body]
-        if missing:
-            raise ValueError(f"{name}: expected body parameters or 'vertices'; missing keys {missing}")
+            return body_vertices(check_array(body["vertices"], f"{name}: vertices"), body_model, name)
         shapes = {"phenotype": (len(body_model.phenotype_labels),), "bone_rotations": (len(body_model.bone_labels), 3),
                   "global_orient": (3,), "translation": (3,)}
         for key, shape in shapes.items():
-            arr = _float_array(body[key], f"{name}: {key}")
+            arr = check_array(body[key], f"{name}: {key}")
             if arr.shape != shape and arr.shape != (1, *shape):
                 raise ValueError(f"{name}: {key} has shape {arr.shape}, expected {shape}")
         params = BodyParams.from_dict({k: body[k] for k in shapes})
@@ -195,7 +182,7 @@ def body_vertices(body, body_model, name: str = "body") -> np.ndarray:
         if arr.dtype == object or not np.issubdtype(arr.dtype, np.number):
             raise ValueError(f"{name}: expected body parameters, a vertex array or a mesh file, "
                              f"got {type(body).__name__}")
-        arr = _float_array(arr, name)
+        arr = check_array(arr, name)
         if arr.ndim == 3 and arr.shape[0] == 1:
             arr = arr[0]
         if arr.shape != (n, 3):
@@ -233,21 +220,20 @@ def _mesh_vertices(path: Path, body_model) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------- cameras
 def default_camera(width: int, height: int, fov_deg: float = DEFAULT_FOV_DEG) -> Camera:
     """Camera at the world origin (OpenCV axes) with a horizontal FOV guess and a centred principal point."""
-    f = width / (2.0 * math.tan(math.radians(fov_deg) / 2.0))
-    K = np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
+    K = centered_K(focal_from_fov(fov_deg, width), width, height)
     return Camera(K=K, R=np.eye(3), t=np.zeros(3), width=width, height=height)
 
 
-def read_camera(camera, width: int, height: int, name: str = "camera") -> Camera:
+def read_camera(camera, width: int, height: int, name: str = "camera", video: bool = False) -> Camera:
     """A ``Camera`` for a ``width`` x ``height`` image from None (the FOV guess), a Camera, a dict or a JSON file."""
     if camera is None:
         return default_camera(width, height)
     if isinstance(camera, Camera):
         d = camera.to_dict()
     elif isinstance(camera, (str, Path)):
-        d, name = read_json(camera), str(camera)
+        d, name = validate_camera(read_json(camera), str(camera)), str(camera)
     elif isinstance(camera, dict):
-        d = camera
+        d = validate_camera(camera, name, video=video)
     else:
         raise ValueError(f"{name}: expected a camera dict or JSON file, got {type(camera).__name__}")
     for key in ("width", "height"):
@@ -258,18 +244,18 @@ def read_camera(camera, width: int, height: int, name: str = "camera") -> Camera
         raise ValueError(f"{name}: give one of K, fov_deg, focal_px (got {given})")
     try:
         if "K" in d:
-            K = _float_array(d["K"], f"{name}: K")
+            K = check_array(d["K"], f"{name}: K")
         else:
             if "focal_px" in d:
-                f = float(_float_array(d["focal_px"], f"{name}: focal_px"))
+                f = float(check_array(d["focal_px"], f"{name}: focal_px"))
             else:
-                fov = float(_float_array(d.get("fov_deg", DEFAULT_FOV_DEG), f"{name}: fov_deg"))
+                fov = float(check_array(d.get("fov_deg", DEFAULT_FOV_DEG), f"{name}: fov_deg"))
                 if not 0.0 < fov < 180.0:
                     raise ValueError(f"{name}: fov_deg must be in (0, 180), got {fov}")
-                f = width / (2.0 * math.tan(math.radians(fov) / 2.0))
-            K = np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
-        R = _float_array(d.get("R", np.eye(3)), f"{name}: R")
-        t = _float_array(d.get("t", np.zeros(3)), f"{name}: t")
+                f = focal_from_fov(fov, width)
+            K = centered_K(f, width, height)
+        R = check_array(d.get("R", np.eye(3)), f"{name}: R")
+        t = check_array(d.get("t", np.zeros(3)), f"{name}: t")
         return Camera(K=K, R=R, t=t, width=width, height=height)
     except ValueError as exc:
         msg = str(exc)

@@ -26,6 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from mesh_ops.checks import check_mesh
+from mesh_ops.normals import vertex_normals, vertex_normals_torch
 from mgt.render.camera import Camera
 
 
@@ -57,8 +59,6 @@ def fixed_vertices(body_model, groups=("face", "hand")) -> np.ndarray:
     points forward, i.e. towards -Y for Anny, by more than 0.3), and any other region name of
     ``body_model.regions()``.
     """
-    from mesh_ops.normals import vertex_normals
-
     regions = body_model.regions()
     out = np.zeros(body_model.n_vertices, dtype=bool)
     for g in groups:
@@ -70,13 +70,6 @@ def fixed_vertices(body_model, groups=("face", "hand")) -> np.ndarray:
         else:
             raise ValueError(f"exclude: unknown vertex group {g!r} (face or one of {sorted(regions)})")
     return out
-
-
-def vertex_normals_torch(v: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
-    """(n, 3) area-weighted unit vertex normals of ``v`` (n, 3), differentiable."""
-    fn = torch.cross(v[faces[:, 1]] - v[faces[:, 0]], v[faces[:, 2]] - v[faces[:, 0]], dim=1)
-    vn = torch.zeros_like(v).index_add_(0, faces.reshape(-1), fn.repeat_interleave(3, dim=0))
-    return vn / vn.norm(dim=1, keepdim=True).clamp_min(1e-20)
 
 
 def pixel_normals(v: torch.Tensor, faces: torch.Tensor, face_id: torch.Tensor, bary: torch.Tensor,
@@ -129,8 +122,7 @@ def refine(vertices: np.ndarray, faces: np.ndarray, camera: Camera, target_norma
 
     cfg = cfg or RefineConfig()
     t0 = time.perf_counter()
-    v0 = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
+    v0, f = check_mesh(vertices, faces, min_vertices=3, allow_degenerate=True)
     target = read_normal_map(target_normals, (camera.height, camera.width))
     valid = np.linalg.norm(target, axis=2) > 0.5
     if mask is not None:

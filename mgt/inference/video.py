@@ -28,7 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from mgt.inference.inputs import JsonlFile, read_camera, read_json, read_jsonl
-from mgt.io import atomic_write
+from mgt.io import atomic_write, opencv_path
+from mgt.schemas import validate_body
 
 PARTIAL = ".partial"
 
@@ -38,7 +39,8 @@ def _open_video(path: Path):
 
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such video file")
-    cap = cv2.VideoCapture(str(path))
+    with opencv_path(path) as name:
+        cap = cv2.VideoCapture(name)
     if not cap.isOpened():
         raise ValueError(f"{path}: not a readable video (OpenCV could not open it)")
     return cap
@@ -53,9 +55,27 @@ def _digest(path: Path) -> str:
     return h.hexdigest()[:16]
 
 
-def _file_sig(path: Path) -> str:
-    st = path.stat()
-    return f"{path.resolve()}:{st.st_size}:{int(st.st_mtime)}"
+def _source_digest(recon) -> str:
+    """Digest of the weights a Reconstructor was loaded from (its file's content), else its description."""
+    src = Path(str(recon.source))
+    return _digest(src) if src.is_file() else str(recon.source)
+
+
+def _reserve(path: Path, n_bytes: int) -> None:
+    """Allocate ``n_bytes`` of disk for ``path`` now, so that writing through a memory map can never hit a
+    full disk (which would kill the process with SIGBUS); a full disk is a clear error here instead."""
+    free = shutil.disk_usage(path.parent).free
+    if free < n_bytes + (16 << 20):
+        raise OSError(f"{path.parent}: {free / 2**20:.0f} MiB free, the reconstruction of this video needs "
+                      f"{n_bytes / 2**20:.0f} MiB there (free some space or choose another --out)")
+    fd = os.open(path, os.O_RDWR)
+    try:
+        os.posix_fallocate(fd, 0, n_bytes)
+    except OSError as exc:
+        raise OSError(f"{path}: could not reserve {n_bytes / 2**20:.0f} MiB ({exc.strerror}); free some space "
+                      "or choose another --out") from None
+    finally:
+        os.close(fd)
 
 
 def _cameras(camera, n_frames: int, width: int, height: int) -> list:
@@ -67,22 +87,36 @@ def _cameras(camera, n_frames: int, width: int, height: int) -> list:
         rows = read_jsonl(path)
         if len(rows) != n_frames:
             raise ValueError(f"{path}: {len(rows)} cameras for {n_frames} frames")
-        return [read_camera(r, width, height, name=f"{path}: frame {k}") for k, r in enumerate(rows)]
+        return [read_camera(r, width, height, name=f"{path}: line {k + 1}", video=True) for k, r in enumerate(rows)]
     return [read_camera(read_json(path), width, height, name=str(path))] * n_frames
 
 
-def _bodies(path: Path) -> JsonlFile:
+class _Bodies(JsonlFile):
+    """The bodies file, validated line by line on the first pass; items come without the ``frame`` key."""
+
+    def __getitem__(self, i: int) -> dict:
+        row = super().__getitem__(i)
+        row.pop("frame", None)
+        return row
+
+
+def _bodies(path: Path, body_model) -> JsonlFile:
     def check(k: int, r: dict) -> None:
-        if "frame" in r and int(r["frame"]) != k:
+        validate_body(r, f"{path}: frame {k}", body_model, video=True, vertex_count=False)
+        if "frame" not in r:
+            return
+        if isinstance(r["frame"], bool) or not isinstance(r["frame"], int):
+            raise ValueError(f"{path}: line {k + 1}: 'frame' must be an integer frame number, got {r['frame']!r}")
+        if r["frame"] != k:
             raise ValueError(f"{path}: line {k + 1} has frame {r['frame']}, expected {k} (one body per frame, "
                              "in order)")
 
-    return JsonlFile(path, check)  # read frame by frame: the bodies of a long clip need not fit in memory
+    return _Bodies(path, check)  # read frame by frame: the bodies of a long clip need not fit in memory
 
 
 def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path, camera=None, batch: int = 4,
               ply: bool = False, smooth: dict | None = None, overlay: bool = True, overlay_size: int = 512,
-              progress: bool = True) -> dict:
+              progress: bool = True, restart: bool = False) -> dict:
     """Reconstruct all frames of ``video``; see the module docstring for the outputs.
 
     Args:
@@ -90,6 +124,10 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
             (``mgt.inference.inputs`` formats); camera: None, a JSON camera for all frames or a JSONL file per frame.
         batch: frames per network pass; smooth: None, or One-Euro parameters (``min_cutoff``, ``beta``,
             ``d_cutoff``) for the vertex trajectories.
+        restart: discard an unfinished run in ``out_dir`` instead of resuming it.
+
+    Resuming needs the same job: the contents of the video, bodies, camera and weights files and every
+    option that changes an output; anything else is refused with a message naming what differs.
     Returns:
         the report (also written to ``out_dir/report.json``).
     """
@@ -101,7 +139,7 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
         raise ValueError(f"batch: expected >= 1, got {batch}")
     if overlay_size < 16:
         raise ValueError(f"overlay_size: expected >= 16 pixels, got {overlay_size}")
-    body_rows = _bodies(bodies)
+    body_rows = _bodies(bodies, recon.body_model)
     cap = _open_video(video)
     try:
         width, height = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
@@ -112,23 +150,33 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
             raise ValueError(f"{video} has {counted} frames but {bodies} has {n_frames} bodies")
         cams = _cameras(camera, n_frames, width, height)
         n, faces = recon.body_model.n_vertices, recon.faces
-        job = {"video": _file_sig(video), "bodies": _digest(bodies),
+        job = {"video": _digest(video), "bodies": _digest(bodies),
                "camera": None if camera is None else _digest(Path(camera)),
-               "weights": recon.source, "frames": n_frames, "vertices": n}
+               "weights": _source_digest(recon), "frames": n_frames, "vertices": n,
+               "ply": bool(ply), "smooth": smooth or None, "overlay": bool(overlay),
+               "overlay_size": int(overlay_size) if overlay else None}
         part = out_dir / PARTIAL
         state_path = part / "progress.json"
         done = 0
+        if restart and part.exists():
+            shutil.rmtree(part)
         if state_path.is_file():
-            state = json.loads(state_path.read_text())
-            if state.get("job") != job:
-                raise ValueError(f"{out_dir}: holds an unfinished run of another job (video, bodies, camera or "
-                                 f"weights differ); remove {part} or choose another --out")
-            done = int(state["done"])
+            try:
+                state = json.loads(state_path.read_text())
+                old, done = state["job"], int(state["done"])
+            except (ValueError, KeyError, TypeError):
+                raise ValueError(f"{state_path}: unreadable progress file of an unfinished run; rerun with "
+                                 "--restart to start over") from None
+            if old != job:
+                what = ", ".join(k for k in sorted(set(job) | set(old)) if old.get(k) != job.get(k))
+                raise ValueError(f"{out_dir}: holds an unfinished run of another job ({what} differ); rerun "
+                                 "with --restart to start over, or choose another --out")
         part.mkdir(parents=True, exist_ok=True)
         raw_path = part / "vertices.npy"
         if done == 0 or not raw_path.is_file():
             done = 0
             raw = np.lib.format.open_memmap(raw_path, mode="w+", dtype=np.float32, shape=(n_frames, n, 3))
+            _reserve(raw_path, raw.offset + raw.nbytes)
         else:
             raw = np.load(raw_path, mmap_mode="r+")
         if ply:
@@ -192,11 +240,18 @@ def _finish(raw_path: Path, out_dir: Path, faces, fps: float, video: Path, cams,
         filt = OneEuroFilter(fps=fps, **smooth)
         seq = np.lib.format.open_memmap(raw_path.with_name("smoothed.npy"), mode="w+", dtype=np.float32,
                                         shape=raw.shape)
+        _reserve(raw_path.with_name("smoothed.npy"), seq.offset + seq.nbytes)
         for k in range(len(raw)):
             seq[k] = filt(np.asarray(raw[k]))
         seq.flush()
     if not all(np.isfinite(seq[k]).all() for k in range(len(seq))):  # frame by frame: no full-size temporary
         raise ValueError("video: non-finite vertices in the reconstruction (no outputs written)")
+    need = 2 * raw.nbytes + (16 << 20)  # vertices.npz + sequence.glb (float32 vertex arrays each)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    free = shutil.disk_usage(out_dir).free
+    if free < need:
+        raise OSError(f"{out_dir}: {free / 2**20:.0f} MiB free, writing the outputs needs about "
+                      f"{need / 2**20:.0f} MiB (the finished frames are kept: free some space and rerun)")
     files = {}
     files["npz"] = atomic_write(out_dir / "vertices.npz", lambda tmp: np.savez(
         tmp, vertices=seq, faces=np.asarray(faces, dtype=np.int32), fps=np.float64(fps)))
@@ -219,19 +274,20 @@ def _write_overlay(path: Path, video: Path, seq, faces, cams, fps: float, max_si
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.tmp.mp4")
     try:
-        for k in tqdm(range(len(seq)), unit="frame", desc="overlay", disable=not progress):
-            ok, frame = cap.read()
-            if not ok:
-                raise ValueError(f"{video}: ended at frame {k} while writing the overlay")
-            img = overlay_image(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB), np.asarray(seq[k], dtype=np.float64),
-                                faces, cams[k], max_side=max_side)
-            if writer is None:
-                writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, img.shape[1::-1])
-                if not writer.isOpened():
-                    raise ValueError(f"{path}: OpenCV cannot write MP4 (mp4v) files here")
-            writer.write(cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
-        writer.release()
-        writer = None
+        with opencv_path(tmp) as tmp_name:  # OpenCV gets a name it can open, whatever the real one is
+            for k in tqdm(range(len(seq)), unit="frame", desc="overlay", disable=not progress):
+                ok, frame = cap.read()
+                if not ok:
+                    raise ValueError(f"{video}: ended at frame {k} while writing the overlay")
+                img = overlay_image(cv2.cvtColor(frame, cv2.COLOR_BGR2RGB), np.asarray(seq[k], dtype=np.float64),
+                                    faces, cams[k], max_side=max_side)
+                if writer is None:
+                    writer = cv2.VideoWriter(tmp_name, cv2.VideoWriter_fourcc(*"mp4v"), fps, img.shape[1::-1])
+                    if not writer.isOpened():
+                        raise ValueError(f"{path}: OpenCV cannot write MP4 (mp4v) files here")
+                writer.write(cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+            writer.release()
+            writer = None
         os.replace(tmp, path)
     finally:
         cap.release()

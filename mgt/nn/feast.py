@@ -41,6 +41,8 @@ import torch
 from torch import nn
 from torch.autograd.function import once_differentiable
 
+from mesh_ops.checks import check_tensor
+
 __all__ = ["FeaStConv", "neighbour_index", "feast_conv"]
 
 DEFAULT_CHUNK_ROWS = 4096
@@ -276,12 +278,7 @@ def feast_conv(x, lin_weight, u_weight, c, bias, idx, mask, chunk_rows: int = DE
 
 def _check_x(x, n: int, c_in: int) -> None:
     """Raise ValueError unless x is a floating-point tensor of shape (B, n, c_in)."""
-    if not isinstance(x, torch.Tensor):
-        raise ValueError(f"x must be a torch.Tensor, got {type(x).__name__}")
-    if x.ndim != 3 or x.shape[1] != n or x.shape[2] != c_in:
-        raise ValueError(f"x must have shape (B, {n}, {c_in}), got {tuple(x.shape)}")
-    if not x.is_floating_point():
-        raise ValueError(f"x must be a floating-point tensor, got {x.dtype}")
+    check_tensor(x, "x", ("B", n, c_in), floating=True)
 
 
 def _plan(n: int, chunk_rows: int) -> tuple[int, int]:

@@ -12,16 +12,10 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from mesh_ops.checks import check_tensor
+from mesh_ops.projection import pinhole
+
 DEFAULT_MIN_DEPTH = 1e-6
-
-
-def _check_batch(name: str, t: torch.Tensor, shape: tuple) -> None:
-    """Raise ValueError unless ``t`` is a tensor whose shape matches ``shape`` (None = any size)."""
-    if not isinstance(t, torch.Tensor):
-        raise ValueError(f"{name} must be a torch.Tensor, got {type(t).__name__}")
-    if t.ndim != len(shape) or any(s is not None and d != s for d, s in zip(t.shape, shape, strict=True)):
-        want = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
-        raise ValueError(f"{name} must have shape {want}, got {tuple(t.shape)}")
 
 
 def project(
@@ -41,23 +35,13 @@ def project(
         uv: (B, n, 2) pixel coordinates ``(u, v)``, differentiable w.r.t. ``vertices`` and ``K``.
         depth: (B, n) the camera-space z of each point.
     """
-    _check_batch("vertices", vertices, (None, None, 3))
-    if not vertices.is_floating_point():
-        raise ValueError(f"vertices must be a floating-point tensor, got {vertices.dtype}")
+    check_tensor(vertices, "vertices", ("B", "n", 3), floating=True)
     B = vertices.shape[0]
     if isinstance(K, torch.Tensor) and K.ndim == 2:
-        _check_batch("K", K, (3, 3))
+        check_tensor(K, "K", (3, 3))
         K = K.expand(B, 3, 3)
-    _check_batch("K", K, (B, 3, 3))
-    if not bool(torch.isfinite(K).all()):
-        raise ValueError("K must be finite (it contains NaN or inf)")
-    K = K.to(vertices.dtype)
-    depth = vertices[..., 2]
-    z = depth.clamp(min=min_depth).unsqueeze(-1)  # (B, n, 1)
-    xy = vertices[..., :2] / z  # normalised image-plane coordinates
-    u = K[:, 0, 0, None] * xy[..., 0] + K[:, 0, 1, None] * xy[..., 1] + K[:, 0, 2, None]
-    v = K[:, 1, 1, None] * xy[..., 1] + K[:, 1, 2, None]
-    return torch.stack([u, v], dim=-1), depth
+    check_tensor(K, "K", (B, 3, 3), finite=True)
+    return pinhole(vertices, K.to(vertices.dtype), min_depth=float(min_depth))
 
 
 def sample_features(
@@ -81,17 +65,13 @@ def sample_features(
         values: (B, n, C) sampled features (dtype of ``features``), zero where invalid.
         valid: (B, n) bool.
     """
-    _check_batch("features", features, (None, None, None, None))
+    check_tensor(features, "features", ("B", "C", "H", "W"), floating=True)
     B, C, H, W = features.shape
     if H < 1 or W < 1:
         raise ValueError(f"features must have H, W >= 1, got shape {tuple(features.shape)}")
-    _check_batch("uv", uv, (B, None, 2))
+    check_tensor(uv, "uv", (B, "n", 2), floating=True)
     n = uv.shape[1]
-    _check_batch("depth", depth, (B, n))
-    if not features.is_floating_point():
-        raise ValueError(f"features must be a floating-point tensor, got {features.dtype}")
-    if not uv.is_floating_point():
-        raise ValueError(f"uv must be a floating-point tensor, got {uv.dtype}")
+    check_tensor(depth, "depth", (B, n))
 
     u, v = uv[..., 0], uv[..., 1]
     valid = (depth > min_depth) & torch.isfinite(uv).all(dim=-1) & (u >= 0) & (u <= W - 1) & (v >= 0) \
@@ -125,8 +105,8 @@ def project_features(
     features: torch.Tensor, vertices: torch.Tensor, K: torch.Tensor, min_depth: float = DEFAULT_MIN_DEPTH
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """:func:`project` then :func:`sample_features`: (B, C, H, W), (B, n, 3), (B, 3, 3) -> (B, n, C), (B, n)."""
-    _check_batch("features", features, (None, None, None, None))
-    _check_batch("vertices", vertices, (features.shape[0], None, 3))
+    check_tensor(features, "features", ("B", "C", "H", "W"))
+    check_tensor(vertices, "vertices", (features.shape[0], "n", 3))
     uv, depth = project(vertices, K, min_depth)
     return sample_features(features, uv, depth, min_depth)
 

@@ -13,40 +13,36 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mesh_ops.checks import check_array, check_points, positive_int, to_numpy
+from mesh_ops.projection import project, world_to_camera
+
 SENSOR_WIDTH_MM = 36.0  # full-frame sensor width, for focal lengths "equivalent to ... mm"
 
 
-def _as_array(x, shape: tuple, name: str) -> np.ndarray:
-    try:
-        a = np.array(x, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"{name}: expected a float array of shape {shape}, got {type(x).__name__}") from e
-    if a.shape != shape:
-        raise ValueError(f"{name}: expected shape {shape}, got {a.shape}")
-    if not np.isfinite(a).all():
-        raise ValueError(f"{name}: contains NaN or inf")
-    return a
+def focal_from_fov(fov_deg: float, width: int) -> float:
+    """Focal length in pixels of a horizontal field of view ``fov_deg`` (degrees) over ``width`` pixels."""
+    return width / (2.0 * math.tan(math.radians(fov_deg) / 2.0))
 
 
-def _as_size(x, name: str) -> int:
-    if isinstance(x, bool) or not isinstance(x, (int, np.integer)) or int(x) < 1:
-        raise ValueError(f"{name}: expected a positive integer, got {x!r}")
-    return int(x)
+def centered_K(focal_px: float, width: int, height: int) -> np.ndarray:
+    """(3, 3) intrinsics with square pixels, no skew and the principal point at the image centre."""
+    return np.array([[focal_px, 0.0, (width - 1) / 2.0], [0.0, focal_px, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
+
+
+def framing_distance(rel: np.ndarray, ax: float, ay: float) -> float:
+    """Smallest camera distance ``d`` with ``|x| <= ax (z + d)`` and ``|y| <= ay (z + d)`` for every point.
+
+    Args:
+        rel: (N, 3) points relative to the look-at centre, in camera axes (x right, y down, z forward).
+        ax, ay: tangents of the allowed half-angles (half the used image width / height over the focal length).
+    """
+    return float(np.max(np.maximum(np.abs(rel[:, 0]) / ax, np.abs(rel[:, 1]) / ay) - rel[:, 2]))
 
 
 def _points(points, name: str = "points") -> np.ndarray:
-    """(N, 3) float64 finite copy of ``points`` (a single (3,) point becomes (1, 3))."""
-    try:
-        p = np.asarray(points, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"{name}: expected an (N, 3) float array") from e
-    if p.ndim == 1 and p.shape == (3,):
-        p = p[None]
-    if p.ndim != 2 or p.shape[1] != 3:
-        raise ValueError(f"{name}: expected shape (N, 3), got {p.shape}")
-    if not np.isfinite(p).all():
-        raise ValueError(f"{name}: contains NaN or inf")
-    return p
+    """(N, 3) float64 finite ``points`` (a single (3,) point becomes (1, 3))."""
+    p = to_numpy(points, name)
+    return check_points(p[None] if p.shape == (3,) else p, name, batched=False)
 
 
 def _unit(v: np.ndarray, name: str) -> np.ndarray:
@@ -70,11 +66,11 @@ class Camera:
     height: int
 
     def __post_init__(self):
-        self.K = _as_array(self.K, (3, 3), "K")
-        self.R = _as_array(self.R, (3, 3), "R")
-        self.t = _as_array(self.t, (3,), "t")
-        self.width = _as_size(self.width, "width")
-        self.height = _as_size(self.height, "height")
+        self.K = check_array(self.K, "K", (3, 3))
+        self.R = check_array(self.R, "R", (3, 3))
+        self.t = check_array(self.t, "t", (3,))
+        self.width = positive_int(self.width, "width")
+        self.height = positive_int(self.height, "height")
         if not np.allclose(self.K[2], [0.0, 0.0, 1.0]) or self.K[1, 0] != 0.0:
             raise ValueError(f"K: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]], got {self.K.tolist()}")
         if self.K[0, 0] <= 0 or self.K[1, 1] <= 0:
@@ -96,7 +92,7 @@ class Camera:
 
     def to_camera(self, points) -> np.ndarray:
         """World points (N, 3) -> camera-space points (N, 3)."""
-        return _points(points) @ self.R.T + self.t
+        return world_to_camera(_points(points), self.R, self.t)
 
     def project(self, points) -> tuple[np.ndarray, np.ndarray]:
         """Project world points.
@@ -105,15 +101,9 @@ class Camera:
             points: (N, 3) world coordinates.
         Returns:
             uv (N, 2) pixel coordinates (u = column, v = row), depth (N,) camera-space z. Points with
-            z <= 0 (behind the camera) get meaningless uv (inf at z == 0); check ``depth > 0``.
+            z <= 0 (behind the camera) get meaningless uv (inf or nan at z == 0); check ``depth > 0``.
         """
-        pc = self.to_camera(points)
-        z = pc[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            xn, yn = pc[:, 0] / z, pc[:, 1] / z
-        K = self.K
-        uv = np.stack([K[0, 0] * xn + K[0, 1] * yn + K[0, 2], K[1, 1] * yn + K[1, 2]], axis=1)
-        return uv, z
+        return project(_points(points), self.K, self.R, self.t)
 
     def pixel_uv(self, supersample: int = 1) -> np.ndarray:
         """(H*s, W*s, 2) sample positions (u, v) of the s x s sub-pixel grid (s = 1: the pixel centres).
@@ -121,7 +111,7 @@ class Camera:
         Sub-sample (a, b) of pixel (i, j) sits at row index ``i*s + a``, column ``j*s + b`` and at
         ``u = j + (b + 0.5) / s - 0.5``, ``v = i + (a + 0.5) / s - 0.5``.
         """
-        s = _as_size(supersample, "supersample")
+        s = positive_int(supersample, "supersample")
         u = (np.arange(self.width * s) + 0.5) / s - 0.5
         v = (np.arange(self.height * s) + 0.5) / s - 0.5
         uu, vv = np.meshgrid(u, v)
@@ -180,23 +170,22 @@ class Camera:
         """
         if width is None or height is None:
             raise ValueError("width/height: required")
-        width, height = _as_size(width, "width"), _as_size(height, "height")
-        eye = _as_array(eye, (3,), "eye")
-        target = _as_array(target, (3,), "target")
-        up = _unit(_as_array(up, (3,), "up"), "up")
+        width, height = positive_int(width, "width"), positive_int(height, "height")
+        eye = check_array(eye, "eye", (3,))
+        target = check_array(target, "target", (3,))
+        up = _unit(check_array(up, "up", (3,)), "up")
         if focal_px is not None and fov_deg is not None:
             raise ValueError("focal_px/fov_deg: give at most one of them")
         if focal_px is None:
             fov = 40.0 if fov_deg is None else float(fov_deg)
             if not (0.0 < fov < 180.0):
                 raise ValueError(f"fov_deg: expected a value in (0, 180), got {fov_deg}")
-            focal_px = width / (2.0 * math.tan(math.radians(fov) / 2.0))
+            focal_px = focal_from_fov(fov, width)
         focal_px = float(focal_px)
         if not (math.isfinite(focal_px) and focal_px > 0):
             raise ValueError(f"focal_px: expected a positive finite value, got {focal_px}")
         R = _look_rotation(target - eye, up)
-        K = np.array([[focal_px, 0.0, (width - 1) / 2.0], [0.0, focal_px, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
-        return cls(K=K, R=R, t=-R @ eye, width=width, height=height)
+        return cls(K=centered_K(focal_px, width, height), R=R, t=-R @ eye, width=width, height=height)
 
 
 def _look_rotation(forward: np.ndarray, up: np.ndarray) -> np.ndarray:
@@ -257,7 +246,7 @@ def sample_camera(rng: np.random.Generator, target_points, width: int, height: i
     if not isinstance(rng, np.random.Generator):
         raise ValueError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
     pts = _points(target_points, "target_points")
-    width, height = _as_size(width, "width"), _as_size(height, "height")
+    width, height = positive_int(width, "width"), positive_int(height, "height")
     f_lo, f_hi = _check_range(focal_mm, "focal_mm", 1e-3)
     e_lo, e_hi = _check_range(elevation_deg, "elevation_deg", -89.0, 89.0)
     r_lo, r_hi = _check_range(roll_deg, "roll_deg", -180.0, 180.0)
@@ -266,7 +255,7 @@ def sample_camera(rng: np.random.Generator, target_points, width: int, height: i
         raise ValueError(f"offset: expected a value in [0, 1], got {offset}")
     if azimuth is not None and not math.isfinite(float(azimuth)):
         raise ValueError(f"azimuth: expected a finite angle in radians, got {azimuth}")
-    up = _unit(_as_array(up, (3,), "up"), "up")
+    up = _unit(check_array(up, "up", (3,)), "up")
 
     f_mm = math.exp(rng.uniform(math.log(f_lo), math.log(f_hi)))
     focal = f_mm / SENSOR_WIDTH_MM * width
@@ -292,9 +281,8 @@ def sample_camera(rng: np.random.Generator, target_points, width: int, height: i
     rel = (pts - center) @ R.T
     ax = (1.0 - m) * 0.5 * width / focal
     ay = (1.0 - m) * 0.5 * height / focal
-    d = float(np.max(np.maximum(np.abs(rel[:, 0]) / ax, np.abs(rel[:, 1]) / ay) - rel[:, 2]))
-    d = max(d, float(np.max(-rel[:, 2])) + 0.05, 1e-3)  # keep everything in front of the camera
-    K = np.array([[focal, 0.0, (width - 1) / 2.0], [0.0, focal, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
+    d = max(framing_distance(rel, ax, ay), float(np.max(-rel[:, 2])) + 0.05, 1e-3)  # all in front of the camera
+    K = centered_K(focal, width, height)
 
     def make(s: np.ndarray) -> Camera:
         # moving the camera by -dx (camera x) moves the image of the centre by +focal * dx / d pixels

@@ -14,6 +14,8 @@ import math
 
 import numpy as np
 
+from mesh_ops.checks import check_array
+
 # Ramamoorthi-Hanrahan irradiance constants
 C1, C2, C3, C4, C5 = 0.429043, 0.511664, 0.743125, 0.886227, 0.247708
 Y00 = 0.282095
@@ -21,16 +23,9 @@ Y00 = 0.282095
 _BAND_WEIGHT = np.array([math.pi] + [2 * math.pi / 3] * 3 + [math.pi / 4] * 5)
 
 
-def _check_sh(sh) -> np.ndarray:
-    try:
-        a = np.asarray(sh, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise ValueError("sh: expected a (9, 3) float array") from e
-    if a.shape != (9, 3):
-        raise ValueError(f"sh: expected shape (9, 3), got {a.shape}")
-    if not np.isfinite(a).all():
-        raise ValueError("sh: contains NaN or inf")
-    return a
+def check_sh(sh) -> np.ndarray:
+    """``sh`` as a finite (9, 3) float64 array (ValueError naming ``sh`` otherwise)."""
+    return check_array(sh, "sh", (9, 3))
 
 
 def sh_basis(directions) -> np.ndarray:
@@ -48,15 +43,8 @@ def sh_irradiance(normals, sh) -> np.ndarray:
     The standard closed form (Ramamoorthi & Hanrahan, eq. 13) of the cosine-convolved radiance; normals
     are normalised here (zero vectors give the constant term only). Shade with ``albedo * E / pi``.
     """
-    sh = _check_sh(sh)
-    try:
-        n = np.asarray(normals, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise ValueError("normals: expected an (N, 3) float array") from e
-    if n.ndim != 2 or n.shape[1] != 3:
-        raise ValueError(f"normals: expected shape (N, 3), got {n.shape}")
-    if not np.isfinite(n).all():
-        raise ValueError("normals: contains NaN or inf")
+    sh = check_sh(sh)
+    n = check_array(normals, "normals", (None, 3))
     length = np.sqrt(np.einsum("ij,ij->i", n, n))[:, None]
     n = np.divide(n, length, out=np.zeros_like(n), where=length > 0)
     # E = sum_lm A_l L_lm Y_lm(n), A = (pi, 2 pi / 3, pi / 4): term by term the RH closed form

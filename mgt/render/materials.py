@@ -44,7 +44,7 @@ def _hsv(h: float, s: float, v: float) -> np.ndarray:
     return np.array([(v, t, p), (q, v, p), (p, v, t), (p, q, v), (t, p, v), (v, p, q)][i])
 
 
-def _garment_colour(rng: np.random.Generator) -> np.ndarray:
+def _garment_color(rng: np.random.Generator) -> np.ndarray:
     """A random fabric colour: neutrals (black/white/grey/beige/navy) or a hue of varied saturation."""
     r = rng.random()
     if r < 0.3:
@@ -58,7 +58,7 @@ def _garment_colour(rng: np.random.Generator) -> np.ndarray:
     return np.clip(c, 0.0, 1.0)
 
 
-def _second_colour(rng: np.random.Generator, base: np.ndarray) -> np.ndarray:
+def _second_color(rng: np.random.Generator, base: np.ndarray) -> np.ndarray:
     """A contrasting colour for a pattern: white/black, a lighter/darker shade, or another hue."""
     r = rng.random()
     if r < 0.3:
@@ -66,7 +66,7 @@ def _second_colour(rng: np.random.Generator, base: np.ndarray) -> np.ndarray:
     elif r < 0.6:
         c = base * (rng.uniform(1.6, 2.5) if base.mean() < 0.45 else rng.uniform(0.3, 0.6))
     else:
-        c = _garment_colour(rng)
+        c = _garment_color(rng)
     return np.clip(c, 0.0, 1.0)
 
 
@@ -214,8 +214,8 @@ def surface_albedo(canonical_vertices, labels, rng: np.random.Generator, faces=N
     out[lab == SURFACE_LABELS["shoes"]] = shoe
     # garments: base colour, second colour and pattern drawn per label (always drawn: stable rng stream)
     for g in GARMENT_LABELS:
-        base = _garment_colour(rng)
-        second = _second_colour(rng, base)
+        base = _garment_color(rng)
+        second = _second_color(rng, base)
         name, f = _random_pattern(rng)
         idx = np.nonzero(lab == g)[0]
         if len(idx) == 0:
@@ -243,7 +243,7 @@ def _smooth_noise(rng: np.random.Generator, height: int, width: int, cells: int,
 
 
 def _gradient(rng, height, width):
-    a, b = _garment_colour(rng), _garment_colour(rng)
+    a, b = _garment_color(rng), _garment_color(rng)
     ang = rng.uniform(0, 2 * math.pi)
     yy, xx = np.mgrid[0:height, 0:width] / max(height, width)
     t = (xx * math.cos(ang) + yy * math.sin(ang))
@@ -253,7 +253,7 @@ def _gradient(rng, height, width):
 
 
 def _noise_bg(rng, height, width):
-    a, b = _garment_colour(rng), _garment_colour(rng)
+    a, b = _garment_color(rng), _garment_color(rng)
     t = _smooth_noise(rng, height, width, int(rng.integers(2, 8)))[..., 0]
     t = 0.5 + 0.5 * np.tanh(rng.uniform(1, 3) * t)
     img = a * (1 - t[..., None]) + b * t[..., None]
@@ -262,7 +262,7 @@ def _noise_bg(rng, height, width):
 
 def _room(rng, height, width):
     """A wall and a floor with a horizon, optional wall stripes/panels, and a few rectangles (furniture, frames)."""
-    wall, floor = _garment_colour(rng) * 0.8 + 0.15, _garment_colour(rng) * 0.8 + 0.1
+    wall, floor = _garment_color(rng) * 0.8 + 0.15, _garment_color(rng) * 0.8 + 0.1
     horizon = int(height * rng.uniform(0.45, 0.9))
     img = np.empty((height, width, 3))
     img[:horizon] = wall
@@ -282,7 +282,7 @@ def _room(rng, height, width):
         w = int(width * rng.uniform(0.05, 0.4))
         y0 = int(rng.integers(0, max(1, height - h)))
         x0 = int(rng.integers(0, max(1, width - w)))
-        img[y0:y0 + h, x0:x0 + w] = _garment_colour(rng)
+        img[y0:y0 + h, x0:x0 + w] = _garment_color(rng)
     # soft light fall-off across the wall
     img *= 0.85 + 0.3 * (0.5 + 0.5 * _smooth_noise(rng, height, width, 2))
     return img
@@ -295,14 +295,14 @@ def _photo_like(rng, height, width):
     for cells in (2, 4, 8, 16, 32):
         img += amp * _smooth_noise(rng, height, width, cells, 3)
         amp *= 0.55
-    mean = _garment_colour(rng)
+    mean = _garment_color(rng)
     img = mean + 0.18 * img
     for _ in range(int(rng.integers(2, 8))):
         cy, cx = rng.uniform(0, height), rng.uniform(0, width)
         r = rng.uniform(0.05, 0.3) * max(height, width)
         yy, xx = np.mgrid[0:height, 0:width]
         w = np.exp(-((yy - cy) ** 2 + (xx - cx) ** 2) / (2 * r * r))
-        img = img * (1 - w[..., None]) + _garment_colour(rng) * w[..., None]
+        img = img * (1 - w[..., None]) + _garment_color(rng) * w[..., None]
     sigma = rng.uniform(0.5, 3.0) * max(height, width) / 256
     return cv2.GaussianBlur(img.astype(np.float32), (0, 0), sigma).astype(np.float64)
 

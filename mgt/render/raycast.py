@@ -16,8 +16,10 @@ import numpy as np
 from embreex import rtcore_scene
 from embreex.mesh_construction import TriangleMesh
 
+from mesh_ops.checks import check_array, check_mesh, to_numpy
+from mesh_ops.normals import vertex_normals
 from mgt.render.camera import Camera
-from mgt.render.lighting import _check_sh, default_sh, sh_irradiance
+from mgt.render.lighting import check_sh, default_sh, sh_irradiance
 
 
 @dataclass
@@ -42,22 +44,8 @@ class RenderOutput:
 
 
 def _check_mesh(vertices, faces) -> tuple[np.ndarray, np.ndarray]:
-    try:
-        v = np.asarray(vertices, dtype=np.float64)
-    except (TypeError, ValueError) as e:
-        raise ValueError("vertices: expected an (n, 3) float array") from e
-    if v.ndim != 2 or v.shape[1] != 3 or len(v) < 3:
-        raise ValueError(f"vertices: expected shape (n, 3) with n >= 3, got {v.shape}")
-    if not np.isfinite(v).all():
-        raise ValueError("vertices: contains NaN or inf")
-    f = np.asarray(faces)
-    if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
-        raise ValueError(f"faces: expected shape (m, 3) with m >= 1, got {f.shape}")
-    if not np.issubdtype(f.dtype, np.integer):
-        raise ValueError(f"faces: expected an integer array, got {f.dtype}")
-    if f.min() < 0 or f.max() >= len(v):
-        raise ValueError(f"faces: indices must be in [0, {len(v)}), got [{f.min()}, {f.max()}]")
-    return v, f.astype(np.int64, copy=False)
+    """(n, 3) float64 vertices (n >= 3) and (m, 3) int64 faces (integer dtype; degenerate faces allowed)."""
+    return check_mesh(vertices, faces, min_vertices=3, allow_degenerate=True, integer_dtype=True)
 
 
 def _check_camera(camera) -> Camera:
@@ -134,17 +122,6 @@ class _Tracer:
         bary /= bary.sum(1, keepdims=True)
         keep = ok & (dist > 0)
         return idx[keep], face[keep], bary[keep], dist[keep], dn[keep] > 0
-
-
-def _vertex_normals(vertices: np.ndarray, faces: np.ndarray, face_normal: np.ndarray) -> np.ndarray:
-    """(n, 3) area-weighted vertex normals (unit; zero for isolated vertices)."""
-    n = len(vertices)
-    vn = np.zeros((n, 3))
-    for k in range(3):
-        for c in range(3):
-            vn[:, c] += np.bincount(faces[:, k], weights=face_normal[:, c], minlength=n)
-    length = np.linalg.norm(vn, axis=1, keepdims=True)
-    return np.divide(vn, length, out=np.zeros_like(vn), where=length > 0)
 
 
 def _interp(values: np.ndarray, faces: np.ndarray, face: np.ndarray, bary: np.ndarray) -> np.ndarray:
@@ -242,33 +219,20 @@ def render(vertices, faces, camera: Camera, vertex_colors=None, sh=None, backgro
     if vertex_colors is None:
         colors = np.full((len(v), 3), 0.6)
     else:
-        try:
-            colors = np.asarray(vertex_colors, dtype=np.float64)
-        except (TypeError, ValueError) as e:
-            raise ValueError("vertex_colors: expected an (n, 3) float array") from e
-        if colors.shape != (len(v), 3):
-            raise ValueError(f"vertex_colors: expected shape ({len(v)}, 3), got {colors.shape}")
-        if not np.isfinite(colors).all() or colors.min() < 0.0 or colors.max() > 1.0:
-            raise ValueError("vertex_colors: values must be finite and in [0, 1]")
-    sh = default_sh() if sh is None else _check_sh(sh)
+        colors = check_array(vertex_colors, "vertex_colors", (len(v), 3))
+        if colors.min() < 0.0 or colors.max() > 1.0:
+            raise ValueError("vertex_colors: values must lie in [0, 1]")
+    sh = default_sh() if sh is None else check_sh(sh)
     if background is None:
         bg = np.zeros((H, W, 3))
     else:
-        bg = np.asarray(background)
+        bg = to_numpy(background, "background")
         if bg.shape != (H, W, 3):
             raise ValueError(f"background: expected shape ({H}, {W}, 3), got {bg.shape}")
-        if bg.dtype == np.uint8:
-            bg = bg / 255.0
-        else:
-            try:
-                bg = bg.astype(np.float64)
-            except (TypeError, ValueError) as e:
-                raise ValueError("background: expected a float array") from e
-            if not np.isfinite(bg).all():
-                raise ValueError("background: contains NaN or inf")
+        bg = bg / 255.0 if bg.dtype == np.uint8 else check_array(bg, "background")
 
     tr = _Tracer(v, f)
-    attrs = np.concatenate([_vertex_normals(v, f, tr.face_normal), colors], axis=1)  # (n, 6)
+    attrs = np.concatenate([vertex_normals(v, f), colors], axis=1)  # (n, 6)
     box = _crop(camera, v)
     i0, i1, j0, j1 = box
     h, w = i1 - i0, j1 - j0

@@ -1,0 +1,76 @@
+"""Argument types shared by the commands: checked at parse time, so a bad value is one line naming the flag."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+
+
+def _int(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+
+
+def positive_int(text: str) -> int:
+    """An integer >= 1."""
+    value = _int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+    return value
+
+
+def nonnegative_int(text: str) -> int:
+    """An integer >= 0."""
+    value = _int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
+    return value
+
+
+def size_px(text: str) -> int:
+    """An image side in pixels, 16 to 8192."""
+    value = _int(text)
+    if not 16 <= value <= 8192:
+        raise argparse.ArgumentTypeError(f"expected a size of 16 to 8192 pixels, got {value}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """A finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text}")
+    return value
+
+
+def nonnegative_float(text: str) -> float:
+    """A finite number >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text}")
+    return value
+
+
+def image_path(text: str) -> str:
+    """An output image path whose suffix names a format OpenCV writes."""
+    if Path(text).suffix.lower() not in IMAGE_SUFFIXES:
+        raise argparse.ArgumentTypeError(f"{text!r}: the file name must end in one of {', '.join(IMAGE_SUFFIXES)}")
+    return text
+
+
+def weights_path(text: str) -> str:
+    """An output ``.pt`` file."""
+    if Path(text).suffix.lower() != ".pt":
+        raise argparse.ArgumentTypeError(f"{text!r}: the weights file name must end in .pt")
+    return text

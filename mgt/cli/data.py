@@ -1,0 +1,80 @@
+"""``mgt generate``, ``mgt preview``, ``mgt export-registered``: synthetic data commands."""
+
+from __future__ import annotations
+
+import argparse
+
+from mgt.cli.args import image_path, nonnegative_int, positive_int, size_px
+
+
+def _cmd_generate(args: argparse.Namespace) -> int:
+    from mgt.config import load_config
+    from mgt.data.generate import GenerateConfig, generate_split
+
+    cfg = load_config(GenerateConfig, args.config, args.set)
+    m = generate_split(args.data, args.split, args.count, args.seed, cfg, workers=args.workers,
+                       progress=not args.no_progress)
+    total = sum(s["count"] for s in m["shards"])
+    run = m["last_run"]
+    rate = run["generated"] / run["seconds"] if run["seconds"] > 0 else float("nan")
+    print(f"{args.split}: {total} samples in {len(m['shards'])} shards, {m['bytes'] / 2**20:.0f} MiB; "
+          f"this run made {run['generated']} in {run['seconds']:.1f} s ({rate:.2f} samples/s)")
+    return 0
+
+
+def _cmd_preview(args: argparse.Namespace) -> int:
+    from mgt.data.preview import contact_sheet
+
+    out = contact_sheet(args.data, args.split, args.out, count=args.count, columns=args.columns, size=args.size)
+    print(f"wrote {out}")
+    return 0
+
+
+def _cmd_export_registered(args: argparse.Namespace) -> int:
+    from mgt.body import get_body_model
+    from mgt.data.dataset import ShardDataset
+    from mgt.data.registered import export_registered
+
+    ds = ShardDataset(args.data, args.split)
+    samples = [ds.raw(i) for i in range(min(args.count, len(ds)))]
+    faces = get_body_model(ds.manifest["body_model"] if ds.manifest else "anny").faces
+    print(f"wrote {len(samples)} samples to {export_registered(samples, args.out, faces)}")
+    return 0
+
+
+def add_parsers(sub) -> None:
+    gen = sub.add_parser(
+        "generate",
+        help="generate synthetic clothed-human training data",
+        description="Render synthetic clothed humans (template topology) with body estimates, into shards under "
+        "DATA/SPLIT. Resumable: finished shards are kept; rerun the same command to continue.",
+    )
+    gen.add_argument("data", help="output data folder")
+    gen.add_argument("--split", default="train", help="split name (default: %(default)s)")
+    gen.add_argument("--count", type=positive_int, default=2000, help="number of samples (default: %(default)s)")
+    gen.add_argument("--seed", type=nonnegative_int, default=0, help="base random seed (default: %(default)s)")
+    gen.add_argument("--workers", type=positive_int, default=2, help="worker processes (default: %(default)s)")
+    gen.add_argument("--config", default=None, help="YAML file over the generator defaults")
+    gen.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                     help="config overrides, e.g. width=512 clothing.fold_max=0.01")
+    gen.add_argument("--no-progress", action="store_true", help="no progress bar")
+    gen.set_defaults(func=_cmd_generate)
+
+    prev = sub.add_parser("preview", help="contact sheet of generated samples",
+                          description="Write a PNG grid: image | mask | normal map | ground-truth mesh per sample.")
+    prev.add_argument("data", help="data folder given to `mgt generate`")
+    prev.add_argument("--split", default="train")
+    prev.add_argument("--out", required=True, type=image_path, help="output PNG path")
+    prev.add_argument("--count", type=positive_int, default=16, help="samples (default: %(default)s)")
+    prev.add_argument("--columns", type=positive_int, default=2, help="samples per row (default: %(default)s)")
+    prev.add_argument("--size", type=size_px, default=128, help="panel size in pixels (default: %(default)s)")
+    prev.set_defaults(func=_cmd_preview)
+
+    exp = sub.add_parser("export-registered", help="write generated samples in the registered-data folder layout",
+                         description="Export samples as images/, masks/, meshes/, bodies/ and cameras.json "
+                         "(the layout `RegisteredDataset` reads; see datasets/README.md).")
+    exp.add_argument("data")
+    exp.add_argument("--split", default="test")
+    exp.add_argument("--count", type=positive_int, default=2, help="samples (default: %(default)s)")
+    exp.add_argument("--out", required=True, help="output folder")
+    exp.set_defaults(func=_cmd_export_registered)

@@ -1,0 +1,41 @@
+"""``mgt evaluate``: the field's metrics for checkpoints and the body-estimate baseline."""
+
+from __future__ import annotations
+
+import argparse
+
+from mgt.cli.args import nonnegative_int, positive_int
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from mgt.evaluation.evaluate import evaluate, markdown_table
+
+    models = {}
+    for item in args.model:
+        name, sep, path = item.partition("=")
+        if not sep:
+            name, path = item.rsplit("/", 1)[-1].removesuffix(".pt"), item
+        models[name] = path
+    res = evaluate(args.data, args.split, models, count=args.count, gt_body_upper_bound=not args.no_upper_bound,
+                   heatmaps=tuple(args.heatmaps), out_dir=args.out, progress=not args.no_progress)
+    print(markdown_table(res))
+    print(f"wrote {args.out}/results.json and results.md")
+    return 0
+
+
+def add_parsers(sub) -> None:
+    ev = sub.add_parser("evaluate", help="P2S / Chamfer / normal error of models and baselines on a split",
+                        description="Evaluate checkpoints and the body-estimate baseline on a data split "
+                        "(with and without ICP alignment); writes results.json, results.md and heat maps.")
+    ev.add_argument("data", help="data folder given to `mgt generate`")
+    ev.add_argument("--split", default="test")
+    ev.add_argument("--model", action="append", default=[], metavar="[NAME=]CHECKPOINT",
+                    help="a checkpoint to evaluate (repeatable)")
+    ev.add_argument("--count", type=positive_int, default=None, help="first COUNT samples (default: all)")
+    ev.add_argument("--heatmaps", type=nonnegative_int, nargs="*", default=[], metavar="INDEX",
+                    help="samples to draw heat maps of")
+    ev.add_argument("--no-upper-bound", action="store_true", help="skip the ground-truth-body runs")
+    ev.add_argument("--out", default="outputs/evaluate")
+    ev.add_argument("--no-progress", action="store_true")
+    ev.set_defaults(func=_cmd_evaluate)
+

@@ -1,0 +1,90 @@
+"""``mgt reconstruct`` and ``mgt video``: reconstruction for users."""
+
+from __future__ import annotations
+
+import argparse
+
+from mgt.cli.args import nonnegative_float, positive_float, positive_int, size_px
+
+
+def _cmd_reconstruct(args: argparse.Namespace) -> int:
+    from mgt.inference.api import Reconstructor
+
+    recon = Reconstructor.from_pretrained(args.weights, normal_weights=args.normal_weights)
+    out = recon.reconstruct(args.image, args.body, camera=args.camera, mask=args.mask, refine=args.refine,
+                            normals=args.normals)
+    files = out.save(args.out, image=args.image, mask=args.mask, overlay=not args.no_overlay)
+    t = out.timings
+    extra = f", refinement {t['refine']:.2f} s" if "refine" in t else ""
+    print(f"reconstructed {args.image}: {len(out.vertices)} vertices / {len(out.faces)} faces (template topology) "
+          f"in {t['total']:.2f} s (network + rebuild {t['network']:.2f} s{extra})")
+    for kind, path in files.items():
+        print(f"wrote {kind:8s} {path}")
+    return 0
+
+
+def _cmd_video(args: argparse.Namespace) -> int:
+    from mgt.inference.api import Reconstructor
+    from mgt.inference.video import run_video
+
+    smooth = {"min_cutoff": args.min_cutoff, "beta": args.beta} if args.smooth else None
+    recon = Reconstructor.from_pretrained(args.weights)
+    rep = run_video(recon, args.video, args.bodies, args.out, camera=args.camera, batch=args.batch, ply=args.ply,
+                    smooth=smooth, overlay=not args.no_overlay, overlay_size=args.overlay_size,
+                    progress=not args.no_progress, restart=args.restart)
+    print(f"{rep['frames']} frames ({rep['resumed_from']} from an earlier run), "
+          f"{rep['frames_per_s']:.2f} frames/s; outputs written in {rep['write_seconds']:.1f} s")
+    for kind, path in rep["files"].items():
+        print(f"wrote {kind:4s} {path}")
+    return 0
+
+
+def add_parsers(sub) -> None:
+    rc = sub.add_parser("reconstruct", help="reconstruct a clothed mesh from one image and a body estimate",
+                        description="Reconstruct IMAGE given a body estimate (body parameters JSON or a mesh in "
+                        "template topology; formats in docs/formats.md). Writes OBJ, PLY and GLB with vertex "
+                        "colours sampled from the image where visible, an overlay PNG and a JSON report.")
+    rc.add_argument("image", help="input image (PNG/JPEG/...)")
+    rc.add_argument("--body", required=True, help="body JSON (parameters or vertices) or mesh file")
+    rc.add_argument("--camera", default=None,
+                    help="camera JSON (K or fov_deg, optional R, t); default: a 37 degree horizontal field of view "
+                    "with the body in camera coordinates")
+    rc.add_argument("--mask", default=None, help="person mask image (non-zero = person); limits colour sampling")
+    rc.add_argument("--out", required=True, help="output folder")
+    rc.add_argument("--weights", default=None, help="weights or checkpoint (default: the shipped weights)")
+    rc.add_argument("--no-overlay", action="store_true", help="skip the overlay PNG")
+    rc.add_argument("--refine", action="store_true",
+                    help="add detail with the normal-map stage (L-BFGS; the shipped normal estimator unless "
+                    "--normals is given)")
+    rc.add_argument("--normals", default=None,
+                    help="your own camera-space normal map for --refine, same size as IMAGE, RGB = (n + 1) / 2 * 255 "
+                    "(OpenCV axes: x right, y down, z forward; black = unknown); implies --refine")
+    rc.add_argument("--normal-weights", default=None, help="normal-estimator weights (default: the shipped ones)")
+    rc.set_defaults(func=_cmd_reconstruct)
+
+    vd = sub.add_parser("video", help="reconstruct every frame of a video (one topology, resumable)",
+                        description="Reconstruct each frame of VIDEO with the body of the same line of BODIES "
+                        "(JSON Lines). Writes vertices.npz (frames x n x 3 + faces), sequence.glb (morph-target "
+                        "animation), overlay.mp4 and report.json; --ply adds per-frame PLYs. An interrupted run "
+                        "resumes from the last finished frame when the same command is run again.")
+    vd.add_argument("video", help="input video (any format OpenCV reads)")
+    vd.add_argument("--bodies", required=True, help="JSON Lines file, one body per frame")
+    vd.add_argument("--camera", default=None, help="camera JSON for all frames, or .jsonl with one per frame")
+    vd.add_argument("--out", required=True, help="output folder")
+    vd.add_argument("--weights", default=None, help="weights or checkpoint (default: the shipped weights)")
+    vd.add_argument("--batch", type=positive_int, default=4, help="frames per network pass (default: %(default)s)")
+    vd.add_argument("--ply", action="store_true", help="also write frames/NNNNNN.ply")
+    vd.add_argument("--smooth", action="store_true", help="One-Euro filter on the vertex trajectories")
+    vd.add_argument("--min-cutoff", type=positive_float, default=1.0,
+                    help="One-Euro min cutoff in Hz (default: %(default)s)")
+    vd.add_argument("--beta", type=nonnegative_float, default=0.5,
+                    help="One-Euro speed coefficient (default: %(default)s)")
+    vd.add_argument("--overlay-size", type=size_px, default=512,
+                    help="longer side of the overlay video in pixels (default: %(default)s)")
+    vd.add_argument("--no-overlay", action="store_true", help="skip overlay.mp4")
+    vd.add_argument("--restart", action="store_true",
+                    help="discard an unfinished run in --out instead of resuming it (needed when an input or an "
+                    "option changed)")
+    vd.add_argument("--no-progress", action="store_true")
+    vd.set_defaults(func=_cmd_video)
+

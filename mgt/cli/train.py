@@ -1,0 +1,106 @@
+"""``mgt train``, ``mgt train-normals``, ``mgt export-weights``, ``mgt export-normals``."""
+
+from __future__ import annotations
+
+import argparse
+
+from mgt.cli.args import positive_int, weights_path
+
+
+def _run_config(args: argparse.Namespace, cls):
+    """(config, run folder) of ``mgt train`` / ``mgt train-normals``: a new run, or the run of ``--resume``."""
+    from pathlib import Path
+
+    from mgt.config import load_config
+
+    if args.resume:
+        run_dir = Path(args.resume)
+        cfg_path = run_dir / "config.yaml"
+        if not cfg_path.is_file():
+            raise FileNotFoundError(f"{cfg_path}: not a run folder (no config.yaml)")
+        return load_config(cls, cfg_path, args.overrides), run_dir
+    return load_config(cls, args.config, args.overrides), Path(args.run_dir)
+
+
+def _read_metrics(path):
+    from mgt.inference.inputs import read_json
+
+    return read_json(path) if path else None
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from mgt.training.train import TrainConfig, train
+
+    cfg, run_dir = _run_config(args, TrainConfig)
+    summary = train(cfg, run_dir, resume=bool(args.resume), progress=not args.no_progress,
+                    stop_after=args.stop_after)
+    print(f"trained to step {summary['steps']}; best validation loss {summary['best_val_loss']:.5g}; "
+          f"run folder {summary['run_dir']}")
+    return 0
+
+
+def _cmd_train_normals(args: argparse.Namespace) -> int:
+    from mgt.training.normals import NormalTrainConfig, train_normals
+
+    cfg, run_dir = _run_config(args, NormalTrainConfig)
+    summary = train_normals(cfg, run_dir, resume=bool(args.resume), progress=not args.no_progress,
+                            stop_after=args.stop_after)
+    print(f"{summary['steps']} steps; best validation angular error {summary['best_val_angular_error_deg']:.2f} deg; "
+          f"checkpoints in {summary['run_dir']}/checkpoints")
+    return 0
+
+
+def _cmd_export_weights(args: argparse.Namespace) -> int:
+    from mgt.checkpoints import export_weights
+
+    print(f"wrote {export_weights(args.checkpoint, args.out, _read_metrics(args.metrics))}")
+    return 0
+
+
+def _cmd_export_normals(args: argparse.Namespace) -> int:
+    from mgt.checkpoints import export_normal_weights
+
+    print(f"wrote {export_normal_weights(args.checkpoint, args.out, _read_metrics(args.metrics))}")
+    return 0
+
+
+def _add_run_arguments(p: argparse.ArgumentParser, config_help: str, default_run_dir: str, example: str) -> None:
+    """The argument block every training command shares (overrides, config, run folder, resume, time box)."""
+    p.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help=f"config overrides, e.g. {example}")
+    p.add_argument("--config", default=None, help=config_help)
+    p.add_argument("--run-dir", default=default_run_dir, help="output folder of a new run (default: %(default)s)")
+    p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue the run in RUN_DIR exactly")
+    p.add_argument("--stop-after", type=positive_int, default=None, metavar="N", help="stop after N steps of this run")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _add_export_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("checkpoint", help="a checkpoint written by the training command (best.pt / last.pt)")
+    p.add_argument("--out", required=True, type=weights_path, help="output weights file (.pt)")
+    p.add_argument("--metrics", default=None, help="JSON file of evaluation figures to store beside the weights")
+
+
+def add_parsers(sub) -> None:
+    tr = sub.add_parser("train", help="train MGTNet",
+                        description="Train MGTNet on data made by `mgt generate`. Multi-process: "
+                        "`torchrun --nproc_per_node 2 -m mgt.cli train ...` (gloo backend on CPU).")
+    _add_run_arguments(tr, "YAML file over the defaults of mgt.training.train.TrainConfig", "runs/default",
+                       "steps=500 model.blocks=1")
+    tr.set_defaults(func=_cmd_train)
+
+    tn = sub.add_parser("train-normals", help="train the normal-map estimator",
+                        description="Train the U-Net normal-map estimator on renders made by `mgt generate` "
+                        "(loss 1 - cos inside the person mask); --resume continues exactly.")
+    _add_run_arguments(tn, "YAML file over mgt.training.normals.NormalTrainConfig", "runs/normals",
+                       "steps=500 model.base=24")
+    tn.set_defaults(func=_cmd_train_normals)
+
+    xw = sub.add_parser("export-weights", help="half-precision weights file from a training checkpoint",
+                        description="Write a checkpoint's model in float16 with its configs and metrics (<= 20 MiB).")
+    _add_export_arguments(xw)
+    xw.set_defaults(func=_cmd_export_weights)
+
+    xn = sub.add_parser("export-normals", help="half-precision normal-estimator weights from a checkpoint",
+                        description="Write a normal-estimator checkpoint in float16 with its config (<= 10 MiB).")
+    _add_export_arguments(xn)
+    xn.set_defaults(func=_cmd_export_normals)

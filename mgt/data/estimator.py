@@ -1,0 +1,195 @@
+"""Simulated errors of an HMR-style body estimator on ground-truth body parameters (the network's input bodies).
+
+Owns ``EstimatorErrorConfig`` (per-bone-group rotation sigmas, global orientation, phenotype and depth errors) and
+``estimator_error``, which perturbs ``BodyParams``; ``_rescale_height`` keeps the 2D size of a body moved in depth.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.spatial.transform import Rotation
+
+from mgt.body.base import BodyModel, BodyParams
+from mgt.body.skeleton import bone_stem
+
+
+@dataclass
+class EstimatorErrorConfig:
+    """Error model of an HMR-style body estimator (all sigmas are per axis; noise is truncated at ``truncate``
+    sigmas).
+
+    Attributes:
+        trunk_sigma_deg: each spine and neck bone, clavicles, shoulder girdle (the 5-bone spine chain and the
+            3-bone neck add up to ~sqrt(5) and ~sqrt(3) times more).
+        limb_sigma_deg: shoulders (upperarm01), elbows (lowerarm01), hips (upperleg01), knees (lowerleg01); the
+            angle error norm is ~1.6 sigma on average, up to ~15 degrees at 3 sigma.
+        twist_sigma_deg: the mid-limb twist bones (upperarm02, lowerarm02, upperleg02, lowerleg02).
+        extremity_sigma_deg: wrists, ankles, head.
+        digit_sigma_deg: fingers, metacarpals, toes.
+        global_tilt_sigma_deg, global_yaw_sigma_deg: error of the global orientation (world X / Y, and Z).
+        phenotype_sigma: (6,) per phenotype value ([gender, age, muscle, weight, height, proportions]).
+        depth_range: (lo, hi) relative depth error: the body moves along the camera ray by a factor 1 +- U(lo, hi).
+        depth_compensation: fraction of the depth factor turned into a height change (1: the 2D projection keeps its
+            size; 0: the body only moves).
+    """
+
+    trunk_sigma_deg: float = 1.2
+    limb_sigma_deg: float = 4.0
+    twist_sigma_deg: float = 1.5
+    extremity_sigma_deg: float = 6.0
+    digit_sigma_deg: float = 3.0
+    global_tilt_sigma_deg: float = 1.5
+    global_yaw_sigma_deg: float = 3.0
+    phenotype_sigma: tuple = (0.03, 0.02, 0.07, 0.07, 0.03, 0.05)
+    depth_range: tuple = (0.05, 0.15)
+    depth_compensation: float = 0.3
+    truncate: float = 2.5
+
+    def bone_sigmas(self, bone_labels) -> np.ndarray:
+        """(J,) per-bone sigma in radians (0 for the root, pelvis bones and eyes)."""
+        out = np.zeros(len(bone_labels))
+        for i, b in enumerate(bone_labels):
+            st, name = bone_stem(b), b.split(".")[0]
+            if st in ("wrist", "foot", "head"):
+                out[i] = self.extremity_sigma_deg
+            elif name in ("upperarm01", "lowerarm01", "upperleg01", "lowerleg01"):
+                out[i] = self.limb_sigma_deg
+            elif name in ("upperarm02", "lowerarm02", "upperleg02", "lowerleg02"):
+                out[i] = self.twist_sigma_deg
+            elif st in ("spine", "neck", "clavicle", "shoulder"):
+                out[i] = self.trunk_sigma_deg
+            elif st in ("finger", "metacarpal", "toe"):
+                out[i] = self.digit_sigma_deg
+        return np.radians(out)
+
+    def validate(self, n_phenotype: int) -> None:
+        for name in ("trunk_sigma_deg", "limb_sigma_deg", "twist_sigma_deg", "extremity_sigma_deg", "digit_sigma_deg",
+                     "global_tilt_sigma_deg", "global_yaw_sigma_deg", "truncate"):  # fmt: skip
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+                raise ValueError(f"cfg.{name}: expected a finite number >= 0, got {v!r}")
+        ps = np.asarray(self.phenotype_sigma, dtype=np.float64)
+        if ps.shape != (n_phenotype,) or not np.isfinite(ps).all() or (ps < 0).any():
+            raise ValueError(f"cfg.phenotype_sigma: expected {n_phenotype} values >= 0, got {self.phenotype_sigma!r}")
+        dr = np.asarray(self.depth_range, dtype=np.float64)
+        if dr.shape != (2,) or not np.isfinite(dr).all() or dr[0] < 0 or dr[0] > dr[1] or dr[1] >= 1:
+            raise ValueError(f"cfg.depth_range: expected 0 <= lo <= hi < 1, got {self.depth_range!r}")
+        if not (0.0 <= float(self.depth_compensation) <= 1.0):
+            raise ValueError(f"cfg.depth_compensation: expected a value in [0, 1], got {self.depth_compensation!r}")
+
+
+def _truncated_normal(rng, shape, truncate):
+    """Standard normal samples of ``shape``, clipped to +-``truncate`` (no clipping when ``truncate`` <= 0)."""
+    x = rng.standard_normal(shape)
+    return np.clip(x, -truncate, truncate) if truncate > 0 else x
+
+
+def estimator_error(
+    body: BodyModel,
+    params: BodyParams,
+    rng: np.random.Generator,
+    cfg: EstimatorErrorConfig | None = None,
+    camera_center=None,
+) -> BodyParams:
+    """Simulate the errors of an HMR-style estimator on ground-truth body parameters.
+
+    * bone rotations: each bone's rotation is composed with an independent axis-angle noise (in its own frame,
+      per-axis sigma ``cfg.bone_sigmas``), so the angle between the true and the estimated local rotation is the
+      noise's norm;
+    * global orientation: world-frame tilt (X, Y) and yaw (Z) errors composed on the left;
+    * phenotype: independent perturbations (``cfg.phenotype_sigma``), clipped to [0, 1];
+    * depth / scale (only with ``camera_center``): the body's centre (its mean vertex) is moved along the ray from
+      the camera by a factor 1 +- U(depth_range) and its height value is changed so that its metric height scales
+      by that factor to the power ``depth_compensation`` (the 2D projection keeps a similar size).
+
+    Args:
+        body: the body model.
+        params: ground-truth ``BodyParams`` (batch B); not modified.
+        rng: numpy random generator.
+        cfg: ``EstimatorErrorConfig`` (default values when None).
+        camera_center: optional (3,) camera centre in world coordinates.
+
+    Returns:
+        New ``BodyParams`` of batch B (float64).
+    """
+    if not isinstance(body, BodyModel):
+        raise ValueError(f"body: expected a BodyModel, got {type(body).__name__}")
+    if not isinstance(params, BodyParams):
+        raise ValueError(f"params: expected BodyParams, got {type(params).__name__}")
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
+    cfg = EstimatorErrorConfig() if cfg is None else cfg
+    if not isinstance(cfg, EstimatorErrorConfig):
+        raise ValueError(f"cfg: expected an EstimatorErrorConfig, got {type(cfg).__name__}")
+    try:
+        body.check_params(params)
+    except ValueError as exc:
+        raise ValueError(f"params: {exc}") from exc
+    n_ph = len(body.phenotype_labels)
+    cfg.validate(n_ph)
+    cam = None
+    if camera_center is not None:
+        cam = np.asarray(camera_center.detach().cpu() if isinstance(camera_center, torch.Tensor) else camera_center,
+                         dtype=np.float64)  # fmt: skip
+        if cam.shape != (3,) or not np.isfinite(cam).all():
+            raise ValueError(f"camera_center: expected a finite (3,) point, got shape {cam.shape}")
+
+    p = params.to(torch.float64)
+    b, nj = p.batch_size, len(body.bone_labels)
+    rot = p.bone_rotations.detach().cpu().numpy().reshape(-1, 3)
+    sig = cfg.bone_sigmas(body.bone_labels)
+    noise = _truncated_normal(rng, (b, nj, 3), cfg.truncate) * sig[None, :, None]
+    est_rot = (Rotation.from_rotvec(rot) * Rotation.from_rotvec(noise.reshape(-1, 3))).as_rotvec().reshape(b, nj, 3)
+
+    g_noise = _truncated_normal(rng, (b, 3), cfg.truncate) * np.radians(
+        [cfg.global_tilt_sigma_deg, cfg.global_tilt_sigma_deg, cfg.global_yaw_sigma_deg]
+    )
+    g_err = Rotation.from_rotvec(g_noise * [0, 0, 1]) * Rotation.from_rotvec(g_noise * [1, 1, 0])
+    est_glob = (g_err * Rotation.from_rotvec(p.global_orient.detach().cpu().numpy())).as_rotvec()
+
+    ph = p.phenotype.detach().cpu().numpy()
+    est_ph = np.clip(ph + _truncated_normal(rng, ph.shape, cfg.truncate) * np.asarray(cfg.phenotype_sigma), 0, 1)
+    est_t = p.translation.detach().cpu().numpy().copy()
+
+    out = BodyParams(
+        phenotype=torch.as_tensor(est_ph, dtype=torch.float64),
+        bone_rotations=torch.as_tensor(est_rot, dtype=torch.float64),
+        global_orient=torch.as_tensor(est_glob, dtype=torch.float64),
+        translation=torch.as_tensor(est_t, dtype=torch.float64),
+    )
+    if cam is not None:
+        lo, hi = cfg.depth_range
+        factor = 1.0 + rng.uniform(lo, hi, b) * rng.choice([-1.0, 1.0], b)
+        with torch.no_grad():
+            centre = body.pose(params.to(torch.float64)).mean(dim=1).numpy()  # (B, 3)
+        est_t = est_t + (factor[:, None] - 1.0) * (centre - cam[None])
+        out.translation = torch.as_tensor(est_t, dtype=torch.float64)
+        if cfg.depth_compensation > 0:
+            out.phenotype = torch.as_tensor(_rescale_height(body, est_ph, factor**cfg.depth_compensation))
+    return out
+
+
+def _rescale_height(body: BodyModel, phenotype: np.ndarray, factor: np.ndarray) -> np.ndarray:
+    """Change the 'height' value of phenotypes (B, P) so that the rest height scales by ``factor`` (B,)."""
+    k = list(body.phenotype_labels).index("height") if "height" in body.phenotype_labels else None
+    if k is None:
+        return phenotype
+    b = len(phenotype)
+    step = 0.05
+    probe = np.concatenate([phenotype, phenotype])
+    probe[b:, k] = np.where(phenotype[:, k] + step <= 1, phenotype[:, k] + step, phenotype[:, k] - step)
+    params = body.default_params(2 * b)
+    params.phenotype = torch.as_tensor(probe, dtype=torch.float64)
+    with torch.no_grad():
+        z = body.pose(params)[..., 2].numpy()
+    h = np.ptp(z, axis=1)
+    slope = (h[b:] - h[:b]) / (probe[b:, k] - probe[:b, k])  # metres per unit of 'height'
+    out = phenotype.copy()
+    out[:, k] = np.clip(phenotype[:, k] + (factor - 1.0) * h[:b] / np.maximum(slope, 1e-3), 0.0, 1.0)
+    return out
+
+
+__all__ = ["EstimatorErrorConfig", "estimator_error"]
