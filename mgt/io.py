@@ -24,11 +24,41 @@ def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> Path:
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600 files; give the usual permissions
         os.replace(tmp, path)
+    except OSError as exc:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        if str(path) in str(exc):
+            raise
+        raise OSError(exc.errno, f"{path}: could not write the file ({exc.strerror or exc}); an earlier version, "
+                      "if any, is unchanged") from exc
     except BaseException:
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
     return path
+
+
+def remove_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
+    """Delete the temporary files (``.<name>.<random>.tmp<suffix>``) that killed runs left in ``folder``.
+
+    Called when a command starts writing into ``folder`` (training, video, reconstruct), so that a run killed
+    mid-write (SIGKILL, power loss) leaves nothing behind for long.
+    """
+    import glob
+    import logging
+
+    removed = []
+    for p in glob.glob(os.path.join(glob.escape(str(folder)), ".*.tmp*")):
+        try:
+            if os.path.isfile(p):
+                os.remove(p)
+                removed.append(Path(p))
+        except OSError:
+            pass
+    if removed:
+        logging.getLogger(__name__).info("removed %d temporary file(s) left by an interrupted run in %s",
+                                         len(removed), folder)
+    return removed
 
 
 def save_mesh(path: str | os.PathLike, vertices, faces) -> Path:

@@ -147,3 +147,41 @@ def test_an_unfinished_run_of_another_job_is_not_mixed_in(recon, clip, tmp_path,
     (tmp_path / "o" / ".partial" / "progress.json").write_text(json.dumps({"job": {"video": "x"}, "done": 2}))
     with pytest.raises(ValueError, match="unfinished run of another job"):
         _run(recon, clip, tmp_path / "o", batch=2)
+
+
+def test_resume_is_keyed_by_content_and_options_not_paths(recon, clip, tmp_path, monkeypatch, body):
+    """Replacing the weights file at the same path, or adding --ply, refuses to resume; --restart starts over."""
+    weights = tmp_path / "w.pt"
+    weights.write_bytes(b"weights v1")
+    rec = Reconstructor(recon.model, body, source=str(weights))
+    original = Reconstructor.reconstruct_batch
+    calls = {"n": 0}
+
+    def flaky(self, items):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt
+        return original(self, items)
+
+    monkeypatch.setattr(Reconstructor, "reconstruct_batch", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        _run(rec, clip, tmp_path / "o", batch=2, overlay=False)
+    monkeypatch.setattr(Reconstructor, "reconstruct_batch", original)
+    with pytest.raises(ValueError, match=r"another job \(ply differ\).*--restart"):
+        _run(rec, clip, tmp_path / "o", batch=2, overlay=False, ply=True)
+    weights.write_bytes(b"weights v2")  # same path, other content
+    with pytest.raises(ValueError, match=r"another job \(weights differ\)"):
+        _run(rec, clip, tmp_path / "o", batch=2, overlay=False)
+    rep = _run(rec, clip, tmp_path / "o", batch=2, overlay=False, ply=True, restart=True)
+    assert rep["resumed_from"] == 0 and len(list((tmp_path / "o" / "frames").glob("*.ply"))) == FRAMES
+
+
+def test_a_frame_key_that_is_not_an_integer_is_an_error(recon, clip, tmp_path):
+    lines = (clip / "bodies.jsonl").read_text().splitlines()
+    row = json.loads(lines[1])
+    row["frame"] = None
+    lines[1] = json.dumps(row)
+    (tmp_path / "b.jsonl").write_text("\n".join(lines) + "\n")
+    with pytest.raises(ValueError, match="b.jsonl: frame 1: frame: expected an integer, got null"):
+        run_video(recon, clip / "clip.mp4", tmp_path / "b.jsonl", tmp_path / "o", progress=False)
+    assert not (tmp_path / "o").exists()

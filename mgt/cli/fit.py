@@ -24,7 +24,10 @@ def _media_size(path: str) -> tuple[int, int, int | None]:
     if not p.is_file():
         raise FileNotFoundError(f"{p}: no such image or video file")
     if p.suffix.lower() in VIDEO_SUFFIXES:
-        cap = cv2.VideoCapture(str(p))
+        from mgt.io import opencv_path
+
+        with opencv_path(p) as name:
+            cap = cv2.VideoCapture(name)
         try:
             if not cap.isOpened():
                 raise ValueError(f"{p}: not a readable video (OpenCV could not open it)")

@@ -37,6 +37,12 @@ def main(argv: list[str] | None = None) -> int:
     except (MgtError, ValueError, OSError) as exc:
         print(f"mgt {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except Exception as exc:  # noqa: BLE001 - the last net: one line, never a traceback (unless --verbose)
+        if args.verbose:
+            raise
+        print(f"mgt {args.command}: internal error: {type(exc).__name__}: {exc} (this is a bug; rerun with -v for "
+              "the traceback and report it)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

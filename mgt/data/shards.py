@@ -62,6 +62,10 @@ def write_shard(path: str | Path, samples: list[dict], meta: list[dict], extra: 
         if path.exists():
             shutil.rmtree(path)
         os.rename(tmp, path)
+    except OSError as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise OSError(exc.errno, f"{path}: could not write the shard ({exc.strerror or exc}); finished shards are "
+                      "kept, free some space and rerun to continue") from exc
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -22,10 +22,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mgt.inference.inputs import body_vertices, read_camera, read_image, read_mask
+from mgt.inference.inputs import body_vertices, check_body_in_view, read_camera, read_image, read_mask
 from mgt.render.camera import Camera
 
 INPUT_SIZE = 256  # side of the network's input crop (the training renders' size)
+OVERLAY_MAX_SIDE = 2048  # the overlay PNG of a larger image is written at this longer side
 BODY_FILL = 0.85  # fraction of the crop side the body's projection spans (training: 80-90 %)
 
 
@@ -72,10 +73,8 @@ class Reconstruction:
 
         Each file is written atomically; returns {kind: path}.
         """
-        import cv2
-
         from mgt.inference.export import save_colored_mesh
-        from mgt.io import atomic_write
+        from mgt.io import atomic_write, remove_stale_temporaries, write_image
         from mgt.render.views import overlay_image
 
         out_dir = Path(out_dir)
@@ -83,14 +82,15 @@ class Reconstruction:
             if fmt not in ("obj", "ply", "glb"):
                 raise ValueError(f"formats: unknown mesh format {fmt!r} (obj, ply, glb)")
         img = read_image(image) if image is not None else None
+        remove_stale_temporaries(out_dir)
         t0 = time.perf_counter()
         colors = self.vertex_colors(img, mask) if img is not None else None
         files = {fmt: save_colored_mesh(out_dir / f"{stem}.{fmt}", self.vertices, self.faces, colors)
                  for fmt in formats}
         files["body"] = save_colored_mesh(out_dir / "body_estimate.obj", self.body_vertices, self.faces)
         if overlay and img is not None:
-            over = cv2.cvtColor(overlay_image(img, self.vertices, self.faces, self.camera), cv2.COLOR_RGB2BGR)
-            files["overlay"] = atomic_write(out_dir / f"{stem}_overlay.png", lambda tmp: cv2.imwrite(tmp, over))
+            over = overlay_image(img, self.vertices, self.faces, self.camera, max_side=OVERLAY_MAX_SIDE)
+            files["overlay"] = write_image(out_dir / f"{stem}_overlay.png", over)
         t_save = time.perf_counter() - t0
         report = {"vertices": len(self.vertices), "faces": len(self.faces), "timings_s": {**self.timings,
                   "save": t_save}, "camera": self.camera.to_dict(), "files": {k: str(v) for k, v in files.items()}}
@@ -252,6 +252,7 @@ class Reconstructor:
         if mask is not None:
             read_mask(mask, (h, w))  # validated here; colours use it later
         verts = body_vertices(body, self.body_model, name=name)
+        check_body_in_view(verts, cam, name=name)
         crop, K = crop_to_body(img, cam, verts, self.input_size)
         return {"crop": crop, "K": K, "camera": cam, "body": verts, "t_body": time.perf_counter() - t0}
 

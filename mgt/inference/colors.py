@@ -9,13 +9,20 @@ from mgt.render.camera import Camera
 UNSEEN_GREY = 0.5
 
 
-def visible_vertices(vertices: np.ndarray, faces: np.ndarray, camera: Camera, tol: float = 0.02) -> np.ndarray:
+VISIBILITY_MAX_SIDE = 1024  # the depth test runs at most at this resolution (an 8000 px photo needs no more)
+
+
+def visible_vertices(vertices: np.ndarray, faces: np.ndarray, camera: Camera, tol: float = 0.02,
+                     max_side: int = VISIBILITY_MAX_SIDE) -> np.ndarray:
     """(n,) bool: vertices in front of the camera, inside the image, and not hidden by the mesh.
 
     A vertex is visible when the nearest surface at its pixel is no more than ``tol`` (scene units, metres)
-    in front of it (the depth of the ray-cast surface at the pixel centre).
+    in front of it (the depth of the ray-cast surface at the pixel centre). The depth image is ray cast at the
+    camera's resolution reduced to ``max_side`` pixels at most (memory and time stay bounded for huge images).
     """
     from mgt.render.raycast import rasterize_ids
+
+    camera = camera.resized(max_side)
 
     _, _, depth = rasterize_ids(vertices, faces, camera)
     uv, z = camera.project(vertices)

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from mesh_ops.checks import check_array
-from mgt.io import read_bytes
+from mgt.io import decode_image, read_bytes
 from mgt.render.camera import Camera, centered_K, focal_from_fov
 from mgt.schemas import MAX_JSON_BYTES, parse_json_object, validate_body, validate_camera
 
@@ -31,16 +31,15 @@ MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".off", ".stl")
 
 # ---------------------------------------------------------------------------------------------- images
 def imread(path: str | Path, color: bool = True, what: str = "image") -> np.ndarray:
-    """Read an image file: (H, W, 3) uint8 RGB (``color``) or (H, W) uint8 grey, with errors naming the file."""
-    import cv2
+    """Read an image file: (H, W, 3) uint8 RGB (``color``) or (H, W) uint8 grey, with errors naming the file.
 
+    The bytes are read here and decoded in memory (OpenCV never sees the path, so any file name works); the
+    header is checked against ``mgt.io.MAX_IMAGE_PIXELS`` before anything is decoded.
+    """
     path = Path(path)
-    if not path.is_file():
+    if not path.is_file() and not path.is_dir():
         raise FileNotFoundError(f"{path}: no such {what} file")
-    arr = cv2.imread(str(path), cv2.IMREAD_COLOR if color else cv2.IMREAD_GRAYSCALE)
-    if arr is None:
-        raise ValueError(f"{path}: not a readable image (OpenCV could not decode it)")
-    return cv2.cvtColor(arr, cv2.COLOR_BGR2RGB) if color else arr
+    return decode_image(read_bytes(path, f"{what} file"), str(path), color=color)[0]
 
 
 def read_image(image, name: str = "image") -> np.ndarray:
@@ -165,7 +164,7 @@ def body_vertices(body, body_model, name: str = "body", video: bool = False) -> 
         params = body
     elif isinstance(body, dict):
         model_name = body.get("body_model")
-        if model_name is not None and model_name != body_model.name:
+        if isinstance(model_name, str) and model_name != body_model.name:
             raise ValueError(f"{name}: body_model {model_name!r}, but the weights use {body_model.name!r}")
         validate_body(body, name, body_model, video=video, vertex_count=False)  # the count: checked below
         if "vertices" in body:
@@ -215,6 +214,34 @@ def _mesh_vertices(path: Path, body_model) -> np.ndarray:
     if not np.isfinite(v).all():
         raise ValueError(f"{path}: contains NaN or inf vertices")
     return v
+
+
+# ---------------------------------------------------------------------------------------------- framing
+MIN_IN_FRONT = 0.9  # fraction of the body's vertices that must be in front of the camera
+MIN_IN_IMAGE = 0.25  # fraction of the body's vertices whose projection must fall inside the image
+MIN_COVERED_PIXELS = 64  # the body's projected bounding box must cover at least this many image pixels
+
+
+def check_body_in_view(vertices: np.ndarray, camera: Camera, name: str = "body") -> None:
+    """Raise ``ValueError`` when the body is (mostly) behind the camera, outside the image, or covers almost none
+    of it: the camera or the body is then wrong, and no reconstruction would mean anything."""
+    uv, z = camera.project(vertices)
+    front = z > 1e-6
+    if front.mean() < MIN_IN_FRONT:
+        raise ValueError(f"{name}: {100 * (1 - front.mean()):.0f} % of the body is behind the camera (depth "
+                         f"{np.median(z):.3g} m); check the camera's R, t and the body's translation")
+    inside = front & (uv[:, 0] >= -0.5) & (uv[:, 0] <= camera.width - 0.5) & (uv[:, 1] >= -0.5) & \
+        (uv[:, 1] <= camera.height - 0.5)
+    if inside.mean() < MIN_IN_IMAGE:
+        lo, hi = uv[front].min(0), uv[front].max(0)
+        raise ValueError(f"{name}: the body projects outside the {camera.width} x {camera.height} image (only "
+                         f"{100 * inside.mean():.0f} % of it inside; its box spans u {lo[0]:.0f}..{hi[0]:.0f}, "
+                         f"v {lo[1]:.0f}..{hi[1]:.0f}); check the camera and the body's translation")
+    lo, hi = uv[inside].min(0), uv[inside].max(0)
+    area = float(np.prod(np.maximum(hi - lo, 0.0)))
+    if area < MIN_COVERED_PIXELS:
+        raise ValueError(f"{name}: the body covers only {area:.0f} pixels of the image (about {hi[0] - lo[0]:.1f} x "
+                         f"{hi[1] - lo[1]:.1f}); it is too far from the camera or the focal length is wrong")
 
 
 # ---------------------------------------------------------------------------------------------- cameras

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from mgt.inference.inputs import JsonlFile, read_camera, read_json, read_jsonl
-from mgt.io import atomic_write, opencv_path
+from mgt.io import atomic_write, opencv_path, remove_stale_temporaries
 from mgt.schemas import validate_body
 
 PARTIAL = ".partial"
@@ -172,6 +172,8 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
                 raise ValueError(f"{out_dir}: holds an unfinished run of another job ({what} differ); rerun "
                                  "with --restart to start over, or choose another --out")
         part.mkdir(parents=True, exist_ok=True)
+        for folder in (out_dir, out_dir / "frames"):
+            remove_stale_temporaries(folder)
         raw_path = part / "vertices.npy"
         if done == 0 or not raw_path.is_file():
             done = 0

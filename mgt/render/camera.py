@@ -140,6 +140,18 @@ class Camera:
         return np.broadcast_to(self.center, d.shape).copy(), d
 
     # ------------------------------------------------------------------ (de)serialisation
+    def resized(self, max_side: int) -> Camera:
+        """This camera for the image resized so that its longer side is at most ``max_side`` pixels (itself when
+        it already is). Pixel centres map as ``u' = sx (u + 0.5) - 0.5`` with ``sx = width' / width``."""
+        w, h = self.width, self.height
+        if max(w, h) <= max_side:
+            return self
+        s = max_side / max(w, h)
+        nw, nh = max(1, round(w * s)), max(1, round(h * s))
+        sx, sy = nw / w, nh / h
+        A = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
+        return Camera(K=A @ self.K, R=self.R, t=self.t, width=nw, height=nh)
+
     def to_dict(self) -> dict:
         """JSON-ready dict (nested lists of floats)."""
         return {"K": self.K.tolist(), "R": self.R.tolist(), "t": self.t.tolist(),

@@ -37,7 +37,6 @@ def overlay_image(image: np.ndarray, vertices: np.ndarray, faces: np.ndarray, ca
     """
     import cv2
 
-    from mgt.render.camera import Camera
     from mgt.render.raycast import render
 
     img = np.asarray(image)
@@ -45,12 +44,8 @@ def overlay_image(image: np.ndarray, vertices: np.ndarray, faces: np.ndarray, ca
     if (h, w) != (camera.height, camera.width):
         raise ValueError(f"image: {w} x {h} pixels, the camera is {camera.width} x {camera.height}")
     if max_side is not None and max(h, w) > max_side:
-        s = max_side / max(h, w)
-        nw, nh = max(1, round(w * s)), max(1, round(h * s))
-        sx, sy = nw / w, nh / h  # pixel centres: u' = sx (u + 0.5) - 0.5
-        A = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]])
-        camera = Camera(K=A @ camera.K, R=camera.R, t=camera.t, width=nw, height=nh)
-        img = cv2.resize(img, (nw, nh), interpolation=cv2.INTER_AREA)
+        camera = camera.resized(max_side)
+        img = cv2.resize(img, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
     shot = render(np.asarray(vertices, dtype=np.float64), faces, camera, supersample=1)
     shade = np.clip(0.15 + 0.85 * -shot.normal[..., 2], 0.0, 1.0)[..., None]
     mesh = np.asarray(color, dtype=np.float64) * shade * 255.0

@@ -15,7 +15,6 @@ Checkpoints hold only tensors and plain containers (RNG states included), so the
 from __future__ import annotations
 
 import csv
-import glob
 import json
 import logging
 import math
@@ -34,7 +33,7 @@ import torch
 from mgt.checkpoints import CheckpointError, config_differences, load_checkpoint, save_checkpoint
 from mgt.config import to_dict
 from mgt.errors import TrainingError
-from mgt.io import atomic_write
+from mgt.io import atomic_write, remove_stale_temporaries
 
 log = logging.getLogger(__name__)
 
@@ -236,20 +235,6 @@ class Logger:
     def close(self):
         if self.tb is not None:
             self.tb.close()
-
-
-def remove_stale_temporaries(folder: Path) -> list[Path]:
-    """Delete temporary checkpoint files (``.<name>.<random>.tmp.pt``) left by a killed process."""
-    removed = []
-    for p in glob.glob(str(folder / ".*.tmp.pt")):
-        try:
-            os.remove(p)
-            removed.append(Path(p))
-        except OSError:
-            pass
-    if removed:
-        log.info("removed %d temporary file(s) left by an interrupted save in %s", len(removed), folder)
-    return removed
 
 
 def _check_free_space(folder: Path) -> None:
