@@ -81,8 +81,8 @@ def test_video_outputs_share_the_template_topology(recon, clip, tmp_path, body):
     np.testing.assert_allclose(single.vertices, data["vertices"][2], atol=1e-4)
 
 
-def test_interrupted_video_resumes_from_the_last_finished_frame(recon, clip, tmp_path, monkeypatch):
-    full = _run(recon, clip, tmp_path / "full", batch=2, overlay=False)
+def _interrupt_second_batch(monkeypatch):
+    """Make the second network pass raise KeyboardInterrupt (Ctrl-C mid-video); returns the original method."""
     calls = {"n": 0}
     original = Reconstructor.reconstruct_batch
 
@@ -93,6 +93,12 @@ def test_interrupted_video_resumes_from_the_last_finished_frame(recon, clip, tmp
         return original(self, items)
 
     monkeypatch.setattr(Reconstructor, "reconstruct_batch", flaky)
+    return original
+
+
+def test_interrupted_video_resumes_from_the_last_finished_frame(recon, clip, tmp_path, monkeypatch):
+    full = _run(recon, clip, tmp_path / "full", batch=2, overlay=False)
+    original = _interrupt_second_batch(monkeypatch)
     with pytest.raises(KeyboardInterrupt):
         _run(recon, clip, tmp_path / "cut", batch=2, overlay=False)
     assert not (tmp_path / "cut" / "vertices.npz").exists()  # nothing final before all frames are done
@@ -154,16 +160,7 @@ def test_resume_is_keyed_by_content_and_options_not_paths(recon, clip, tmp_path,
     weights = tmp_path / "w.pt"
     weights.write_bytes(b"weights v1")
     rec = Reconstructor(recon.model, body, source=str(weights))
-    original = Reconstructor.reconstruct_batch
-    calls = {"n": 0}
-
-    def flaky(self, items):
-        calls["n"] += 1
-        if calls["n"] == 2:
-            raise KeyboardInterrupt
-        return original(self, items)
-
-    monkeypatch.setattr(Reconstructor, "reconstruct_batch", flaky)
+    original = _interrupt_second_batch(monkeypatch)
     with pytest.raises(KeyboardInterrupt):
         _run(rec, clip, tmp_path / "o", batch=2, overlay=False)
     monkeypatch.setattr(Reconstructor, "reconstruct_batch", original)
