@@ -183,12 +183,13 @@ def test_sample_is_a_pure_function_of_seed_split_index_and_config(tmp_path):
     import sys
 
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    files = {}
-    for mode in ("fresh", "warm"):
-        files[mode] = tmp_path / f"{mode}.npz"
-        proc = subprocess.run([sys.executable, "-c", _SAMPLE_IN_FRESH_PROCESS, str(files[mode]), mode],
-                              capture_output=True, text=True, env=env, timeout=600)
-        assert proc.returncode == 0, proc.stderr[-3000:]
+    files = {mode: tmp_path / f"{mode}.npz" for mode in ("fresh", "warm")}
+    procs = [subprocess.Popen([sys.executable, "-c", _SAMPLE_IN_FRESH_PROCESS, str(f), mode], env=env,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for mode, f in files.items()]  # both at once: independent processes
+    for proc in procs:
+        _, err = proc.communicate(timeout=600)
+        assert proc.returncode == 0, err[-3000:]
     a, b = np.load(files["fresh"]), np.load(files["warm"])
     assert set(a.files) == set(b.files) >= {"image", "mask", "normal", "depth", "dr_gt", "dr_est", "gt_vertices"}
     for k in a.files:

@@ -182,3 +182,20 @@ def test_a_frame_key_that_is_not_an_integer_is_an_error(recon, clip, tmp_path):
     with pytest.raises(ValueError, match="b.jsonl: frame 1: frame: expected an integer, got null"):
         run_video(recon, clip / "clip.mp4", tmp_path / "b.jsonl", tmp_path / "o", progress=False)
     assert not (tmp_path / "o").exists()
+
+
+def test_video_frames_are_fitted_to_their_masks_with_warm_start(recon, clip, tiny_sample, tmp_path):
+    from mgt.fitting.image_fit import ImageFitConfig
+    from mgt.io import write_image
+
+    masks = tmp_path / "masks"
+    for k in range(FRAMES):
+        write_image(masks / f"m{k:03d}.png", np.roll(tiny_sample["mask"] > 0, 2 * k, axis=1).astype(np.uint8) * 255)
+    cfg = ImageFitConfig(translation_iters=10, shape_iters=(10, 10))
+    rep = _run(recon, clip, tmp_path / "o", overlay=False, masks=masks, fit_cfg=cfg)
+    assert rep["fit"]["frames"] == FRAMES and rep["fit"]["iou_after_mean"] >= rep["fit"]["iou_before_mean"]
+    plain = np.load(tmp_path / "o" / "vertices.npz")["vertices"]
+    assert plain.shape == (FRAMES, recon.body_model.n_vertices, 3) and np.isfinite(plain).all()
+    (masks / "m004.png").unlink()
+    with pytest.raises(ValueError, match="4 mask images for 5 frames"):
+        _run(recon, clip, tmp_path / "o2", overlay=False, masks=masks, fit_cfg=cfg)

@@ -12,10 +12,15 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
 
     recon = Reconstructor.from_pretrained(args.weights, normal_weights=args.normal_weights)
     out = recon.reconstruct(args.image, args.body, camera=args.camera, mask=args.mask, refine=args.refine,
-                            normals=args.normals)
+                            normals=args.normals, fit=args.mask is not None and not args.no_fit,
+                            keypoints=args.keypoints)
     files = out.save(args.out, image=args.image, mask=args.mask, overlay=not args.no_overlay)
     t = out.timings
     extra = f", refinement {t['refine']:.2f} s" if "refine" in t else ""
+    if out.fit_info is not None:
+        f = out.fit_info
+        extra += (f", fit to the mask {t['fit']:.2f} s (IoU {f['iou_before']:.3f} -> {f['iou_after']:.3f}"
+                  + ("" if f["accepted"] else f"; not applied: {f['reason']}") + ")")
     print(f"reconstructed {args.image}: {len(out.vertices)} vertices / {len(out.faces)} faces (template topology) "
           f"in {t['total']:.2f} s (network + rebuild {t['network']:.2f} s{extra})")
     for kind, path in files.items():
@@ -31,7 +36,8 @@ def _cmd_video(args: argparse.Namespace) -> int:
     recon = Reconstructor.from_pretrained(args.weights)
     rep = run_video(recon, args.video, args.bodies, args.out, camera=args.camera, batch=args.batch, ply=args.ply,
                     smooth=smooth, overlay=not args.no_overlay, overlay_size=args.overlay_size,
-                    progress=not args.no_progress, restart=args.restart)
+                    progress=not args.no_progress, restart=args.restart,
+                    masks=None if args.no_fit else args.masks)
     print(f"{rep['frames']} frames ({rep['resumed_from']} from an earlier run), "
           f"{rep['frames_per_s']:.2f} frames/s; outputs written in {rep['write_seconds']:.1f} s")
     for kind, path in rep["files"].items():
@@ -49,7 +55,13 @@ def add_parsers(sub) -> None:
     rc.add_argument("--camera", default=None,
                     help="camera JSON (K or fov_deg, optional R, t); default: a 37 degree horizontal field of view "
                     "with the body in camera coordinates")
-    rc.add_argument("--mask", default=None, help="person mask image (non-zero = person); limits colour sampling")
+    rc.add_argument("--mask", default=None,
+                    help="person mask image (non-zero = person): the result is fitted to it (see --no-fit) and colours "
+                    "are sampled inside it")
+    rc.add_argument("--no-fit", action="store_true",
+                    help="keep the network's output as it is (no silhouette / keypoint fit to the mask)")
+    rc.add_argument("--keypoints", default=None,
+                    help="2D keypoints of the person (OpenPose / COCO / MediaPipe JSON) for the fit to the mask")
     rc.add_argument("--out", required=True, help="output folder")
     rc.add_argument("--weights", default=None, help="weights or checkpoint (default: the shipped weights)")
     rc.add_argument("--no-overlay", action="store_true", help="skip the overlay PNG")
@@ -82,6 +94,10 @@ def add_parsers(sub) -> None:
     vd.add_argument("--overlay-size", type=size_px, default=512,
                     help="longer side of the overlay video in pixels (default: %(default)s)")
     vd.add_argument("--no-overlay", action="store_true", help="skip overlay.mp4")
+    vd.add_argument("--masks", default=None,
+                    help="person masks, one per frame: a folder of images (sorted by name) or a mask video; each "
+                    "frame is fitted to its mask, warm-started from the previous frame")
+    vd.add_argument("--no-fit", action="store_true", help="ignore --masks (the network's output as it is)")
     vd.add_argument("--restart", action="store_true",
                     help="discard an unfinished run in --out instead of resuming it (needed when an input or an "
                     "option changed)")

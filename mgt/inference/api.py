@@ -41,8 +41,10 @@ class Reconstruction:
         camera: the ``Camera`` of the input image; crop_K: (3, 3) intrinsics of the network's crop.
         visible: (n,) bool, body vertices that project inside the crop.
         timings: seconds per stage (``body``, ``encode``, ``network``, ``total``; ``refine`` when refined).
-        network_vertices: (n, 3) the network's output before the normal-map refinement (None: not refined).
+        network_vertices: (n, 3) the network's output before the fit / refinement (None: neither ran).
         refine_info: losses before/after and pixels of the refinement (None: not refined).
+        fit_info: the fit-to-image report (``mgt.fitting.image_fit``: IoU before/after, accepted, reason;
+            None: no mask, or ``fit=False``).
     """
 
     vertices: np.ndarray
@@ -55,6 +57,7 @@ class Reconstruction:
     timings: dict = field(default_factory=dict)
     network_vertices: np.ndarray | None = None
     refine_info: dict | None = None
+    fit_info: dict | None = None
 
     def vertex_colors(self, image, mask=None) -> np.ndarray:
         """(n, 3) float colours in [0, 1] sampled from ``image`` where vertices are visible.
@@ -94,6 +97,8 @@ class Reconstruction:
         t_save = time.perf_counter() - t0
         report = {"vertices": len(self.vertices), "faces": len(self.faces), "timings_s": {**self.timings,
                   "save": t_save}, "camera": self.camera.to_dict(), "files": {k: str(v) for k, v in files.items()}}
+        if self.fit_info is not None:
+            report["fit"] = {k: v for k, v in self.fit_info.items() if k != "state"}
         files["report"] = atomic_write(out_dir / f"{stem}.json",
                                        lambda tmp: Path(tmp).write_text(json.dumps(report, indent=2)))
         return files
@@ -154,6 +159,7 @@ class Reconstructor:
         self.source = source
         self._normal_model = normal_model
         self._fixed: dict[tuple[str, ...], np.ndarray] = {}  # fixed-vertex masks per ``RefineConfig.exclude``
+        self._fit_ops: dict[tuple, object] = {}  # fit-to-image operators per (exclude, levels)
 
     @property
     def normal_model(self):
@@ -193,7 +199,7 @@ class Reconstructor:
         return self.body_model.faces
 
     def reconstruct(self, image, body, camera=None, mask=None, refine: bool = False, normals=None,
-                    refine_cfg=None) -> Reconstruction:
+                    refine_cfg=None, fit: bool | None = None, fit_cfg=None, keypoints=None) -> Reconstruction:
         """Reconstruct one image.
 
         Args:
@@ -204,11 +210,56 @@ class Reconstructor:
             refine: add detail with the normal-map stage (``mgt.inference.refine``); normals: the target normal map
             for it (path or (H, W, 3) array of the image's size, encoding in ``mgt.inference.refine``); default: the
             shipped normal estimator on the network's crop. refine_cfg: ``mgt.inference.refine.RefineConfig``.
+            fit: fit the result to the mask (and ``keypoints``) with ``mgt.fitting.image_fit`` (default: whenever a
+            mask is given); fit_cfg: its ``ImageFitConfig``; keypoints: optional (17, 3) COCO-17 pixels +
+            confidence (or a keypoint file, ``mgt.fitting.keypoints``) for the fit.
         """
         out = self.reconstruct_batch([(image, body, camera, mask)])[0]
+        if fit is None:
+            fit = mask is not None
+        if fit:
+            if mask is None:
+                raise ValueError("fit: needs a person mask (mask=...)")
+            out = self.fit(out, mask, keypoints=keypoints, cfg=fit_cfg)
         if refine or normals is not None:
             out = self.refine(out, image, mask=mask, normals=normals, cfg=refine_cfg)
         return out
+
+    def fit_operators(self, cfg):
+        """The fit-to-image operators of this template for ``cfg`` (built once, cached)."""
+        from mesh_ops.sampling import load_or_build_hierarchy
+        from mgt.body.groups import vertex_groups
+        from mgt.fitting.image_fit import fit_operators
+
+        key = (tuple(cfg.exclude), tuple(cfg.levels))
+        if key not in self._fit_ops:
+            hierarchy = load_or_build_hierarchy(self.body_model.template_vertices, self.faces, self.model.cfg.ratios)
+            self._fit_ops[key] = fit_operators(hierarchy, vertex_groups(self.body_model, cfg.exclude), cfg.levels)
+        return self._fit_ops[key]
+
+    def fit(self, out: Reconstruction, mask, keypoints=None, cfg=None, warm: dict | None = None) -> Reconstruction:
+        """``out`` fitted to the person ``mask`` (path or (H, W) array of the image's size) and optional COCO-17
+        ``keypoints``; topology unchanged. When the fit's own check fails, the vertices stay the network's and
+        ``fit_info["reason"]`` says why. ``warm``: ``fit_info["state"]`` of the previous video frame."""
+        from mgt.fitting.image_fit import ImageFitConfig, fit_to_image
+
+        cfg = cfg if cfg is not None else ImageFitConfig()
+        t0 = time.perf_counter()
+        m = read_mask(mask, (out.camera.height, out.camera.width))
+        kp, regressor = None, None
+        if keypoints is not None:
+            from mgt.fitting.keypoints import read_keypoints
+
+            kp = read_keypoints(keypoints, image_size=(out.camera.width, out.camera.height))
+            regressor = self.body_model.keypoint_regressor()
+        verts, info = fit_to_image(out.vertices, self.faces, out.camera, m, self.fit_operators(cfg), keypoints=kp,
+                                   regressor=regressor, cfg=cfg, warm=warm)
+        timings = {**out.timings, "fit": time.perf_counter() - t0}
+        timings["total"] = out.timings["total"] + timings["fit"]
+        return Reconstruction(vertices=verts, faces=out.faces, blocks=out.blocks, body_vertices=out.body_vertices,
+                              camera=out.camera, crop_K=out.crop_K, visible=out.visible, timings=timings,
+                              network_vertices=out.vertices if out.network_vertices is None else out.network_vertices,
+                              refine_info=out.refine_info, fit_info=info)
 
     def refine(self, out: Reconstruction, image, mask=None, normals=None, cfg=None) -> Reconstruction:
         """``out`` with its vertices refined against a normal map (see ``reconstruct``); topology unchanged."""
@@ -241,7 +292,8 @@ class Reconstructor:
         timings["total"] = out.timings["total"] + timings["refine"]
         return Reconstruction(vertices=verts, faces=out.faces, blocks=out.blocks, body_vertices=out.body_vertices,
                               camera=out.camera, crop_K=out.crop_K, visible=out.visible, timings=timings,
-                              network_vertices=out.vertices, refine_info=info)
+                              network_vertices=out.vertices if out.network_vertices is None else out.network_vertices,
+                              refine_info=info, fit_info=out.fit_info)
 
     def prepare(self, image, body, camera=None, mask=None, name: str = "body") -> dict:
         """Read and crop one input (the CPU-side work that ``reconstruct_batch`` does per frame)."""

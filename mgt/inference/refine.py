@@ -27,7 +27,8 @@ import numpy as np
 import torch
 
 from mesh_ops.checks import check_mesh
-from mesh_ops.normals import vertex_normals, vertex_normals_torch
+from mesh_ops.normals import vertex_normals_torch
+from mgt.body.groups import vertex_groups
 from mgt.render.camera import Camera
 
 
@@ -53,23 +54,8 @@ class RefineConfig:
 
 
 def fixed_vertices(body_model, groups=("face", "hand")) -> np.ndarray:
-    """(n,) bool: template vertices kept fixed by the refinement.
-
-    Groups: ``hand`` (the body model's hand region), ``face`` (head-region vertices whose rest-pose normal
-    points forward, i.e. towards -Y for Anny, by more than 0.3), and any other region name of
-    ``body_model.regions()``.
-    """
-    regions = body_model.regions()
-    out = np.zeros(body_model.n_vertices, dtype=bool)
-    for g in groups:
-        if g == "face":
-            nrm = vertex_normals(body_model.template_vertices, body_model.faces)
-            out |= regions["head"] & (nrm[:, 1] < -0.3)
-        elif g in regions:
-            out |= regions[g]
-        else:
-            raise ValueError(f"exclude: unknown vertex group {g!r} (face or one of {sorted(regions)})")
-    return out
+    """(n,) bool: template vertices kept fixed by the refinement (``mgt.body.groups.vertex_groups``)."""
+    return vertex_groups(body_model, groups)
 
 
 def pixel_normals(v: torch.Tensor, faces: torch.Tensor, face_id: torch.Tensor, bary: torch.Tensor,

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mgt.config import to_dict
 from mgt.inference.inputs import JsonlFile, read_camera, read_json, read_jsonl
 from mgt.io import atomic_write, opencv_path, remove_stale_temporaries
 from mgt.schemas import validate_body
@@ -114,9 +115,57 @@ def _bodies(path: Path, body_model) -> JsonlFile:
     return _Bodies(path, check)  # read frame by frame: the bodies of a long clip need not fit in memory
 
 
+class _Masks:
+    """Per-frame person masks from a folder of images (sorted by name) or a mask video, read in frame order."""
+
+    def __init__(self, source: Path, n_frames: int):
+        from mgt.io import IMAGE_SUFFIXES
+
+        self.source, self.cap, self.files = source, None, None
+        if source.is_dir():
+            self.files = sorted(p for p in source.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+            if len(self.files) != n_frames:
+                raise ValueError(f"{source}: {len(self.files)} mask images for {n_frames} frames")
+        else:
+            self.cap = _open_video(source)
+        self.next = 0
+
+    def skip(self, count: int) -> None:
+        for _ in range(count):
+            self.read(self.next)
+
+    def read(self, k: int) -> np.ndarray:
+        import cv2
+
+        from mgt.inference.inputs import imread
+
+        if k != self.next:
+            raise ValueError(f"{self.source}: masks are read in frame order (asked for {k}, next is {self.next})")
+        self.next += 1
+        if self.files is not None:
+            return imread(self.files[k], color=False, what="mask") > 0
+        ok, frame = self.cap.read()
+        if not ok:
+            raise ValueError(f"{self.source}: the mask video ended at frame {k}")
+        return cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) > 127
+
+    def digest(self) -> str:
+        if self.files is None:
+            return _digest(self.source)
+        h = hashlib.sha256()
+        for f in self.files:
+            h.update(_digest(f).encode())
+        return h.hexdigest()[:16]
+
+    def close(self) -> None:
+        if self.cap is not None:
+            self.cap.release()
+
+
 def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path, camera=None, batch: int = 4,
               ply: bool = False, smooth: dict | None = None, overlay: bool = True, overlay_size: int = 512,
-              progress: bool = True, restart: bool = False) -> dict:
+              progress: bool = True, restart: bool = False, masks: str | Path | None = None,
+              fit_cfg=None) -> dict:
     """Reconstruct all frames of ``video``; see the module docstring for the outputs.
 
     Args:
@@ -125,6 +174,9 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
         batch: frames per network pass; smooth: None, or One-Euro parameters (``min_cutoff``, ``beta``,
             ``d_cutoff``) for the vertex trajectories.
         restart: discard an unfinished run in ``out_dir`` instead of resuming it.
+        masks: per-frame person masks (a folder of images, sorted by name, or a mask video): each frame's result
+            is fitted to its mask (``mgt.fitting.image_fit``), warm-started from the previous frame's fit.
+        fit_cfg: the ``ImageFitConfig`` of that fit.
 
     Resuming needs the same job: the contents of the video, bodies, camera and weights files and every
     option that changes an output; anything else is refused with a message naming what differs.
@@ -140,6 +192,7 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
     if overlay_size < 16:
         raise ValueError(f"overlay_size: expected >= 16 pixels, got {overlay_size}")
     body_rows = _bodies(bodies, recon.body_model)
+    mask_src = None
     cap = _open_video(video)
     try:
         width, height = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
@@ -149,12 +202,15 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
         if counted > 0 and counted != n_frames:
             raise ValueError(f"{video} has {counted} frames but {bodies} has {n_frames} bodies")
         cams = _cameras(camera, n_frames, width, height)
+        mask_src = _Masks(Path(masks), n_frames) if masks is not None else None
         n, faces = recon.body_model.n_vertices, recon.faces
         job = {"video": _digest(video), "bodies": _digest(bodies),
                "camera": None if camera is None else _digest(Path(camera)),
                "weights": _source_digest(recon), "frames": n_frames, "vertices": n,
                "ply": bool(ply), "smooth": smooth or None, "overlay": bool(overlay),
-               "overlay_size": int(overlay_size) if overlay else None}
+               "overlay_size": int(overlay_size) if overlay else None,
+               "masks": None if mask_src is None else mask_src.digest(),
+               "fit": None if mask_src is None else to_dict(fit_cfg) if fit_cfg is not None else "default"}
         part = out_dir / PARTIAL
         state_path = part / "progress.json"
         done = 0
@@ -187,9 +243,13 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
         for j in range(done if done < n_frames else 0):  # skip finished frames without decoding them
             if not cap.grab():
                 raise ValueError(f"{video}: ended at frame {j} while resuming ({n_frames} bodies)")
+        if mask_src is not None:
+            mask_src.skip(done if done < n_frames else 0)
+        warm = None  # the previous frame's fit (a resumed run starts its first frame cold)
+        fit_report = {"frames": 0, "accepted": 0, "iou_before": [], "iou_after": []}
         bar = tqdm(total=n_frames, initial=done, unit="frame", desc="video", disable=not progress)
         k = done
-        timing = {"network": 0.0, "prepare": 0.0}
+        timing = {"network": 0.0, "prepare": 0.0, "fit": 0.0}
         while k < n_frames:
             t0 = time.perf_counter()
             items = []
@@ -203,6 +263,18 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
             results = recon.reconstruct_batch(items)
             timing["prepare"] += t1 - t0
             timing["network"] += time.perf_counter() - t1
+            if mask_src is not None:
+                t2 = time.perf_counter()
+                for j, r in enumerate(results):
+                    r = recon.fit(r, mask_src.read(k + j), cfg=fit_cfg, warm=warm)
+                    results[j] = r
+                    info = r.fit_info
+                    warm = info.get("state") if info.get("accepted") else None
+                    fit_report["frames"] += 1
+                    fit_report["accepted"] += int(bool(info.get("accepted")))
+                    fit_report["iou_before"].append(info.get("iou_before"))
+                    fit_report["iou_after"].append(info.get("iou_after"))
+                timing["fit"] += time.perf_counter() - t2
             for j, r in enumerate(results):
                 raw[k + j] = r.vertices.astype(np.float32)
             raw.flush()
@@ -219,7 +291,15 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
         t_frames = time.perf_counter() - t_start
     finally:
         cap.release()
+        if mask_src is not None:
+            mask_src.close()
     report = _finish(raw_path, out_dir, faces, fps, video, cams, smooth, overlay, overlay_size, progress)
+    if mask_src is not None:
+        ious = [(a, b) for a, b in zip(fit_report["iou_before"], fit_report["iou_after"], strict=True)
+                if a is not None and b is not None]
+        report["fit"] = {"frames": fit_report["frames"], "accepted": fit_report["accepted"],
+                         "iou_before_mean": float(np.mean([a for a, _ in ious])) if ious else None,
+                         "iou_after_mean": float(np.mean([b for _, b in ious])) if ious else None}
     report.update({"frames": n_frames, "resumed_from": done, "fps_video": fps,
                    "reconstruct_seconds": t_frames, "frames_per_s": (n_frames - done) / max(t_frames, 1e-9),
                    "seconds_per_frame": {k: v / max(1, n_frames - done) for k, v in timing.items()}})

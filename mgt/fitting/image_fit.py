@@ -1,0 +1,375 @@
+"""Fit a reconstructed mesh to the image: its silhouette to the person mask (both ways) and, when given, its
+joints to 2D keypoints. The topology never changes; face and hands keep their shape.
+
+Unknowns, coarse to fine (each stage L-BFGS, ``torch.optim.LBFGS``):
+
+1. a global translation (3D: moving along the camera ray scales the projection);
+2. smooth vertex offsets, defined on a coarse level of the mesh hierarchy (``mesh_ops.sampling``) and
+   interpolated to every vertex with the hierarchy's barycentric up-sampling (834 vertices, then 3337); along
+   the edges of the face and hands the offsets must (nearly) agree, so those parts move but keep their shape.
+
+Terms (pixel distances at the fit resolution, robust Geman-McClure ``rho(d) = d^2 / (d^2 + s^2)`` so a bad
+mask, a hole or a second person cannot drag the mesh far):
+
+* ``outside``: every vertex's projection should lie inside the mask: the distance transform of the mask's
+  complement, sampled bilinearly at the projected vertices (pulls the mesh in);
+* ``cover``: every mask pixel should be covered: mask pixels outside the mesh's silhouette pull the nearest
+  silhouette-contour vertex (pulls the mesh out; contour and assignments refreshed every ``refresh_every``);
+* ``keypoints``: optional 2D reprojection of the body model's COCO-17 joints (regressor on the mesh);
+* ``smooth``: squared uniform Laplacian of the offsets (divided by the squared mean edge), ``offset``: their
+  squared size over ``offset_scale_m``, ``rigid``: squared offset differences along face and hand edges; the
+  depth component of the offsets is only regularised.
+
+The fit checks its own objective (habit 9): when the silhouette IoU against the mask does not improve by
+``min_iou_gain``, the input mesh is returned unchanged and the report says why.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+
+from mesh_ops.checks import check_mesh
+from mesh_ops.projection import project
+from mgt.render.camera import Camera
+
+
+@dataclass
+class ImageFitConfig:
+    """Settings of ``fit_to_image`` (defaults chosen on validation samples; see docs/experiments.md)."""
+
+    max_side: int = 320  # the fit runs at this image resolution at most (longer side, pixels)
+    translation_iters: int = 20
+    shape_iters: tuple[int, ...] = (30, 30)  # L-BFGS iterations per offset level, coarse first
+    levels: tuple[int, ...] = (2, 1)  # hierarchy levels that carry the offsets, coarse first
+    refresh_every: int = 10  # re-rasterize the silhouette (contour, coverage) after this many iterations
+    robust_px: float = 6.0  # Geman-McClure scale of the silhouette and keypoint distances, pixels
+    translation_robust_px: float = 40.0  # the same for the translation stage (large initial misalignment)
+    outside_weight: float = 1.0
+    outline_weight: float = 3.0  # the mesh's outline vertices onto the mask's outline (signed distance)
+    cover_weight: float = 1.0
+    keypoint_weight: float = 0.5
+    smooth_weight: float = 2.0
+    offset_weight: float = 0.01
+    offset_scale_m: float = 0.05
+    rigid_weight: float = 100.0  # offset differences along face and hand edges: they move, not deform
+    cover_samples: int = 3000  # uncovered mask pixels used per refresh
+    exclude: tuple[str, ...] = ("face", "hand")  # vertex groups that keep their shape (``mgt.body.groups``)
+    min_iou_gain: float = 0.0  # accept the fit only if the silhouette IoU improves by more than this
+    min_start_iou: float = 0.2  # a mask overlapping the reconstruction less than this is not its person's
+    max_translation_m: float = 0.5  # a fit that moves the mesh farther is refused (a wrong mask or camera)
+    history: int = 10
+
+    def __post_init__(self):
+        if self.max_side < 32 or self.refresh_every < 1 or self.history < 1:
+            raise ValueError("max_side must be >= 32, refresh_every and history >= 1")
+        if len(self.shape_iters) != len(self.levels):
+            raise ValueError(f"shape_iters {self.shape_iters} and levels {self.levels} must have the same length")
+        for name in ("robust_px", "translation_robust_px", "offset_scale_m", "max_translation_m"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0")
+        for name in ("rigid_weight", "outside_weight", "outline_weight", "cover_weight", "keypoint_weight",
+                     "smooth_weight", "offset_weight"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name} must be >= 0")
+
+
+@dataclass
+class FitOperators:
+    """Topology-derived operators of ``fit_to_image``, built once per template (``fit_operators``)."""
+
+    up: list  # per level in ``cfg.levels``: (n, n_l) torch sparse interpolation to the full mesh
+    laplacian: torch.Tensor  # (n, n) torch sparse uniform Laplacian I - D^-1 A
+    rigid_edges: torch.Tensor  # (E, 2) int64: edges between two vertices that keep their shape (face, hands)
+    mean_edge: float
+
+
+def _torch_sparse(m: sp.spmatrix) -> torch.Tensor:
+    m = m.tocoo()
+    idx = torch.from_numpy(np.vstack([m.row, m.col]).astype(np.int64))
+    return torch.sparse_coo_tensor(idx, torch.from_numpy(m.data.astype(np.float64)), m.shape,
+                                   check_invariants=False).coalesce()
+
+
+def fit_operators(hierarchy, fixed: np.ndarray | None, levels=(2, 1)) -> FitOperators:
+    """Up-sampling chains, Laplacian and free-vertex mask for a template's hierarchy (``mesh_ops.sampling``)."""
+    n = hierarchy.sizes[0]
+    ups = []
+    for lv in levels:
+        if not 0 <= lv < hierarchy.num_levels:
+            raise ValueError(f"levels: {lv} is not a level of the hierarchy (0..{hierarchy.num_levels - 1})")
+        chain = sp.identity(n, format="csr")
+        for k in range(lv):
+            chain = chain @ hierarchy.up[k]
+        ups.append(_torch_sparse(chain))
+    adj = hierarchy.adjacency[0].astype(np.float64)
+    deg = np.asarray(adj.sum(1)).ravel()
+    lap = sp.identity(n) - sp.diags(1.0 / np.maximum(deg, 1.0)) @ adj
+    e = hierarchy.edges[0]
+    v = hierarchy.vertices[0]
+    mean_edge = float(np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1).mean())
+    fixed = np.zeros(n, bool) if fixed is None else np.asarray(fixed, dtype=bool)
+    if fixed.shape != (n,):
+        raise ValueError(f"fixed: expected ({n},) bool, got {fixed.shape}")
+    rigid = torch.from_numpy(e[fixed[e[:, 0]] & fixed[e[:, 1]]].astype(np.int64))
+    return FitOperators(up=ups, laplacian=_torch_sparse(lap), rigid_edges=rigid, mean_edge=mean_edge)
+
+
+def _resize_mask(mask: np.ndarray, camera: Camera, max_side: int) -> tuple[np.ndarray, Camera]:
+    import cv2
+
+    cam = camera.resized(max_side)
+    if (cam.width, cam.height) == (camera.width, camera.height):
+        return mask, cam
+    m = cv2.resize(mask.astype(np.uint8), (cam.width, cam.height), interpolation=cv2.INTER_AREA)
+    return m > 0, cam
+
+
+def silhouette(vertices: np.ndarray, faces: np.ndarray, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W) bool silhouette and (H, W) int32 face ids of a mesh (ray cast at pixel centres)."""
+    from mgt.render.raycast import rasterize_ids
+
+    face_id, _, _ = rasterize_ids(vertices, faces, camera)
+    return face_id >= 0, face_id
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two boolean masks (1.0 when both are empty)."""
+    union = np.logical_or(a, b).sum()
+    return float(np.logical_and(a, b).sum() / union) if union else 1.0
+
+
+def _sample_map(dmap: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """Bilinear samples (N,) of an (H, W) distance map at pixel positions uv (N, 2); outside the image the
+    distance grows with the distance to the image's edge."""
+    h, w = dmap.shape
+    u = uv[:, 0].clamp(0, w - 1)
+    v = uv[:, 1].clamp(0, h - 1)
+    beyond = torch.stack([uv[:, 0] - u, uv[:, 1] - v], dim=1).norm(dim=1)
+    u0 = u.floor().clamp(0, w - 2)
+    v0 = v.floor().clamp(0, h - 2)
+    fu, fv = u - u0, v - v0
+    i0, j0 = v0.long(), u0.long()
+    d = (dmap[i0, j0] * (1 - fu) * (1 - fv) + dmap[i0, j0 + 1] * fu * (1 - fv)
+         + dmap[i0 + 1, j0] * (1 - fu) * fv + dmap[i0 + 1, j0 + 1] * fu * fv)
+    return d + beyond
+
+
+def _rho(d2: torch.Tensor, s: float) -> torch.Tensor:
+    return d2 / (d2 + s * s)
+
+
+class _Silhouette:
+    """Targets of the silhouette terms for the current mesh: refreshed every few iterations."""
+
+    def __init__(self, mask: np.ndarray, cfg: ImageFitConfig, rng: np.random.Generator):
+        import cv2
+
+        self.mask = mask
+        self.cfg = cfg
+        self.rng = rng
+        outside = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)  # 0 inside the mask
+        inside = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, 5)  # 0 outside the mask
+        self.dist_out = torch.from_numpy(outside.astype(np.float64))
+        # signed distance to the mask's outline; bilinear samples cross zero on the pixel edges between the
+        # last mask pixel (-1) and the first outside pixel (+1)
+        self.sdf = torch.from_numpy((outside - inside).astype(np.float64))
+        self.rim = torch.zeros(0, dtype=torch.long)
+        self.contour = torch.zeros(0, dtype=torch.long)
+        self.targets = torch.zeros((0, 2), dtype=torch.float64)
+
+    def refresh(self, vertices: np.ndarray, faces: np.ndarray, camera: Camera, uv: np.ndarray) -> float:
+        """Recompute contour vertices and the uncovered mask pixels they are pulled to; returns the IoU."""
+        import cv2
+        from scipy.spatial import cKDTree
+
+        sil, face_id = silhouette(vertices, faces, camera)
+        edge = sil & ~cv2.erode(sil.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        contour = np.unique(faces[face_id[edge]].ravel()) if edge.any() else np.zeros(0, np.int64)
+        if len(contour):  # rim: contour vertices that project onto the silhouette's outline (within 1 px)
+            to_edge = cv2.distanceTransform((~edge).astype(np.uint8), cv2.DIST_L2, 3)
+            px = np.clip(np.rint(uv[contour]).astype(np.int64), 0, [camera.width - 1, camera.height - 1])
+            self.rim = torch.from_numpy(contour[to_edge[px[:, 1], px[:, 0]] <= 1.0].astype(np.int64))
+        else:
+            self.rim = torch.zeros(0, dtype=torch.long)
+        uncovered = np.argwhere(self.mask & ~sil)  # (P, 2) rows, cols
+        if len(uncovered) > self.cfg.cover_samples:
+            uncovered = uncovered[self.rng.choice(len(uncovered), self.cfg.cover_samples, replace=False)]
+        if len(contour) and len(uncovered):
+            _, nearest = cKDTree(uv[contour]).query(uncovered[:, ::-1].astype(np.float64))
+            self.contour = torch.from_numpy(contour[nearest].astype(np.int64))
+            self.targets = torch.from_numpy(uncovered[:, ::-1].astype(np.float64))
+        else:
+            self.contour = torch.zeros(0, dtype=torch.long)
+            self.targets = torch.zeros((0, 2), dtype=torch.float64)
+        return iou(sil, self.mask)
+
+
+def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators, keypoints=None,
+                 regressor=None, cfg: ImageFitConfig | None = None, warm: dict | None = None,
+                 seed: int = 0) -> tuple[np.ndarray, dict]:
+    """Fit ``vertices`` (n, 3) to the person ``mask`` (H, W) of the image seen by ``camera``.
+
+    Args:
+        vertices: (n, 3) world positions (the network's output); faces: (m, 3) template faces.
+        camera: the image's camera; mask: (H, W) bool (non-zero = person), the image's size.
+        operators: ``fit_operators(hierarchy, fixed, cfg.levels)`` of the template (built once, reused).
+        keypoints: optional (17, 3) COCO-17 pixels + confidence; regressor: (17, n) joint regressor (needed with
+            keypoints, e.g. ``body_model.keypoint_regressor()``).
+        cfg: ``ImageFitConfig``. warm: the ``"state"`` of the previous video frame's result (warm start).
+        seed: seeds the subsampling of uncovered mask pixels.
+    Returns:
+        (fitted vertices (n, 3) float64, report dict: ``accepted``, ``reason``, ``iou_before``, ``iou_after``,
+        translation (3,), offset statistics, per-stage losses, ``seconds``, ``state`` (for the next frame)).
+    """
+    cfg = cfg or ImageFitConfig()
+    t0 = time.perf_counter()
+    v0, f = check_mesh(vertices, faces, min_vertices=3, allow_degenerate=True)
+    m = np.asarray(mask)
+    if m.shape != (camera.height, camera.width):
+        raise ValueError(f"mask: {m.shape[1::-1]} pixels, the camera is {camera.width} x {camera.height}")
+    m = m > 0
+    if m.sum() < 16:
+        return v0.copy(), {"accepted": False, "reason": "the mask is (almost) empty", "seconds": 0.0}
+    m, cam = _resize_mask(m, camera, cfg.max_side)
+    scale = cam.width / camera.width  # pixel distances below are at the fit resolution
+    if len(operators.up) != len(cfg.levels) or operators.laplacian.shape[0] != len(v0):
+        raise ValueError("operators: built for another template or other levels (fit_operators)")
+    K, R, tc = (torch.from_numpy(np.asarray(a, dtype=np.float64)) for a in (cam.K, cam.R, cam.t))
+    base = torch.from_numpy(v0)
+    kp = conf = W = None
+    if keypoints is not None:
+        if regressor is None:
+            raise ValueError("regressor: needed with keypoints (body_model.keypoint_regressor())")
+        kp_arr = np.asarray(keypoints, dtype=np.float64)
+        if kp_arr.shape != (17, 3) or not np.isfinite(kp_arr).all():
+            raise ValueError(f"keypoints: expected finite (17, 3) pixels + confidence, got {kp_arr.shape}")
+        kp = torch.from_numpy(kp_arr[:, :2] * scale + 0.5 * scale - 0.5)  # to fit-resolution pixels
+        conf = torch.from_numpy(kp_arr[:, 2])
+        W = torch.from_numpy(np.asarray(regressor, dtype=np.float64))
+    sil_state = _Silhouette(m, cfg, np.random.default_rng(seed))
+    robust = {"s": cfg.robust_px}
+    h2 = operators.mean_edge ** 2
+
+    trans = torch.zeros(3, dtype=torch.float64, requires_grad=True)
+    coarse = [torch.zeros((u.shape[1], 3), dtype=torch.float64, requires_grad=True) for u in operators.up]
+    if warm is not None:
+        with torch.no_grad():
+            trans.copy_(torch.as_tensor(warm["translation"]))
+            for c, w in zip(coarse, warm["coarse"], strict=True):
+                if tuple(w.shape) == tuple(c.shape):
+                    c.copy_(w)
+
+    def offsets() -> torch.Tensor:
+        return sum(torch.sparse.mm(u, c) for u, c in zip(operators.up, coarse, strict=True))
+
+    def current() -> torch.Tensor:
+        return base + trans + offsets()
+
+    def terms(v: torch.Tensor, with_shape: bool) -> dict:
+        s2 = robust["s"]
+        uv, _ = project(v, K, R, tc, min_depth=1e-3)
+        out = {"outside": _rho(_sample_map(sil_state.dist_out, uv) ** 2, s2).mean()}
+        if len(sil_state.rim):
+            out["outline"] = _rho(_sample_map(sil_state.sdf, uv[sil_state.rim]) ** 2, s2).mean()
+        else:
+            out["outline"] = v.sum() * 0.0
+        if len(sil_state.contour):
+            d2 = ((uv[sil_state.contour] - sil_state.targets) ** 2).sum(1)
+            out["cover"] = _rho(d2, s2).mean() * (len(sil_state.targets) / max(m.sum(), 1)) ** 0.5
+        else:
+            out["cover"] = v.sum() * 0.0
+        if kp is not None:
+            juv, _ = project(W @ v, K, R, tc, min_depth=1e-3)
+            out["keypoints"] = (conf * _rho(((juv - kp) ** 2).sum(1), s2)).sum() / conf.sum().clamp_min(1e-9)
+        if with_shape:
+            d = offsets()
+            out["smooth"] = (torch.sparse.mm(operators.laplacian, d) ** 2).sum(1).mean() / h2
+            re = operators.rigid_edges
+            if len(re):  # face and hands: offsets (nearly) equal along their edges = moved, not deformed
+                out["rigid"] = ((d[re[:, 0]] - d[re[:, 1]]) ** 2).sum(1).mean() / h2
+            out["offset"] = (d ** 2).sum(1).mean() / cfg.offset_scale_m ** 2
+        return out
+
+    weights = {"outside": cfg.outside_weight, "outline": cfg.outline_weight, "cover": cfg.cover_weight,
+               "keypoints": cfg.keypoint_weight,
+               "smooth": cfg.smooth_weight, "offset": cfg.offset_weight, "rigid": cfg.rigid_weight}
+
+    def total(parts: dict) -> torch.Tensor:
+        return sum(weights[k] * v for k, v in parts.items())
+
+    def refresh() -> float:
+        with torch.no_grad():
+            v = current()
+            uv, _ = project(v, K, R, tc, min_depth=1e-3)
+        return sil_state.refresh(v.numpy(), f, cam, uv.numpy())
+
+    iou_before = refresh() if warm is None else None
+    if iou_before is None:  # warm start: the IoU of the network's own output, for the acceptance check
+        with torch.no_grad():
+            iou_before = iou(silhouette(v0, f, cam)[0], m)
+        refresh()
+    if iou_before < cfg.min_start_iou:
+        return v0.copy(), {"accepted": False, "iou_before": iou_before, "iou_after": iou_before,
+                           "reason": f"the mask hardly overlaps the reconstruction (IoU {iou_before:.3f} < "
+                                     f"{cfg.min_start_iou}): another person, or a wrong camera; kept the network's "
+                                     "output", "seconds": time.perf_counter() - t0}
+    stages = []
+
+    def run(params: list, iters: int, with_shape: bool, name: str) -> None:
+        done = 0
+        opt = torch.optim.LBFGS(params, lr=1.0, max_iter=cfg.refresh_every, history_size=cfg.history,
+                                line_search_fn="strong_wolfe", tolerance_grad=1e-10, tolerance_change=1e-12)
+        while done < iters:
+            opt.param_groups[0]["max_iter"] = min(cfg.refresh_every, iters - done)
+
+            def closure():
+                opt.zero_grad()
+                loss = total(terms(current(), with_shape))
+                loss.backward()
+                return loss
+
+            opt.step(closure)
+            done += cfg.refresh_every
+            if not all(bool(torch.isfinite(p).all()) for p in params):
+                raise ValueError("fit_to_image: the optimisation diverged (non-finite values)")
+            refresh()
+            opt.state.clear()  # the targets changed: restart the L-BFGS memory
+        with torch.no_grad():
+            stages.append({"stage": name, "iterations": iters,
+                           **{k: float(v) for k, v in terms(current(), with_shape).items()}})
+
+    if cfg.translation_iters > 0:
+        robust["s"] = cfg.translation_robust_px
+        run([trans], cfg.translation_iters, False, "translation")
+        robust["s"] = cfg.robust_px
+    for lv, c, iters in zip(cfg.levels, coarse, cfg.shape_iters, strict=True):
+        if iters > 0:
+            run([trans, c], iters, True, f"offsets level {lv}")
+    with torch.no_grad():
+        fitted = current().numpy().copy()
+        d = offsets().numpy()
+    iou_after = iou(silhouette(fitted, f, cam)[0], m)
+    moved = float(np.linalg.norm(trans.detach().numpy()))
+    accepted = bool(iou_after > iou_before + cfg.min_iou_gain) and moved <= cfg.max_translation_m
+    reason = None
+    if iou_after <= iou_before + cfg.min_iou_gain:
+        reason = f"the silhouette IoU did not improve ({iou_before:.4f} -> {iou_after:.4f}); kept the network's output"
+    elif not accepted:
+        reason = (f"the fit moved the mesh {moved:.2f} m (over {cfg.max_translation_m} m): the mask or the camera "
+                  "is probably wrong; kept the network's output")
+    report = {
+        "accepted": accepted,
+        "reason": reason,
+        "iou_before": iou_before, "iou_after": iou_after if accepted else iou_before, "iou_fitted": iou_after,
+        "translation_m": trans.detach().numpy().tolist(),
+        "offset_mean_m": float(np.linalg.norm(d, axis=1).mean()),
+        "offset_max_m": float(np.linalg.norm(d, axis=1).max()),
+        "stages": stages, "fit_resolution": [cam.width, cam.height], "seconds": time.perf_counter() - t0,
+        "state": {"translation": trans.detach().clone(), "coarse": [c.detach().clone() for c in coarse]},
+    }
+    return (fitted if accepted else v0.copy()), report

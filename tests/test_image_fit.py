@@ -1,0 +1,141 @@
+"""Fit to the image: the silhouette lands on the mask, face and hands keep their shape, a bad mask changes nothing."""
+
+import numpy as np
+import pytest
+
+from mgt.fitting.image_fit import ImageFitConfig, fit_operators, fit_to_image, iou, silhouette
+from mgt.render.camera import Camera
+
+FAST = ImageFitConfig(translation_iters=10, shape_iters=(20, 10))
+
+
+@pytest.fixture(scope="module")
+def setup(body):
+    from mesh_ops.sampling import load_or_build_hierarchy
+    from mgt.body.groups import vertex_groups
+
+    hierarchy = load_or_build_hierarchy(body.template_vertices, body.faces, (4, 4))
+    fixed = vertex_groups(body, FAST.exclude)
+    ops = fit_operators(hierarchy, fixed, FAST.levels)
+    v = body.template_vertices.astype(np.float64)
+    K = np.array([[260.0, 0, 79.5], [0, 260, 79.5], [0, 0, 1]])
+    R = np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # Z up -> y down, the body faces the camera (-Y)
+    cam = Camera(K=K, R=R, t=-R @ v.mean(0) + np.array([0.0, 0.0, 3.2]), width=160, height=160)
+    return ops, fixed, v, cam
+
+
+def test_a_displaced_mesh_is_moved_back_onto_its_silhouette(setup, body):
+    ops, _, v, cam = setup
+    mask, _ = silhouette(v, body.faces, cam)
+    moved = v + np.array([0.06, 0.15, 0.03])  # sideways, away from the camera (-> smaller), up
+    fitted, rep = fit_to_image(moved, body.faces, cam, mask, ops, cfg=FAST)
+    assert rep["accepted"] and rep["iou_before"] < 0.8 and rep["iou_after"] > 0.95
+    assert np.abs(fitted.mean(0) - v.mean(0)).max() < 0.03  # the translation is recovered (depth too)
+    assert fitted.shape == v.shape and np.isfinite(fitted).all()
+
+
+def test_a_wider_mask_inflates_the_mesh_but_face_and_hands_keep_their_shape(setup, body):
+    import cv2
+
+    ops, fixed, v, cam = setup
+    sil, _ = silhouette(v, body.faces, cam)
+    coat = cv2.dilate(sil.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0  # a garment 3 px wider all round
+    fitted, rep = fit_to_image(v, body.faces, cam, coat, ops, cfg=FAST)
+    assert rep["accepted"] and rep["iou_after"] > rep["iou_before"] + 0.05
+    after, _ = silhouette(fitted, body.faces, cam)
+    assert (coat & ~after).sum() < 0.7 * (coat & ~sil).sum()  # much of the extra width is covered (not head, hands)
+    from mesh_ops.topology import unique_edges
+
+    e = unique_edges(body.faces)
+    rigid = fixed[e[:, 0]] & fixed[e[:, 1]]
+    length = lambda x: np.linalg.norm(x[e[rigid, 0]] - x[e[rigid, 1]], axis=1)  # noqa: E731
+    free = ~rigid
+    change = np.abs(length(fitted) / length(v) - 1)
+    free_change = np.abs(np.linalg.norm(fitted[e[free, 0]] - fitted[e[free, 1]], axis=1)
+                         / np.linalg.norm(v[e[free, 0]] - v[e[free, 1]], axis=1) - 1)
+    assert np.median(change) < 0.25 * np.median(free_change)  # face and hand edges stretch far less
+
+
+def test_a_mask_that_does_not_fit_changes_nothing_and_says_why(setup, body):
+    ops, _, v, cam = setup
+    wrong = np.zeros((cam.height, cam.width), bool)
+    wrong[5:25, 130:155] = True  # a small box away from the person
+    fitted, rep = fit_to_image(v, body.faces, cam, wrong, ops, cfg=FAST)
+    assert not rep["accepted"] and "hardly overlaps" in rep["reason"]
+    np.testing.assert_array_equal(fitted, v)
+    empty, rep = fit_to_image(v, body.faces, cam, np.zeros_like(wrong), ops, cfg=FAST)
+    assert not rep["accepted"] and "empty" in rep["reason"]
+    np.testing.assert_array_equal(empty, v)
+
+
+def test_keypoints_and_warm_start(setup, body):
+    from mesh_ops.projection import project
+
+    ops, _, v, cam = setup
+    mask, _ = silhouette(v, body.faces, cam)
+    W = body.keypoint_regressor()
+    uv, _ = project(W @ v, cam.K, cam.R, cam.t)
+    kp = np.c_[uv, np.ones(17)]
+    moved = v + np.array([0.04, 0.0, 0.0])
+    fitted, rep = fit_to_image(moved, body.faces, cam, mask, ops, keypoints=kp, regressor=W, cfg=FAST)
+    assert rep["accepted"] and "keypoints" in rep["stages"][-1]
+    warm, rep2 = fit_to_image(moved, body.faces, cam, mask, ops, keypoints=kp, regressor=W, cfg=FAST,
+                              warm=rep["state"])
+    assert rep2["iou_after"] >= rep["iou_after"] - 0.01
+    with pytest.raises(ValueError, match="regressor: needed with keypoints"):
+        fit_to_image(moved, body.faces, cam, mask, ops, keypoints=kp, cfg=FAST)
+    with pytest.raises(ValueError, match="mask: .* the camera is 160 x 160"):
+        fit_to_image(moved, body.faces, cam, mask[:10], ops, cfg=FAST)
+
+
+def test_config_values_are_checked():
+    with pytest.raises(ValueError, match="same length"):
+        ImageFitConfig(levels=(2, 1), shape_iters=(10,))
+    with pytest.raises(ValueError, match="robust_px must be > 0"):
+        ImageFitConfig(robust_px=0)
+
+
+def test_iou_of_masks():
+    a = np.zeros((4, 4), bool)
+    b = np.zeros((4, 4), bool)
+    a[:2] = True
+    b[1:3] = True
+    assert iou(a, b) == pytest.approx(4 / 12)
+    assert iou(np.zeros((2, 2), bool), np.zeros((2, 2), bool)) == 1.0
+
+
+def test_reconstruct_fits_when_a_mask_is_given(tiny_sample, body, tmp_path):
+    import json
+
+    import torch
+
+    from mgt.inference.api import Reconstructor
+    from mgt.model import MGTNet, ModelConfig
+
+    torch.manual_seed(0)
+    model = MGTNet(ModelConfig(width=4, latent=8, heads=2, norm="instance", afen_width=4), body.template_vertices,
+                   body.faces)
+    rec = Reconstructor(model, body, source="test")
+    s = tiny_sample
+    cam = {"K": np.asarray(s["K"]).tolist(), "R": np.asarray(s["R"]).tolist(), "t": np.asarray(s["t"]).tolist()}
+    mask = s["mask"] > 0
+    plain = rec.reconstruct(s["image"], s["est_body_vertices"], camera=cam)
+    assert plain.fit_info is None
+    fitted = rec.reconstruct(s["image"], s["est_body_vertices"], camera=cam, mask=mask, fit_cfg=FAST)
+    assert fitted.fit_info is not None and fitted.fit_info["iou_after"] >= fitted.fit_info["iou_before"]
+    np.testing.assert_array_equal(fitted.network_vertices, plain.vertices)
+    assert np.array_equal(fitted.faces, body.faces)
+    no = rec.reconstruct(s["image"], s["est_body_vertices"], camera=cam, mask=mask, fit=False)
+    np.testing.assert_array_equal(no.vertices, plain.vertices)
+    files = fitted.save(tmp_path, image=s["image"], overlay=False)
+    report = json.loads(files["report"].read_text())
+    assert "iou_after" in report["fit"] and "state" not in report["fit"]
+
+
+def test_a_mesh_already_on_its_mask_is_left_as_it_is(setup, body):
+    """IoU 1.0 cannot improve: whatever the optimiser did, the check returns the input exactly."""
+    ops, _, v, cam = setup
+    mask, _ = silhouette(v, body.faces, cam)
+    fitted, rep = fit_to_image(v, body.faces, cam, mask, ops, cfg=FAST)
+    assert rep["iou_before"] == 1.0 and not rep["accepted"] and "did not improve" in rep["reason"]
+    np.testing.assert_array_equal(fitted, v)
