@@ -73,6 +73,8 @@ def load_checkpoint(path: str | Path, model_key: str = MGT_KEY, what: str = "an 
         FileNotFoundError: no such file. CheckpointError: unsafe, unreadable or not ``what``.
     """
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path}: is a folder, expected a checkpoint file (.pt)")
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
     ckpt = _safe_load(path)
@@ -200,8 +202,19 @@ def normal_model_from_checkpoint(path: str | Path, ckpt: dict | None = None):
 load_normal_model = normal_model_from_checkpoint  # the name used before the checkpoint module existed
 
 
-def _half(state: dict) -> dict:
-    return {k: v.half() if v.is_floating_point() else v for k, v in state.items()}
+def _half(state: dict, path) -> dict:
+    """float16 copies of the floating tensors; a value that overflows float16 is an error naming the tensor."""
+    out = {k: v.half() if v.is_floating_point() else v for k, v in state.items()}
+    bad = [k for k, v in out.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+    if bad:
+        raise CheckpointError(f"{path}: {', '.join(bad[:3])} has values beyond float16's range (65504); "
+                              "these weights cannot be exported in half precision")
+    return out
+
+
+def _check_out(checkpoint, out) -> None:
+    if Path(out).resolve() == Path(checkpoint).resolve():
+        raise ValueError(f"--out {out}: the same file as the checkpoint; choose another name")
 
 
 def _check_size(state: dict, cap: int, path) -> None:
@@ -232,9 +245,10 @@ def export_weights(checkpoint: str | Path, out: str | Path, metrics: dict | None
         CheckpointError: if the result would exceed ``MAX_BYTES`` (20 MiB) or the checkpoint is unusable.
     """
     metrics = _check_metrics(metrics)
+    _check_out(checkpoint, out)
     ckpt = load_checkpoint(checkpoint)
     model = model_from_checkpoint(checkpoint, ckpt=ckpt)  # validates config, template, hierarchy and weights
-    state = _half(ckpt[MGT_KEY])
+    state = _half(ckpt[MGT_KEY], checkpoint)
     _check_size(state, MAX_BYTES, checkpoint)
     payload = {
         "format": WEIGHTS_FORMAT,
@@ -253,9 +267,10 @@ def export_weights(checkpoint: str | Path, out: str | Path, metrics: dict | None
 def export_normal_weights(checkpoint: str | Path, out: str | Path, metrics: dict | None = None) -> Path:
     """Write a normal-estimator checkpoint as float16 weights (cap ``NORMAL_MAX_BYTES``)."""
     metrics = _check_metrics(metrics)
+    _check_out(checkpoint, out)
     ckpt = load_normal_checkpoint(checkpoint)
     normal_model_from_checkpoint(checkpoint, ckpt=ckpt)  # validates config and weights
-    state = _half(ckpt[NORMAL_KEY])
+    state = _half(ckpt[NORMAL_KEY], checkpoint)
     _check_size(state, NORMAL_MAX_BYTES, checkpoint)
     payload = {"format": NORMALS_FORMAT, NORMAL_KEY: state, "model_config": ckpt["model_config"],
                "train_config": ckpt.get("config", ckpt.get("train_config")), "step": ckpt.get("step"),

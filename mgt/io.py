@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -38,19 +39,31 @@ def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> Path:
     return path
 
 
+_TEMP_NAME = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.tmp(\.[A-Za-z0-9]+)?$")  # what atomic_write's mkstemp makes
+STALE_AFTER_S = 600.0  # a temporary file untouched this long belongs to no running write
+
+
 def remove_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
-    """Delete the temporary files (``.<name>.<random>.tmp<suffix>``) that killed runs left in ``folder``.
+    """Delete the temporary files (``.<name>.<8 random chars>.tmp<suffix>``, as ``atomic_write`` names them) that
+    killed runs left in ``folder``, when untouched for ``STALE_AFTER_S`` seconds (a concurrent run's live
+    temporaries and the user's own files are left alone).
 
     Called when a command starts writing into ``folder`` (training, video, reconstruct), so that a run killed
     mid-write (SIGKILL, power loss) leaves nothing behind for long.
     """
-    import glob
     import logging
+    import time
 
     removed = []
-    for p in glob.glob(os.path.join(glob.escape(str(folder)), ".*.tmp*")):
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return removed
+    now = time.time()
+    for name in names:
+        p = os.path.join(folder, name)
         try:
-            if os.path.isfile(p):
+            if _TEMP_NAME.match(name) and os.path.isfile(p) and now - os.path.getmtime(p) > STALE_AFTER_S:
                 os.remove(p)
                 removed.append(Path(p))
         except OSError:
@@ -148,6 +161,23 @@ def decode_image(data: bytes, where: str, color: bool = True, max_side: int | No
     if color:
         arr = cv2.cvtColor(arr, cv2.COLOR_BGR2RGB)
     return np.ascontiguousarray(arr), scale
+
+
+def decode_mask(data: bytes, where: str):
+    """A person mask (H, W) bool from image bytes: the alpha channel of an RGBA image (a cut-out), else any
+    non-zero channel; 8- or 16-bit. Header checked as in ``decode_image``."""
+    import cv2
+    import numpy as np
+
+    w, h = image_header_size(data, where)
+    if w * h > MAX_IMAGE_PIXELS:
+        raise ValueError(f"{where}: {w} x {h} pixels, over the limit of {MAX_IMAGE_PIXELS / 1e6:.0f} megapixels")
+    arr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED | cv2.IMREAD_IGNORE_ORIENTATION)
+    if arr is None or arr.size == 0:
+        raise ValueError(f"{where}: not a readable image (OpenCV could not decode it)")
+    if arr.ndim == 3 and arr.shape[2] == 4:
+        return arr[..., 3] > 0
+    return (arr > 0).any(axis=2) if arr.ndim == 3 else arr > 0
 
 
 def write_image(path: str | os.PathLike, image, rgb: bool = True, params: tuple = ()) -> Path:

@@ -38,6 +38,15 @@ def _parse_int(text: str) -> int:
     return int(text)
 
 
+def _unique_keys(pairs: list) -> dict:
+    out = {}
+    for k, v in pairs:
+        if k in out:
+            raise ValueError(f"the key {k!r} appears twice in one object")
+        out[k] = v
+    return out
+
+
 def _depth(obj) -> int:
     """Nesting depth of parsed JSON (iterative: no recursion limit to hit)."""
     best, stack = 0, [(obj, 1)]
@@ -54,10 +63,13 @@ def _depth(obj) -> int:
 
 def parse_json(text: str | bytes, where: str) -> object:
     """Parse JSON text with the limits above; errors start with ``where``."""
+    if isinstance(text, str):
+        text = text.encode("utf-8", "surrogatepass")
     if len(text) > MAX_JSON_BYTES:
         raise ValueError(f"{where}: {len(text) / 2**20:.0f} MiB of JSON, over the {MAX_JSON_BYTES >> 20} MiB limit")
     try:
-        obj = json.loads(text, parse_float=_parse_float, parse_int=_parse_int, parse_constant=_bad_constant)
+        obj = json.loads(text, parse_float=_parse_float, parse_int=_parse_int, parse_constant=_bad_constant,
+                         object_pairs_hook=_unique_keys)
     except RecursionError:
         raise ValueError(f"{where}: JSON nested deeper than {MAX_DEPTH} levels") from None
     except UnicodeDecodeError as exc:

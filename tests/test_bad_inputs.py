@@ -339,3 +339,30 @@ def test_video_memory_map_is_reserved_so_a_full_disk_is_an_error_not_sigbus(tmp_
     monkeypatch.undo()
     video._reserve(f, 1 << 20)
     assert os.path.getsize(f) == 1 << 20
+
+
+def test_review_cases_duplicate_keys_rgba_masks_mask_order_and_export_onto_itself(tmp_path):
+    from mgt.inference.inputs import read_mask
+    from mgt.inference.video import _natural
+    from mgt.io import write_image
+
+    with pytest.raises(ValueError, match="the key 'fov_deg' appears twice"):
+        parse_json('{"fov_deg": 30, "fov_deg": 200}', "c.json")
+    rgba = np.zeros((6, 7, 4), np.uint8)
+    rgba[2:4, 3:5, 3] = 255  # a cut-out: black RGB, the person in alpha
+    write_image(tmp_path / "cut.png", rgba, rgb=False)
+    m = read_mask(tmp_path / "cut.png", (6, 7))
+    assert m.sum() == 4 and m[2, 3]
+    names = [Path(f"{k}.png") for k in (10, 2, 1, 100)]
+    assert [p.name for p in sorted(names, key=_natural)] == ["1.png", "2.png", "10.png", "100.png"]
+    from mgt.checkpoints import DEFAULT_WEIGHTS, export_weights
+
+    with pytest.raises(ValueError, match="the same file as the checkpoint"):
+        export_weights(DEFAULT_WEIGHTS, DEFAULT_WEIGHTS)
+
+
+def test_keypoints_without_a_mask_are_refused(capsys):
+    from mgt.cli import main
+
+    assert main(["reconstruct", "img.png", "--body", "b.json", "--out", "o", "--keypoints", "k.json"]) == 2
+    assert "--keypoints: used by the fit to the mask" in capsys.readouterr().err

@@ -53,7 +53,8 @@ def test_a_wider_mask_inflates_the_mesh_but_face_and_hands_keep_their_shape(setu
     change = np.abs(length(fitted) / length(v) - 1)
     free_change = np.abs(np.linalg.norm(fitted[e[free, 0]] - fitted[e[free, 1]], axis=1)
                          / np.linalg.norm(v[e[free, 0]] - v[e[free, 1]], axis=1) - 1)
-    assert np.median(change) < 0.25 * np.median(free_change)  # face and hand edges stretch far less
+    assert np.median(change) < 0.01 and np.percentile(change, 95) < 0.05  # face and hands keep their shape
+    assert np.median(change) < np.median(free_change)
 
 
 def test_a_mask_that_does_not_fit_changes_nothing_and_says_why(setup, body):

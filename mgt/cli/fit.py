@@ -54,7 +54,7 @@ def _cameras(camera: str | None, width: int, height: int, frames: int | None):
         rows = read_jsonl(camera)
         if len(rows) != frames:
             raise ValueError(f"{camera}: {len(rows)} cameras for {frames} keypoint frames")
-        return [read_camera(d, width, height, name=f"{camera}: line {k + 1}") for k, d in enumerate(rows)]
+        return [read_camera(d, width, height, name=f"{camera}: line {k + 1}", video=True) for k, d in enumerate(rows)]
     return read_camera(camera, width, height)
 
 

@@ -10,6 +10,8 @@ from mgt.cli.args import nonnegative_float, positive_float, positive_int, size_p
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
     from mgt.inference.api import Reconstructor
 
+    if args.keypoints is not None and (args.mask is None or args.no_fit):
+        raise ValueError("--keypoints: used by the fit to the mask; give --mask (and not --no-fit)")
     recon = Reconstructor.from_pretrained(args.weights, normal_weights=args.normal_weights)
     out = recon.reconstruct(args.image, args.body, camera=args.camera, mask=args.mask, refine=args.refine,
                             normals=args.normals, fit=args.mask is not None and not args.no_fit,
@@ -19,7 +21,9 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     extra = f", refinement {t['refine']:.2f} s" if "refine" in t else ""
     if out.fit_info is not None:
         f = out.fit_info
-        extra += (f", fit to the mask {t['fit']:.2f} s (IoU {f['iou_before']:.3f} -> {f['iou_after']:.3f}"
+        ious = (f"IoU {f['iou_before']:.3f} -> {f['iou_after']:.3f}" if f.get("iou_before") is not None
+                else "no IoU")
+        extra += (f", fit to the mask {t['fit']:.2f} s ({ious}"
                   + ("" if f["accepted"] else f"; not applied: {f['reason']}") + ")")
     print(f"reconstructed {args.image}: {len(out.vertices)} vertices / {len(out.faces)} faces (template topology) "
           f"in {t['total']:.2f} s (network + rebuild {t['network']:.2f} s{extra})")

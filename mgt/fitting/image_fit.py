@@ -46,6 +46,8 @@ class ImageFitConfig:
     translation_iters: int = 20
     shape_iters: tuple[int, ...] = (30, 30)  # L-BFGS iterations per offset level, coarse first
     levels: tuple[int, ...] = (2, 1)  # hierarchy levels that carry the offsets, coarse first
+    warm_translation_iters: int = 0  # with a warm start (the previous video frame's fit): fewer iterations
+    warm_shape_iters: tuple[int, ...] = (10, 10)
     refresh_every: int = 10  # re-rasterize the silhouette (contour, coverage) after this many iterations
     robust_px: float = 6.0  # Geman-McClure scale of the silhouette and keypoint distances, pixels
     translation_robust_px: float = 40.0  # the same for the translation stage (large initial misalignment)
@@ -61,14 +63,15 @@ class ImageFitConfig:
     exclude: tuple[str, ...] = ("face", "hand")  # vertex groups that keep their shape (``mgt.body.groups``)
     min_iou_gain: float = 0.0  # accept the fit only if the silhouette IoU improves by more than this
     min_start_iou: float = 0.2  # a mask overlapping the reconstruction less than this is not its person's
-    max_translation_m: float = 0.5  # a fit that moves the mesh farther is refused (a wrong mask or camera)
+    max_translation_m: float = 1.5  # a fit that moves the mesh farther is refused (a wrong mask or camera)
     history: int = 10
 
     def __post_init__(self):
         if self.max_side < 32 or self.refresh_every < 1 or self.history < 1:
             raise ValueError("max_side must be >= 32, refresh_every and history >= 1")
-        if len(self.shape_iters) != len(self.levels):
-            raise ValueError(f"shape_iters {self.shape_iters} and levels {self.levels} must have the same length")
+        if len(self.shape_iters) != len(self.levels) or len(self.warm_shape_iters) != len(self.levels):
+            raise ValueError(f"shape_iters {self.shape_iters}, warm_shape_iters {self.warm_shape_iters} and levels "
+                             f"{self.levels} must have the same length")
         for name in ("robust_px", "translation_robust_px", "offset_scale_m", "max_translation_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
@@ -144,8 +147,9 @@ def iou(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _sample_map(dmap: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
-    """Bilinear samples (N,) of an (H, W) distance map at pixel positions uv (N, 2); outside the image the
-    distance grows with the distance to the image's edge."""
+    """Bilinear samples (N,) of an (H, W) distance map at pixel positions uv (N, 2). Outside the image the
+    distance grows with the distance to the image's edge where the edge is outside the mask; where the mask
+    reaches the edge (a body cut off by the frame) nothing is known beyond it and the edge value is kept."""
     h, w = dmap.shape
     u = uv[:, 0].clamp(0, w - 1)
     v = uv[:, 1].clamp(0, h - 1)
@@ -156,7 +160,11 @@ def _sample_map(dmap: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
     i0, j0 = v0.long(), u0.long()
     d = (dmap[i0, j0] * (1 - fu) * (1 - fv) + dmap[i0, j0 + 1] * fu * (1 - fv)
          + dmap[i0 + 1, j0] * (1 - fu) * fv + dmap[i0 + 1, j0 + 1] * fu * fv)
-    return d + beyond
+    return d + beyond * (d > 0)
+
+
+class _Diverged(Exception):
+    """The fit's parameters became non-finite."""
 
 
 def _rho(d2: torch.Tensor, s: float) -> torch.Tensor:
@@ -234,9 +242,9 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
         raise ValueError(f"mask: {m.shape[1::-1]} pixels, the camera is {camera.width} x {camera.height}")
     m = m > 0
     if m.sum() < 16:
-        return v0.copy(), {"accepted": False, "reason": "the mask is (almost) empty", "seconds": 0.0}
+        return v0.copy(), {"accepted": False, "reason": "the mask is (almost) empty", "iou_before": None,
+                           "iou_after": None, "seconds": 0.0}
     m, cam = _resize_mask(m, camera, cfg.max_side)
-    scale = cam.width / camera.width  # pixel distances below are at the fit resolution
     if len(operators.up) != len(cfg.levels) or operators.laplacian.shape[0] != len(v0):
         raise ValueError("operators: built for another template or other levels (fit_operators)")
     K, R, tc = (torch.from_numpy(np.asarray(a, dtype=np.float64)) for a in (cam.K, cam.R, cam.t))
@@ -248,7 +256,8 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
         kp_arr = np.asarray(keypoints, dtype=np.float64)
         if kp_arr.shape != (17, 3) or not np.isfinite(kp_arr).all():
             raise ValueError(f"keypoints: expected finite (17, 3) pixels + confidence, got {kp_arr.shape}")
-        kp = torch.from_numpy(kp_arr[:, :2] * scale + 0.5 * scale - 0.5)  # to fit-resolution pixels
+        sxy = np.array([cam.width / camera.width, cam.height / camera.height])
+        kp = torch.from_numpy(kp_arr[:, :2] * sxy + 0.5 * sxy - 0.5)  # to fit-resolution pixels
         conf = torch.from_numpy(kp_arr[:, 2])
         W = torch.from_numpy(np.asarray(regressor, dtype=np.float64))
     sil_state = _Silhouette(m, cfg, np.random.default_rng(seed))
@@ -336,20 +345,27 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
             opt.step(closure)
             done += cfg.refresh_every
             if not all(bool(torch.isfinite(p).all()) for p in params):
-                raise ValueError("fit_to_image: the optimisation diverged (non-finite values)")
+                raise _Diverged
             refresh()
             opt.state.clear()  # the targets changed: restart the L-BFGS memory
         with torch.no_grad():
             stages.append({"stage": name, "iterations": iters,
                            **{k: float(v) for k, v in terms(current(), with_shape).items()}})
 
-    if cfg.translation_iters > 0:
-        robust["s"] = cfg.translation_robust_px
-        run([trans], cfg.translation_iters, False, "translation")
-        robust["s"] = cfg.robust_px
-    for lv, c, iters in zip(cfg.levels, coarse, cfg.shape_iters, strict=True):
-        if iters > 0:
-            run([trans, c], iters, True, f"offsets level {lv}")
+    t_iters = cfg.translation_iters if warm is None else cfg.warm_translation_iters
+    try:
+        if t_iters > 0:
+            robust["s"] = cfg.translation_robust_px
+            run([trans], t_iters, False, "translation")
+            robust["s"] = cfg.robust_px
+        for lv, c, iters in zip(cfg.levels, coarse, cfg.shape_iters if warm is None else cfg.warm_shape_iters,
+                                strict=True):
+            if iters > 0:
+                run([trans, c], iters, True, f"offsets level {lv}")
+    except _Diverged:
+        return v0.copy(), {"accepted": False, "iou_before": iou_before, "iou_after": iou_before, "stages": stages,
+                           "reason": "the optimisation diverged (non-finite values); kept the network's output",
+                           "seconds": time.perf_counter() - t0}
     with torch.no_grad():
         fitted = current().numpy().copy()
         d = offsets().numpy()

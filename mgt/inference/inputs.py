@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from mesh_ops.checks import check_array
-from mgt.io import decode_image, read_bytes
+from mgt.io import decode_image, decode_mask, read_bytes
 from mgt.render.camera import Camera, centered_K, focal_from_fov
 from mgt.schemas import MAX_JSON_BYTES, parse_json_object, validate_body, validate_camera
 
@@ -64,7 +64,10 @@ def read_mask(mask, shape: tuple[int, int], name: str = "mask") -> np.ndarray | 
     if mask is None:
         return None
     if isinstance(mask, (str, Path)):
-        arr, name = imread(mask, color=False, what="mask"), str(mask)
+        path = Path(mask)
+        if not path.is_file() and not path.is_dir():
+            raise FileNotFoundError(f"{path}: no such mask file")
+        arr, name = decode_mask(read_bytes(path, "mask file"), str(path)), str(path)
     else:
         arr = np.asarray(mask)
         if arr.ndim == 3:

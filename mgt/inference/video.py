@@ -69,6 +69,8 @@ def _reserve(path: Path, n_bytes: int) -> None:
     if free < n_bytes + (16 << 20):
         raise OSError(f"{path.parent}: {free / 2**20:.0f} MiB free, the reconstruction of this video needs "
                       f"{n_bytes / 2**20:.0f} MiB there (free some space or choose another --out)")
+    if not hasattr(os, "posix_fallocate"):  # not on every system: the free-space check above has to do
+        return
     fd = os.open(path, os.O_RDWR)
     try:
         os.posix_fallocate(fd, 0, n_bytes)
@@ -88,6 +90,10 @@ def _cameras(camera, n_frames: int, width: int, height: int) -> list:
         rows = read_jsonl(path)
         if len(rows) != n_frames:
             raise ValueError(f"{path}: {len(rows)} cameras for {n_frames} frames")
+        for k, r in enumerate(rows):
+            if "frame" in r and r["frame"] != k:
+                raise ValueError(f"{path}: line {k + 1} has frame {r['frame']!r}, expected {k} (one camera per "
+                                 "frame, in order)")
         return [read_camera(r, width, height, name=f"{path}: line {k + 1}", video=True) for k, r in enumerate(rows)]
     return [read_camera(read_json(path), width, height, name=str(path))] * n_frames
 
@@ -115,6 +121,13 @@ def _bodies(path: Path, body_model) -> JsonlFile:
     return _Bodies(path, check)  # read frame by frame: the bodies of a long clip need not fit in memory
 
 
+def _natural(path: Path) -> list:
+    """Sort key that orders ``2.png`` before ``10.png`` (numbers compared as numbers)."""
+    import re
+
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", path.name)]
+
+
 class _Masks:
     """Per-frame person masks from a folder of images (sorted by name) or a mask video, read in frame order."""
 
@@ -123,7 +136,7 @@ class _Masks:
 
         self.source, self.cap, self.files = source, None, None
         if source.is_dir():
-            self.files = sorted(p for p in source.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+            self.files = sorted((p for p in source.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES), key=_natural)
             if len(self.files) != n_frames:
                 raise ValueError(f"{source}: {len(self.files)} mask images for {n_frames} frames")
         else:
@@ -137,13 +150,13 @@ class _Masks:
     def read(self, k: int) -> np.ndarray:
         import cv2
 
-        from mgt.inference.inputs import imread
+        from mgt.io import decode_mask, read_bytes
 
         if k != self.next:
             raise ValueError(f"{self.source}: masks are read in frame order (asked for {k}, next is {self.next})")
         self.next += 1
         if self.files is not None:
-            return imread(self.files[k], color=False, what="mask") > 0
+            return decode_mask(read_bytes(self.files[k], "mask file"), str(self.files[k]))
         ok, frame = self.cap.read()
         if not ok:
             raise ValueError(f"{self.source}: the mask video ended at frame {k}")
@@ -354,7 +367,7 @@ def _write_overlay(path: Path, video: Path, seq, faces, cams, fps: float, max_si
     cap = _open_video(video)
     writer = None
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp.mp4")
+    tmp = path.with_name(f".{path.stem}.writing0.tmp.mp4")  # the shape remove_stale_temporaries knows
     try:
         with opencv_path(tmp) as tmp_name:  # OpenCV gets a name it can open, whatever the real one is
             for k in tqdm(range(len(seq)), unit="frame", desc="overlay", disable=not progress):

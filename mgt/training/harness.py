@@ -39,6 +39,8 @@ log = logging.getLogger(__name__)
 
 CHECKPOINT_VERSION = 2  # 2: RNG states as tensors / plain numbers (weights_only-loadable)
 MIN_FREE_BYTES = 256 * 2**20  # refuse to start a run on a disk with less free space than this
+# settings that define the batch schedule and the samples: a resume must keep them (steps, lr... may change)
+RESUME_FIXED = ("data", "train_split", "seed", "batch_size", "augment", "body_model")
 
 
 @dataclass
@@ -301,6 +303,13 @@ def run(task: Task, run_dir: str | Path, resume: bool = False, progress: bool = 
         if diff:
             raise CheckpointError(f"{last_path}: the run was trained with another model config; differing "
                                   "fields: " + "; ".join(f"model.{d}" for d in diff))
+        saved = ckpt.get("config", {}) if isinstance(ckpt.get("config"), dict) else {}
+        now = to_dict(cfg)
+        schedule = [d for d in config_differences({k: saved.get(k) for k in RESUME_FIXED if k in saved},
+                                                  {k: now.get(k) for k in RESUME_FIXED if k in saved})]
+        if schedule:
+            raise CheckpointError(f"{last_path}: an exact resume needs the run's data, seed, batch and augmentation; "
+                                  "differing: " + "; ".join(schedule) + " (start a new run to change them)")
     train_ds, val_ds = task.datasets()
     task.check_data(train_ds)
     torch.manual_seed(cfg.seed)
@@ -359,17 +368,22 @@ def run(task: Task, run_dir: str | Path, resume: bool = False, progress: bool = 
         model.train()
         for batch in loader:
             loss, parts = task.loss(net, batch)
-            if not bool(torch.isfinite(loss.detach())) or not _finite_parts(parts):
+            finite = bool(torch.isfinite(loss.detach())) and _finite_parts(parts)
+            if world > 1:  # every rank stops together (one rank waiting in an all-reduce would hang)
+                flag = torch.tensor([1.0 if finite else 0.0])
+                dist.all_reduce(flag, op=dist.ReduceOp.MIN)
+                finite = bool(flag.item() > 0)
+            if not finite:
                 raise TrainingError(f"{task.name}: non-finite training loss at step {step + 1} "
                                     f"({', '.join(f'{k}={v:.4g}' for k, v in parts.items())}); the last good "
                                     f"checkpoint is {last_path} (check the data or lower lr)")
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            if cfg.grad_clip > 0:
-                norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-                if not bool(torch.isfinite(norm)):
-                    raise TrainingError(f"{task.name}: non-finite gradient at step {step + 1}; the last good "
-                                        f"checkpoint is {last_path}")
+            # the norm is computed either way (max_norm inf: no clipping) to catch a non-finite gradient
+            norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip if cfg.grad_clip > 0 else math.inf)
+            if not bool(torch.isfinite(norm)):
+                raise TrainingError(f"{task.name}: non-finite gradient at step {step + 1}; the last good "
+                                    f"checkpoint is {last_path}")
             optimizer.step()
             scheduler.step()
             step += 1
@@ -387,15 +401,22 @@ def run(task: Task, run_dir: str | Path, resume: bool = False, progress: bool = 
                 logger.write(step, "train", {**parts, "lr": scheduler.get_last_lr()[0], "samples_per_s": rate})
                 bar.set_postfix(loss=f"{parts['loss']:.4g}", sps=f"{rate:.1f}")
             if step % cfg.val_every == 0 or step == end:
+                val_ok = True
                 if main:
                     model.eval()
                     with torch.no_grad():
                         val = task.validate(model, val_ds)
                     model.train()
-                    if not _finite_parts(val):
-                        raise TrainingError(f"{task.name}: non-finite validation value at step {step} ("
-                                            + ", ".join(f"{k}={v:.4g}" for k, v in val.items())
-                                            + f"); check the {cfg.val_split!r} split of {cfg.data}")
+                    val_ok = _finite_parts(val)
+                if world > 1:  # rank 0's verdict reaches every rank before anyone waits at the barrier
+                    flag = torch.tensor([1.0 if val_ok else 0.0])
+                    dist.broadcast(flag, 0)
+                    val_ok = bool(flag.item() > 0)
+                if not val_ok:
+                    detail = ", ".join(f"{k}={v:.4g}" for k, v in val.items()) if main else "on rank 0"
+                    raise TrainingError(f"{task.name}: non-finite validation value at step {step} ({detail}); "
+                                        f"check the {cfg.val_split!r} split of {cfg.data}")
+                if main:
                     logger.write(step, "val", val)
                     if val[task.val_key] < best:
                         best = val[task.val_key]
