@@ -255,7 +255,7 @@ class Reconstructor:
         verts, info = fit_to_image(out.vertices, self.faces, out.camera, m, self.fit_operators(cfg), keypoints=kp,
                                    regressor=regressor, cfg=cfg, warm=warm)
         timings = {**out.timings, "fit": time.perf_counter() - t0}
-        timings["total"] = out.timings["total"] + timings["fit"]
+        timings["total"] = out.timings.get("total", 0.0) + timings["fit"]
         return Reconstruction(vertices=verts, faces=out.faces, blocks=out.blocks, body_vertices=out.body_vertices,
                               camera=out.camera, crop_K=out.crop_K, visible=out.visible, timings=timings,
                               network_vertices=out.vertices if out.network_vertices is None else out.network_vertices,
@@ -289,7 +289,7 @@ class Reconstructor:
                 m = warp_crop(m.astype(np.uint8), a, self.input_size, nearest=True) > 0
         verts, info = refine_mesh(out.vertices, self.faces, cam, target, m, fixed, cfg)
         timings = {**out.timings, "refine": time.perf_counter() - t0}
-        timings["total"] = out.timings["total"] + timings["refine"]
+        timings["total"] = out.timings.get("total", 0.0) + timings["refine"]
         return Reconstruction(vertices=verts, faces=out.faces, blocks=out.blocks, body_vertices=out.body_vertices,
                               camera=out.camera, crop_K=out.crop_K, visible=out.visible, timings=timings,
                               network_vertices=out.vertices if out.network_vertices is None else out.network_vertices,
