@@ -19,9 +19,13 @@ import numpy as np
 import torch
 
 
-def _metrics(pred, gt, faces) -> dict:
-    from mgt.evaluation.metrics import evaluate_mesh
+def _metrics(pred, gt, faces, quick: bool = False) -> dict:
+    from mgt.evaluation.metrics import chamfer, evaluate_mesh, icp_align, p2s
 
+    if quick:  # tuning: the shape after ICP only, without the normal renders
+        aligned, _, _ = icp_align(pred, gt, faces, count=2000, init="centroid")
+        g2p, ch = 100 * p2s(aligned, gt, faces, count=3000), 100 * chamfer(aligned, gt, faces, count=3000)
+        return {"gt_to_pred_cm_icp": g2p, "pred_to_gt_cm_icp": 2 * ch - g2p, "chamfer_cm_icp": ch}
     out = {}
     for suffix, align in (("", False), ("_icp", True)):
         m = evaluate_mesh(pred, gt, faces, align=align, count=5000)
@@ -42,6 +46,7 @@ def main() -> None:
     p.add_argument("--out", default=None, help="write per-sample results and the summary as JSON")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="ImageFitConfig overrides")
     p.add_argument("--keypoints", action="store_true", help="also fit the projected GT joints (3 px noise)")
+    p.add_argument("--quick", action="store_true", help="only IoU and the after-ICP distances (for tuning)")
     args = p.parse_args()
 
     from mgt.checkpoints import DEFAULT_WEIGHTS, model_from_checkpoint
@@ -86,13 +91,12 @@ def main() -> None:
         dt = time.perf_counter() - t0
         row = {"index": i, "garments": s["meta"]["outfit"]["garments"], "accepted": rep["accepted"],
                "iou_before": rep["iou_before"], "iou_after": rep["iou_after"], "seconds": dt,
-               "network": _metrics(pred, gt, faces), "fitted": _metrics(fitted, gt, faces),
-               "estimate": _metrics(s["est_body_vertices"].astype(np.float64), gt, faces)}
+               "network": _metrics(pred, gt, faces, args.quick), "fitted": _metrics(fitted, gt, faces, args.quick),
+               "estimate": None if args.quick else _metrics(s["est_body_vertices"].astype(np.float64), gt, faces)}
         rows.append(row)
-        print(f"{i:4d} IoU {rep['iou_before']:.3f} -> {rep['iou_after']:.3f}  GT->pred "
-              f"{row['network']['gt_to_pred_cm']:.2f} -> {row['fitted']['gt_to_pred_cm']:.2f} cm  ICP "
-              f"{row['network']['gt_to_pred_cm_icp']:.2f} -> {row['fitted']['gt_to_pred_cm_icp']:.2f}  "
-              f"pred->GT {row['network']['pred_to_gt_cm']:.2f} -> {row['fitted']['pred_to_gt_cm']:.2f}  "
+        print(f"{i:4d} IoU {rep['iou_before']:.3f} -> {rep['iou_after']:.3f}  GT->pred ICP "
+              f"{row['network']['gt_to_pred_cm_icp']:.2f} -> {row['fitted']['gt_to_pred_cm_icp']:.2f}  pred->GT ICP "
+              f"{row['network']['pred_to_gt_cm_icp']:.2f} -> {row['fitted']['pred_to_gt_cm_icp']:.2f}  "
               f"{dt:.2f} s", flush=True)
     summary = summarize(rows)
     print(json.dumps(summary, indent=1))
@@ -107,7 +111,8 @@ def summarize(rows: list) -> dict:
            "iou_after": float(np.mean([r["iou_after"] for r in rows])),
            "seconds_mean": float(np.mean([r["seconds"] for r in rows]))}
     for stage in ("estimate", "network", "fitted"):
-        out[stage] = {k: float(np.mean([r[stage][k] for r in rows])) for k in keys}
+        if rows[0][stage] is not None:
+            out[stage] = {k: float(np.mean([r[stage][k] for r in rows])) for k in keys}
     out["fitted_over_network"] = {k: out["fitted"][k] / out["network"][k] for k in keys}
     garments = sorted({g for r in rows for g in r["garments"]})
     out["per_garment"] = {}
