@@ -9,6 +9,15 @@ from collections.abc import Callable
 from pathlib import Path
 
 
+def _read_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _read_umask()  # read once at import (changing the umask later, with threads running, is racy)
+
+
 def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> Path:
     """Call ``write(tmp_path)`` on a temporary file next to ``path``, then rename it over ``path``.
 
@@ -21,9 +30,9 @@ def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> Path:
     os.close(fd)
     try:
         write(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600 files; give the usual permissions
+        with open(tmp, "rb") as fh:  # on disk before the rename: a power loss leaves the old or the new file
+            os.fsync(fh.fileno())
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600 files; give the usual permissions
         os.replace(tmp, path)
     except OSError as exc:
         if os.path.exists(tmp):
@@ -86,7 +95,7 @@ def save_mesh(path: str | os.PathLike, vertices, faces) -> Path:
 
 # ---------------------------------------------------------------------------- images and OpenCV paths
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
-MAX_IMAGE_PIXELS = 200_000_000  # an image header claiming more is refused before anything is decoded
+MAX_IMAGE_PIXELS = 178_000_000  # a header claiming more is refused before decoding (about Pillow's own bomb limit)
 
 
 def read_bytes(path: str | os.PathLike, what: str = "file") -> bytes:
@@ -108,15 +117,14 @@ def image_header_size(data: bytes, where: str) -> tuple[int, int]:
 
     from PIL import Image
 
-    limit = Image.MAX_IMAGE_PIXELS
-    Image.MAX_IMAGE_PIXELS = None  # we apply our own limit below, with a clearer message
     try:
         with Image.open(_io.BytesIO(data)) as im:
             return int(im.size[0]), int(im.size[1])
+    except Image.DecompressionBombError as exc:  # Pillow's own limit (over 2 x 89 Mpx): report ours
+        raise ValueError(f"{where}: the header claims an image over the limit of "
+                         f"{MAX_IMAGE_PIXELS / 1e6:.0f} megapixels ({exc})") from None
     except Exception as exc:  # noqa: BLE001 - any header problem: not an image we can read
         raise ValueError(f"{where}: not a readable image ({type(exc).__name__})") from None
-    finally:
-        Image.MAX_IMAGE_PIXELS = limit
 
 
 def decode_image(data: bytes, where: str, color: bool = True, max_side: int | None = None):

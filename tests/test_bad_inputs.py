@@ -126,7 +126,7 @@ def _png_claiming(width: int, height: int) -> bytes:
 def test_an_image_header_claiming_a_huge_size_is_refused_before_decoding(tmp_path):
     path = tmp_path / "bomb.png"
     path.write_bytes(_png_claiming(100_000, 100_000))
-    with pytest.raises(ValueError, match="bomb.png: 100000 x 100000 pixels, over the limit"):
+    with pytest.raises(ValueError, match="bomb.png: .*over the limit of 178 megapixels"):
         imread(path)
     (tmp_path / "junk.png").write_bytes(b"\x89PNG not really")
     with pytest.raises(ValueError, match="junk.png: not a readable image"):

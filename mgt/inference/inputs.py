@@ -122,6 +122,7 @@ class JsonlFile:
     def __init__(self, path: str | Path, check=None):
         self.path = _existing(path)
         self.offsets: list[int] = []
+        self.lines: list[int] = []  # the file line of each object (blank lines are skipped)
         with self.path.open("rb") as fh:
             pos = 0
             for k, line in enumerate(fh, start=1):
@@ -130,6 +131,7 @@ class JsonlFile:
                     if check is not None:
                         check(len(self.offsets), obj)
                     self.offsets.append(pos)
+                    self.lines.append(k)
                 pos += len(line)
         if not self.offsets:
             raise ValueError(f"{self.path}: no JSON objects")
@@ -143,7 +145,7 @@ class JsonlFile:
     def __getitem__(self, i: int) -> dict:
         with self.path.open("rb") as fh:
             fh.seek(self.offsets[i])
-            return self._parse(fh.readline(), i + 1)
+            return self._parse(fh.readline(), self.lines[i])
 
 
 # ---------------------------------------------------------------------------------------------- bodies
