@@ -49,6 +49,8 @@ def main() -> None:
     ap.add_argument("--normal-weights", default=None)
     ap.add_argument("--json", default=None, help="also write the summary here")
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="RefineConfig fields")
+    ap.add_argument("--fit", action="store_true",
+                    help="fit the network's output to the mask first (mgt.fitting.image_fit), then refine")
     args = ap.parse_args()
     cfg = load_config(RefineConfig, None, args.set)
     body = get_body_model("anny")
@@ -77,6 +79,16 @@ def main() -> None:
         else:
             image = (s["image"].permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
             target = estimate_normals(normal_model, image)
+        if args.fit:
+            from mesh_ops.sampling import load_or_build_hierarchy
+            from mgt.body.groups import vertex_groups
+            from mgt.fitting.image_fit import ImageFitConfig, fit_operators, fit_to_image
+
+            if i == 0:
+                fit_cfg = ImageFitConfig()
+                ops = fit_operators(load_or_build_hierarchy(body.template_vertices, body.faces, model.cfg.ratios),
+                                    vertex_groups(body, fit_cfg.exclude), fit_cfg.levels)
+            pred, _ = fit_to_image(pred, body.faces, cam, mask, ops, cfg=fit_cfg)
         out, info = refine(pred, body.faces, cam, target, mask, fixed, cfg)
         before, after = evaluate_mesh(pred, gt, body.faces, align=True), evaluate_mesh(out, gt, body.faces, align=True)
         rows.append({
