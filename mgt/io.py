@@ -52,10 +52,11 @@ _TEMP_NAME = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.tmp(\.[A-Za-z0-9]+)?$")  # wha
 STALE_AFTER_S = 600.0  # a temporary file untouched this long belongs to no running write
 
 
-def remove_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
+def remove_stale_temporaries(folder: str | os.PathLike, stale_after_s: float = STALE_AFTER_S) -> list[Path]:
     """Delete the temporary files (``.<name>.<8 random chars>.tmp<suffix>``, as ``atomic_write`` names them) that
-    killed runs left in ``folder``, when untouched for ``STALE_AFTER_S`` seconds (a concurrent run's live
-    temporaries and the user's own files are left alone).
+    killed runs left in ``folder``, when untouched for ``stale_after_s`` seconds (a concurrent run's live
+    temporaries and the user's own files are left alone; 0 for folders only one process writes, e.g. a run's
+    checkpoints).
 
     Called when a command starts writing into ``folder`` (training, video, reconstruct), so that a run killed
     mid-write (SIGKILL, power loss) leaves nothing behind for long.
@@ -72,7 +73,7 @@ def remove_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
     for name in names:
         p = os.path.join(folder, name)
         try:
-            if _TEMP_NAME.match(name) and os.path.isfile(p) and now - os.path.getmtime(p) > STALE_AFTER_S:
+            if _TEMP_NAME.match(name) and os.path.isfile(p) and now - os.path.getmtime(p) >= stale_after_s:
                 os.remove(p)
                 removed.append(Path(p))
         except OSError:

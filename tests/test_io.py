@@ -45,3 +45,20 @@ def test_shipped_registered_example_loads(body):
     assert len(ds) == 2
     item = ds[1]
     assert item["gt_vertices"].shape == (body.n_vertices, 3) and item["mask"].sum() > 100
+
+
+def test_stale_temporaries_are_removed_only_when_named_like_ours_and_old(tmp_path):
+    import os
+
+    from mgt.io import remove_stale_temporaries
+
+    old = tmp_path / ".mesh.ab12CD34.tmp.obj"
+    fresh = tmp_path / ".mesh.zz99yy88.tmp.obj"
+    user = tmp_path / ".bashrc.tmp.bak"
+    for p in (old, fresh, user):
+        p.write_bytes(b"x")
+    os.utime(old, (0, 0))
+    os.utime(user, (0, 0))
+    assert remove_stale_temporaries(tmp_path) == [old]
+    assert fresh.exists() and user.exists()
+    assert remove_stale_temporaries(tmp_path, stale_after_s=0.0) == [fresh]

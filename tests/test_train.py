@@ -145,9 +145,6 @@ def test_resume_refuses_another_model_config_a_weights_file_and_cleans_temporari
         train(_cfg(data, model=ModelConfig(**{**SMALL, "width": 8})), run, resume=True, progress=False)
     stale = run / "checkpoints" / ".last.abc123xy.tmp.pt"  # as atomic_write names its temporaries
     stale.write_bytes(b"half a checkpoint")
-    os.utime(stale, (0, 0))  # untouched for long: a killed run's, not a live one
-    live = run / "checkpoints" / ".best.zz99yy88.tmp.pt"
-    live.write_bytes(b"another run is writing this")
     mine = run / "checkpoints" / ".notes.tmpl"
     mine.write_bytes(b"the user's file")
     os.utime(mine, (0, 0))
@@ -156,7 +153,7 @@ def test_resume_refuses_another_model_config_a_weights_file_and_cleans_temporari
     with pytest.raises(CheckpointError, match="a weights file, not a training checkpoint"):
         train(_cfg(data), run, resume=True, progress=False)
     assert not stale.exists()  # temporaries of a killed save are removed at the next start
-    assert live.exists() and mine.exists()  # a fresh temporary (a concurrent run) and other files stay
+    assert mine.exists()  # files not named like atomic_write's temporaries stay
 
 
 def _with_nan(src: Path, dst: Path, split: str) -> Path:

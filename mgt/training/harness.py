@@ -291,7 +291,7 @@ def run(task: Task, run_dir: str | Path, resume: bool = False, progress: bool = 
     if main:
         _check_free_space(run_dir)
         if ckpt_dir.is_dir():
-            remove_stale_temporaries(ckpt_dir)
+            remove_stale_temporaries(ckpt_dir, stale_after_s=0.0)  # one run per folder: any temporary is dead
 
     ckpt = None
     if resume:  # checked before any data is read, so a bad file fails at once
