@@ -52,6 +52,19 @@ _TEMP_NAME = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.tmp(\.[A-Za-z0-9]+)?$")  # wha
 STALE_AFTER_S = 600.0  # a temporary file untouched this long belongs to no running write
 
 
+def require_free_space(folder: str | os.PathLike, n_bytes: int, what: str, advice: str) -> None:
+    """Raise ``OSError`` naming ``folder`` unless its disk (of its nearest existing ancestor) has ``n_bytes``
+    free: ``"{folder}: F MiB free, {what} needs N MiB ({advice})"``."""
+    import shutil
+
+    probe = Path(folder)
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    free = shutil.disk_usage(probe).free
+    if free < n_bytes:
+        raise OSError(f"{folder}: {free / 2**20:.0f} MiB free, {what} needs {n_bytes / 2**20:.0f} MiB ({advice})")
+
+
 def remove_stale_temporaries(folder: str | os.PathLike, stale_after_s: float = STALE_AFTER_S) -> list[Path]:
     """Delete the temporary files (``.<name>.<8 random chars>.tmp<suffix>``, as ``atomic_write`` names them) that
     killed runs left in ``folder``, when untouched for ``stale_after_s`` seconds (a concurrent run's live

@@ -6,7 +6,7 @@ import argparse
 import math
 from pathlib import Path
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+from mgt.io import IMAGE_SUFFIXES  # the formats write_image encodes
 
 
 def _int(text: str) -> int:

@@ -37,7 +37,7 @@ def _cmd_export_registered(args: argparse.Namespace) -> int:
 
     ds = ShardDataset(args.data, args.split)
     samples = [ds.raw(i) for i in range(min(args.count, len(ds)))]
-    faces = get_body_model(ds.manifest["body_model"] if ds.manifest else "anny").faces
+    faces = get_body_model(ds.body_model).faces
     print(f"wrote {len(samples)} samples to {export_registered(samples, args.out, faces)}")
     return 0
 

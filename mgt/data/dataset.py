@@ -131,6 +131,11 @@ class ShardDataset(Dataset):
     def __len__(self) -> int:
         return int(self.offsets[-1])
 
+    @property
+    def body_model(self) -> str:
+        """The name of the body model the split was generated with (``anny`` when its manifest does not say)."""
+        return (self.manifest or {}).get("body_model", "anny")
+
     def raw(self, i: int) -> dict:
         """Sample ``i`` as numpy arrays (no augmentation), with ``meta``."""
         if not 0 <= i < len(self):

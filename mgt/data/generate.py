@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import logging
-import shutil
 import time
 import zlib
 from dataclasses import dataclass, field
@@ -28,7 +27,7 @@ from mgt.data.estimator import EstimatorErrorConfig, estimator_error
 from mgt.data.phenotypes import sample_phenotype
 from mgt.data.poses import sample_global, sample_pose
 from mgt.data.shards import list_shards, remove_partial_shards, shard_name, write_shard
-from mgt.io import atomic_write
+from mgt.io import atomic_write, require_free_space
 
 log = logging.getLogger(__name__)
 
@@ -207,10 +206,7 @@ def generate_split(root: str | Path, split: str, count: int, seed: int, cfg: Gen
             jobs.append((str(root), split, s, start, stop, int(seed), to_dict(cfg)))
     if jobs:  # a shard of this size must fit (a full disk is one clear error, not a failure deep in numpy)
         need = 2 * cfg.shard_size * (cfg.width * cfg.height * 40 + (4 << 20)) + (64 << 20)  # pixels + vertex fields
-        free = shutil.disk_usage(split_dir).free
-        if free < need:
-            raise OSError(f"{split_dir}: {free / 2**20:.0f} MiB free, a shard needs about {need / 2**20:.0f} MiB; "
-                          "free some space (finished shards are kept) and rerun")
+        require_free_space(split_dir, need, "a shard", "free some space (finished shards are kept) and rerun")
     t0 = time.perf_counter()
     made = 0
     bar = tqdm(total=count, initial=count - sum(j[4] - j[3] for j in jobs), unit="sample", desc=f"generate {split}",

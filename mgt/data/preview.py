@@ -40,7 +40,7 @@ def contact_sheet(root: str | Path, split: str, out: str | Path, count: int = 16
     if not 0 <= start < len(ds):
         raise ValueError(f"start: {start} outside the {len(ds)} samples of {split}")
     count = min(count, len(ds) - start)
-    faces = get_body_model(ds.manifest.get("body_model", "anny") if ds.manifest else "anny").faces
+    faces = get_body_model(ds.body_model).faces
     rows = [sample_panels(ds.raw(start + k), faces, size) for k in range(count)]
     blank = np.zeros_like(rows[0])
     while len(rows) % columns:

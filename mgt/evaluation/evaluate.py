@@ -51,7 +51,7 @@ def evaluate(data: str | Path, split: str, models: dict[str, str], count: int | 
         raise ValueError(f"count: expected an integer >= 1, got {count!r}")
     loaded = {name: model_from_checkpoint(path) for name, path in models.items()}  # bad files fail before any work
     ds = ShardDataset(data, split)
-    body = get_body_model(ds.manifest.get("body_model", "anny") if ds.manifest else "anny")
+    body = get_body_model(ds.body_model)
     faces = body.faces
     n = len(ds) if count is None else min(count, len(ds))
     bad = [i for i in heatmaps if not 0 <= i < n]

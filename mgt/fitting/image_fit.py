@@ -317,11 +317,8 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
             uv, _ = project(v, K, R, tc, min_depth=1e-3)
         return sil_state.refresh(v.numpy(), f, cam, uv.numpy())
 
-    iou_before = refresh() if warm is None else None
-    if iou_before is None:  # warm start: the IoU of the network's own output, for the acceptance check
-        with torch.no_grad():
-            iou_before = iou(silhouette(v0, f, cam)[0], m)
-        refresh()
+    iou_start = refresh()  # the start's IoU: the network's output, or its warm-started placement
+    iou_before = iou_start if warm is None else iou(silhouette(v0, f, cam)[0], m)  # the network's, for the check
     if iou_before < cfg.min_start_iou:
         return v0.copy(), {"accepted": False, "iou_before": iou_before, "iou_after": iou_before,
                            "reason": f"the mask hardly overlaps the reconstruction (IoU {iou_before:.3f} < "

@@ -254,12 +254,7 @@ class Reconstructor:
             regressor = self.body_model.keypoint_regressor()
         verts, info = fit_to_image(out.vertices, self.faces, out.camera, m, self.fit_operators(cfg), keypoints=kp,
                                    regressor=regressor, cfg=cfg, warm=warm)
-        timings = {**out.timings, "fit": time.perf_counter() - t0}
-        timings["total"] = out.timings.get("total", 0.0) + timings["fit"]
-        return Reconstruction(vertices=verts, faces=out.faces, blocks=out.blocks, body_vertices=out.body_vertices,
-                              camera=out.camera, crop_K=out.crop_K, visible=out.visible, timings=timings,
-                              network_vertices=out.vertices if out.network_vertices is None else out.network_vertices,
-                              refine_info=out.refine_info, fit_info=info)
+        return _after_stage(out, verts, "fit", time.perf_counter() - t0, fit_info=info)
 
     def refine(self, out: Reconstruction, image, mask=None, normals=None, cfg=None) -> Reconstruction:
         """``out`` with its vertices refined against a normal map (see ``reconstruct``); topology unchanged."""
@@ -288,12 +283,7 @@ class Reconstructor:
             if m is not None:
                 m = warp_crop(m.astype(np.uint8), a, self.input_size, nearest=True) > 0
         verts, info = refine_mesh(out.vertices, self.faces, cam, target, m, fixed, cfg)
-        timings = {**out.timings, "refine": time.perf_counter() - t0}
-        timings["total"] = out.timings.get("total", 0.0) + timings["refine"]
-        return Reconstruction(vertices=verts, faces=out.faces, blocks=out.blocks, body_vertices=out.body_vertices,
-                              camera=out.camera, crop_K=out.crop_K, visible=out.visible, timings=timings,
-                              network_vertices=out.vertices if out.network_vertices is None else out.network_vertices,
-                              refine_info=info, fit_info=out.fit_info)
+        return _after_stage(out, verts, "refine", time.perf_counter() - t0, refine_info=info)
 
     def prepare(self, image, body, camera=None, mask=None, name: str = "body") -> dict:
         """Read and crop one input (the CPU-side work that ``reconstruct_batch`` does per frame)."""
@@ -343,6 +333,15 @@ class Reconstructor:
             camera=p["camera"], crop_K=p["K"], visible=out["valid"][k].numpy().astype(bool),
             timings={"body": p["t_body"], "encode": t_encode / n, "network": t_net / n, "total": total / n},
         ) for k, p in enumerate(prepared)]
+
+
+def _after_stage(out: Reconstruction, vertices: np.ndarray, stage: str, seconds: float, **info) -> Reconstruction:
+    """``out`` with the vertices of a later stage (fit, refine): its time added, the network's output kept."""
+    from dataclasses import replace
+
+    timings = {**out.timings, stage: seconds, "total": out.timings.get("total", 0.0) + seconds}
+    network = out.vertices if out.network_vertices is None else out.network_vertices
+    return replace(out, vertices=vertices, timings=timings, network_vertices=network, **info)
 
 
 def _topology(body_model) -> str:

@@ -81,11 +81,6 @@ def read_mask(mask, shape: tuple[int, int], name: str = "mask") -> np.ndarray | 
 
 
 # ---------------------------------------------------------------------------------------------- JSON
-def _json_object(text: str | bytes, where: str) -> dict:
-    """Parse one JSON object safely (``mgt.schemas``); errors start with ``where`` (file, and line)."""
-    return parse_json_object(text, where)
-
-
 def _existing(path: str | Path) -> Path:
     path = Path(path)
     if not path.is_file():
@@ -102,7 +97,7 @@ def read_json(path: str | Path) -> dict:
     text = read_bytes(path, "JSON file")
     if not text.strip():
         raise ValueError(f"{path}: empty file")
-    return _json_object(text, str(path))
+    return parse_json_object(text, str(path))
 
 
 def read_jsonl(path: str | Path) -> list[dict]:
@@ -137,7 +132,7 @@ class JsonlFile:
             raise ValueError(f"{self.path}: no JSON objects")
 
     def _parse(self, line: bytes, k: int) -> dict:
-        return _json_object(line, f"{self.path}: line {k}")
+        return parse_json_object(line, f"{self.path}: line {k}")
 
     def __len__(self) -> int:
         return len(self.offsets)

@@ -29,7 +29,7 @@ import numpy as np
 
 from mgt.config import to_dict
 from mgt.inference.inputs import JsonlFile, read_camera, read_json, read_jsonl
-from mgt.io import atomic_write, opencv_path, remove_stale_temporaries
+from mgt.io import atomic_write, opencv_path, remove_stale_temporaries, require_free_space
 from mgt.schemas import validate_body
 
 PARTIAL = ".partial"
@@ -65,10 +65,8 @@ def _source_digest(recon) -> str:
 def _reserve(path: Path, n_bytes: int) -> None:
     """Allocate ``n_bytes`` of disk for ``path`` now, so that writing through a memory map can never hit a
     full disk (which would kill the process with SIGBUS); a full disk is a clear error here instead."""
-    free = shutil.disk_usage(path.parent).free
-    if free < n_bytes + (16 << 20):
-        raise OSError(f"{path.parent}: {free / 2**20:.0f} MiB free, the reconstruction of this video needs "
-                      f"{n_bytes / 2**20:.0f} MiB there (free some space or choose another --out)")
+    require_free_space(path.parent, n_bytes + (16 << 20), "the reconstruction of this video",
+                       "free some space or choose another --out")
     if not hasattr(os, "posix_fallocate"):  # not on every system: the free-space check above has to do
         return
     fd = os.open(path, os.O_RDWR)
@@ -341,12 +339,9 @@ def _finish(raw_path: Path, out_dir: Path, faces, fps: float, video: Path, cams,
         seq.flush()
     if not all(np.isfinite(seq[k]).all() for k in range(len(seq))):  # frame by frame: no full-size temporary
         raise ValueError("video: non-finite vertices in the reconstruction (no outputs written)")
-    need = 2 * raw.nbytes + (16 << 20)  # vertices.npz + sequence.glb (float32 vertex arrays each)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    free = shutil.disk_usage(out_dir).free
-    if free < need:
-        raise OSError(f"{out_dir}: {free / 2**20:.0f} MiB free, writing the outputs needs about "
-                      f"{need / 2**20:.0f} MiB (the finished frames are kept: free some space and rerun)")
+    # vertices.npz + sequence.glb (float32 vertex arrays each)
+    require_free_space(out_dir, 2 * raw.nbytes + (16 << 20), "writing the outputs",
+                       "the finished frames are kept: free some space and rerun")
     files = {}
     files["npz"] = atomic_write(out_dir / "vertices.npz", lambda tmp: np.savez(
         tmp, vertices=seq, faces=np.asarray(faces, dtype=np.int32), fps=np.float64(fps)))

@@ -20,7 +20,6 @@ import logging
 import math
 import os
 import random
-import shutil
 import signal
 import threading
 import time
@@ -33,7 +32,7 @@ import torch
 from mgt.checkpoints import CheckpointError, config_differences, load_checkpoint, save_checkpoint
 from mgt.config import to_dict
 from mgt.errors import TrainingError
-from mgt.io import atomic_write, remove_stale_temporaries
+from mgt.io import atomic_write, remove_stale_temporaries, require_free_space
 
 log = logging.getLogger(__name__)
 
@@ -239,16 +238,6 @@ class Logger:
             self.tb.close()
 
 
-def _check_free_space(folder: Path) -> None:
-    probe = folder
-    while not probe.exists() and probe != probe.parent:
-        probe = probe.parent
-    free = shutil.disk_usage(probe).free
-    if free < MIN_FREE_BYTES:
-        raise OSError(f"{folder}: only {free / 2**20:.0f} MiB free on the disk; training needs at least "
-                      f"{MIN_FREE_BYTES >> 20} MiB for its checkpoints")
-
-
 def _finite_parts(parts: dict) -> bool:
     return all(math.isfinite(v) for v in parts.values())
 
@@ -289,7 +278,7 @@ def run(task: Task, run_dir: str | Path, resume: bool = False, progress: bool = 
     ckpt_dir = run_dir / "checkpoints"
     last_path, best_path = ckpt_dir / "last.pt", ckpt_dir / "best.pt"
     if main:
-        _check_free_space(run_dir)
+        require_free_space(run_dir, MIN_FREE_BYTES, "training", "for its checkpoints; free some space")
         if ckpt_dir.is_dir():
             remove_stale_temporaries(ckpt_dir, stale_after_s=0.0)  # one run per folder: any temporary is dead
 
