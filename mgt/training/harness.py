@@ -262,15 +262,29 @@ def run(task: Task, run_dir: str | Path, resume: bool = False, progress: bool = 
         CheckpointError / ValueError: an unusable ``last.pt`` or a config that differs from it in the model.
     """
     import torch.distributed as dist
-    from tqdm import tqdm
 
-    cfg = task.cfg
     if stop_after is not None and (isinstance(stop_after, bool) or int(stop_after) < 1):
         raise ValueError(f"stop_after must be >= 1, got {stop_after}")
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
-    if world > 1 and not dist.is_initialized():
+    owns_group = world > 1 and not dist.is_initialized()
+    if owns_group:
         dist.init_process_group("gloo")
+    try:
+        return _run(task, run_dir, resume, progress, stop_after, world, rank)
+    finally:
+        # a gloo group left alive at interpreter exit can abort a rank ("terminate called without an active
+        # exception") after the run itself succeeded; torn down here, by the code that created it
+        if owns_group and dist.is_initialized():
+            dist.destroy_process_group()
+
+
+def _run(task: Task, run_dir, resume: bool, progress: bool, stop_after, world: int, rank: int) -> dict:
+    """The body of :func:`run` once the process group (if any) exists."""
+    import torch.distributed as dist
+    from tqdm import tqdm
+
+    cfg = task.cfg
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
     run_dir = Path(run_dir)
@@ -428,4 +442,6 @@ def run(task: Task, run_dir: str | Path, resume: bool = False, progress: bool = 
     if main:
         atomic_write(run_dir / "summary.json", lambda tmp: Path(tmp).write_text(
             json.dumps({k: v for k, v in summary.items() if k != "train_losses"}, indent=2)))
+    if world > 1:  # no rank leaves (and tears the group down) while another still uses it
+        dist.barrier()
     return summary
