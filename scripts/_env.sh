@@ -17,3 +17,10 @@ if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$WANT" ]; then
   echo "$WANT" > "$STAMP"
 fi
 export PATH="$ROOT/.venv/bin:$PATH"
+# The detector's model files (BlazePose, from the mediapipe 0.10.21 wheel; checksummed) are fetched once into the
+# cache. Offline, this warns and goes on: everything but `mgt detect` and photo-only reconstruction works.
+MODELS="${MGT_CACHE_DIR:-$HOME/.cache/mgt}/models/mediapipe-0.10.21"
+if [ ! -f "$MODELS/pose_landmark_full.tflite" ] || [ ! -f "$MODELS/pose_detection.tflite" ]; then
+  echo "[mgt] fetching the detector's model files (once)" >&2
+  python -m mgt.cli fetch-models >/dev/null || echo "[mgt] warning: could not fetch the detector models (see above)" >&2
+fi

@@ -6,7 +6,7 @@ import argparse
 import logging
 import sys
 
-GROUPS = ("demo", "data", "train", "evaluate", "infer", "fit")  # modules of mgt.cli, in --help order
+GROUPS = ("demo", "data", "train", "evaluate", "infer", "detect", "fit")  # modules of mgt.cli, in --help order
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,69 @@
+"""``mgt detect`` (people, keypoints and masks from a photo) and ``mgt fetch-models`` (the detector's files)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from mgt.cli.args import positive_int
+
+
+def _cmd_detect(args: argparse.Namespace) -> int:
+    from mgt.detect.detector import PoseDetector, detect_people
+    from mgt.detect.formats import missing_parts, write_detections
+    from mgt.inference.inputs import read_image
+
+    t0 = time.perf_counter()
+    image = read_image(args.image)
+    detector = PoseDetector(threads=args.threads)
+    people = detect_people(image, detector, max_people=args.max_people)
+    seconds = time.perf_counter() - t0
+    if not people:
+        raise ValueError(f"{args.image}: no person found (the detector needs a person at least ~1/8 of the image "
+                         "height, mostly in view)")
+    files = write_detections(args.out, image, people, overlay=not args.no_overlay)
+    print(f"{args.image}: {len(people)} {'person' if len(people) == 1 else 'people'} in {seconds:.2f} s "
+          "(largest first; --person-index picks one downstream)")
+    for k, p in enumerate(people):
+        cut = missing_parts(p)
+        print(f"  person {k}: score {p.score:.2f}, {p.area()} mask pixels"
+              + (f"; cut off or not visible: {', '.join(cut)}" if cut else ""))
+    for kind, path in files.items():
+        print(f"wrote {kind:9s} {path}")
+    return 0
+
+
+def _cmd_fetch_models(args: argparse.Namespace) -> int:
+    from mgt.detect.models import fetch_models, model_dir, remove_models
+
+    if args.force:
+        remove_models()
+    paths = fetch_models(wheel=args.wheel)
+    print(f"detector models ready in {model_dir()}:")
+    for name, path in paths.items():
+        print(f"  {name:20s} {path}")
+    return 0
+
+
+def add_parsers(sub) -> None:
+    d = sub.add_parser("detect", help="find people in a photo: 2D / 3D keypoints and a mask per person (offline)",
+                       description="Detect every person in IMAGE with BlazePose (run locally; the model files are "
+                       "fetched once, see `mgt fetch-models`). Writes, in --out: keypoints.json (MediaPipe-33, "
+                       "normalised, with world landmarks, scores and the parts cut off by the border), "
+                       "keypoints_openpose.json (BODY_25), keypoints_coco.json (COCO-17), mask_K.png per person "
+                       "and overlay.png. People are ordered largest first; `mgt fit-body --person-index K` picks one.")
+    d.add_argument("image", help="input photo (PNG/JPEG/...)")
+    d.add_argument("--out", required=True, help="output folder")
+    d.add_argument("--max-people", type=positive_int, default=4, help="stop after this many (default: %(default)s)")
+    d.add_argument("--threads", type=positive_int, default=2, help="interpreter threads (default: %(default)s)")
+    d.add_argument("--no-overlay", action="store_true", help="skip overlay.png")
+    d.set_defaults(func=_cmd_detect)
+
+    f = sub.add_parser("fetch-models", help="download and verify the detector's model files (once, needs network)",
+                       description="Fetch the BlazePose model files from the mediapipe 0.10.21 wheel (downloaded "
+                       "with pip, not installed), check their sha256 and cache them in $MGT_CACHE_DIR/models "
+                       "(default ~/.cache/mgt/models). Offline machines: download the wheel elsewhere and pass "
+                       "--wheel.")
+    f.add_argument("--wheel", default=None, help="a local mediapipe-0.10.21 wheel instead of downloading")
+    f.add_argument("--force", action="store_true", help="delete the cached files first")
+    f.set_defaults(func=_cmd_fetch_models)

@@ -1,0 +1,238 @@
+"""Run BlazePose on an image: every person, their 33 landmarks, world landmarks and mask.
+
+``PoseDetector`` holds the two LiteRT interpreters (built once, ~0.1 s); ``detect_people`` finds several people
+with a single-person-per-pass loop: detect on the letter-boxed image, run the landmark model on each new
+detection's ROI, paint the found people out (their masks, dilated, filled with grey) and detect again, until
+nothing new appears or ``max_people`` are found. People come out largest first (by mask area).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mgt.detect import blazepose as bp
+from mgt.detect.models import model_path
+
+log = logging.getLogger(__name__)
+
+MIN_DETECTION_SCORE = 0.5
+MIN_PRESENCE = 0.5  # the landmark model's "a pose is in this ROI" probability
+MASK_THRESHOLD = 0.5
+
+
+@dataclass
+class Person:
+    """One detected person (image pixels, pixel centres at integers).
+
+    Attributes:
+        landmarks: (33, 5) u, v, z (pixels; smaller z = nearer the camera, hips ~0), visibility, presence.
+        world: (33, 3) metres, origin between the hips, axes as the image (x right, y down, z away).
+        mask: (H, W) float32 person probability in [0, 1] (zero outside the ROI).
+        score: detector score; presence: the landmark model's pose-presence probability.
+        box: detector box [u_min, v_min, u_max, v_max] in pixels.
+        roi: (centre (2,), side, rotation) the landmarks were read from.
+        seconds: time spent on this person (landmark passes).
+    """
+
+    landmarks: np.ndarray
+    world: np.ndarray
+    mask: np.ndarray
+    score: float
+    presence: float
+    box: np.ndarray
+    roi: tuple
+    seconds: float = 0.0
+    aux: np.ndarray = field(default=None, repr=False)  # (6, 5) auxiliary landmarks (33, 34: next ROI)
+
+    def binary_mask(self, threshold: float = MASK_THRESHOLD) -> np.ndarray:
+        """(H, W) bool."""
+        return self.mask >= threshold
+
+    def area(self) -> int:
+        return int(self.binary_mask().sum())
+
+    def next_roi(self):
+        """The ROI for the next video frame (from the auxiliary hip-centre and circle landmarks)."""
+        return bp.roi_from_points(self.aux[0, :2], self.aux[1, :2])
+
+
+def _interpreter(path, threads: int):
+    try:
+        from ai_edge_litert.interpreter import Interpreter
+    except ImportError as exc:  # a dependency of the project; only a broken install lacks it
+        raise ImportError("the detector needs the LiteRT runtime: pip install ai-edge-litert") from exc
+    # the runtime's C++ logger prints "INFO: Created TensorFlow Lite XNNPACK delegate for CPU." on the process's
+    # stderr while the interpreter is built (TF_CPP_MIN_LOG_LEVEL is read too early to help); errors still
+    # surface as Python exceptions
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            it = Interpreter(model_path=str(path), num_threads=max(1, int(threads)))
+            it.allocate_tensors()
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+    return it
+
+
+class PoseDetector:
+    """The BlazePose detector + landmark models (LiteRT), loaded once.
+
+    Args:
+        threads: interpreter threads (default 2).
+        refine: landmark passes per person; the second re-crops on the first pass's own ROI (tighter than the
+            detector's), as MediaPipe does between video frames.
+        cache_dir: model cache root (see ``mgt.detect.models``); the files are fetched on first use.
+    """
+
+    def __init__(self, threads: int = 2, refine: int = 2, cache_dir=None):
+        if int(refine) < 1:
+            raise ValueError(f"refine: expected >= 1 landmark pass, got {refine}")
+        self.refine = int(refine)
+        self._det = _interpreter(model_path("pose_detection", cache_dir), threads)
+        self._lm = _interpreter(model_path("pose_landmark_full", cache_dir), threads)
+        self._anchors = bp.ssd_anchors()
+        self._det_in = self._det.get_input_details()[0]["index"]
+        outs = {tuple(d["shape"]): d["index"] for d in self._det.get_output_details()}
+        self._det_boxes, self._det_scores = outs[(1, bp.N_ANCHORS, 12)], outs[(1, bp.N_ANCHORS, 1)]
+        self._lm_in = self._lm.get_input_details()[0]["index"]
+        outs = {tuple(d["shape"]): d["index"] for d in self._lm.get_output_details()}
+        n = bp.LANDMARK_SIZE
+        self._lm_points, self._lm_flag = outs[(1, 195)], outs[(1, 1)]
+        self._lm_seg, self._lm_world = outs[(1, n, n, 1)], outs[(1, 117)]
+
+    # ------------------------------------------------------------------------------------------ model passes
+    @staticmethod
+    def crop(image: np.ndarray, roi, n: int, border: int = 0) -> np.ndarray:
+        """The ROI of ``image`` (H, W, 3) uint8 as an (n, n, 3) uint8 crop (outside the image: ``border``)."""
+        import cv2
+
+        m = bp.roi_affine(*roi, n)
+        return cv2.warpAffine(image, m, (n, n), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=(border, border, border))
+
+    def detections(self, image: np.ndarray, min_score: float = MIN_DETECTION_SCORE):
+        """Person detections on the whole (letter-boxed) image.
+
+        Returns:
+            [(box (4,) pixels, keypoints (4, 2) pixels, score)], best first.
+        """
+        h, w = image.shape[:2]
+        roi = bp.letterbox_roi(w, h)
+        crop = self.crop(image, roi, bp.DETECTOR_SIZE)
+        x = (crop.astype(np.float32) / 127.5 - 1.0)[None]
+        self._det.set_tensor(self._det_in, x)
+        self._det.invoke()
+        boxes, kps, scores = bp.decode_detections(self._det.get_tensor(self._det_boxes)[0],
+                                                  self._det.get_tensor(self._det_scores)[0], self._anchors)
+        out = []
+        for box, kp, score in bp.weighted_nms(boxes, kps, scores, score_threshold=min_score):
+            corners = bp.roi_to_image(box.reshape(2, 2), *roi)
+            out.append((corners.reshape(4), bp.roi_to_image(kp, *roi), score))
+        return out
+
+    def landmarks(self, image: np.ndarray, roi) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """One landmark pass on ``roi``.
+
+        Returns:
+            (landmarks (39, 5) image pixels, world (39, 3), mask (H, W) float32, presence probability).
+        """
+        import cv2
+
+        h, w = image.shape[:2]
+        n = bp.LANDMARK_SIZE
+        crop = self.crop(image, roi, n)
+        self._lm.set_tensor(self._lm_in, (crop.astype(np.float32) / 255.0)[None])
+        self._lm.invoke()
+        lms = bp.decode_landmarks(self._lm.get_tensor(self._lm_points)[0], *roi)
+        world = bp.decode_world(self._lm.get_tensor(self._lm_world)[0], roi[2])
+        presence = float(np.clip(self._lm.get_tensor(self._lm_flag).reshape(()), 0.0, 1.0))  # a probability already
+        seg = bp.sigmoid(self._lm.get_tensor(self._lm_seg)[0, :, :, 0]).astype(np.float32)
+        mask = cv2.warpAffine(seg, bp.roi_affine(*roi, n), (w, h), flags=cv2.INTER_LINEAR,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        return lms, world, mask, presence
+
+    def person(self, image: np.ndarray, roi, score: float = 1.0, box=None) -> Person:
+        """Landmarks, world landmarks and mask of the person in ``roi`` (``self.refine`` passes)."""
+        t0 = time.perf_counter()
+        for k in range(self.refine):
+            lms, world, mask, presence = self.landmarks(image, roi)
+            if k + 1 < self.refine and presence >= MIN_PRESENCE:
+                roi = bp.roi_from_points(lms[33, :2], lms[34, :2])
+        if box is None:
+            box = np.concatenate([lms[:33, :2].min(0), lms[:33, :2].max(0)])
+        return Person(landmarks=lms[:bp.N_LANDMARKS], world=world[:bp.N_LANDMARKS], mask=mask, score=float(score),
+                      presence=presence, box=np.asarray(box, np.float64), roi=roi,
+                      seconds=time.perf_counter() - t0, aux=lms[bp.N_LANDMARKS:])
+
+
+def _paint_out(image: np.ndarray, people: list[Person]) -> np.ndarray:
+    """The image with every found person replaced by grey (masks dilated by ~2 % of the image size)."""
+    import cv2
+
+    covered = np.zeros(image.shape[:2], np.uint8)
+    for p in people:
+        covered |= p.binary_mask(0.3).astype(np.uint8)
+    k = max(3, int(0.02 * max(image.shape[:2])) | 1)
+    covered = cv2.dilate(covered, np.ones((k, k), np.uint8)) > 0
+    out = image.copy()
+    out[covered] = 127
+    return out
+
+
+def _is_known(hip: np.ndarray, people: list[Person]) -> bool:
+    """Whether a detection's hip centre falls on a person already found."""
+    u, v = int(round(hip[0])), int(round(hip[1]))
+    for p in people:
+        h, w = p.mask.shape
+        if 0 <= v < h and 0 <= u < w and p.mask[v, u] >= 0.3:
+            return True
+    return False
+
+
+def detect_people(image, detector: PoseDetector | None = None, max_people: int = 4,
+                  min_score: float = MIN_DETECTION_SCORE, min_presence: float = MIN_PRESENCE) -> list[Person]:
+    """Every person in ``image``, largest first.
+
+    Args:
+        image: (H, W, 3) uint8 RGB (or anything ``mgt.inference.inputs.read_image`` takes as an array).
+        detector: a loaded ``PoseDetector`` (default: a new one).
+        max_people: stop after this many.
+        min_score: detector score threshold; min_presence: landmark pose-presence threshold.
+    Returns:
+        list of ``Person`` (possibly empty).
+    """
+    image = np.asarray(image)
+    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8 or min(image.shape[:2]) < 8:
+        raise ValueError(f"image: expected an (H, W, 3) uint8 RGB array of at least 8 x 8 pixels, got "
+                         f"{image.shape} {image.dtype}")
+    if int(max_people) < 1:
+        raise ValueError(f"max_people: expected >= 1, got {max_people}")
+    detector = detector or PoseDetector()
+    people: list[Person] = []
+    work = image
+    for _ in range(int(max_people)):
+        added = False
+        for box, kps, score in detector.detections(work, min_score):
+            if len(people) >= max_people:
+                break
+            if _is_known(kps[0], people):
+                continue
+            person = detector.person(image, bp.roi_from_points(kps[0], kps[1]), score=score, box=box)
+            if person.presence < min_presence or _is_known(person.landmarks[23:25, :2].mean(0), people):
+                continue
+            people.append(person)
+            added = True
+        if not added or len(people) >= max_people:
+            break
+        work = _paint_out(image, people)
+    people.sort(key=lambda p: -p.area())
+    return people

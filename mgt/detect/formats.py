@@ -1,0 +1,162 @@
+"""Detected people -> the keypoint layouts the fitter reads, JSON files, masks and an overlay picture.
+
+Written by ``mgt detect`` into its output folder (people largest first; ``--person-index`` downstream picks one):
+
+* ``keypoints.json``: MediaPipe-33 landmarks normalised to the image (what ``mgt fit-body`` reads), with
+  ``image_width`` / ``image_height`` and, per person (``detections``), score, presence, box, world landmarks
+  (metres), the parts cut off by the image border and the mask file.
+* ``keypoints_openpose.json`` (BODY_25) and ``keypoints_coco.json`` (COCO-17): the same people in those layouts.
+* ``mask_K.png`` (0 / 255) per person and ``overlay.png``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from mgt.fitting.keypoints import BODY25_NAMES, COCO17_EDGES, MEDIAPIPE33_NAMES, MEDIAPIPE33_TO_COCO17
+from mgt.io import atomic_write, write_image
+
+# BODY_25 joint k <- mean of these MediaPipe landmarks (empty: not in MediaPipe's layout -> confidence 0).
+MEDIAPIPE33_TO_BODY25 = (
+    (0,), (11, 12), (12,), (14,), (16,), (11,), (13,), (15,), (23, 24), (24,), (26,), (28,), (23,), (25,), (27,),
+    (5,), (2,), (8,), (7,), (31,), (), (29,), (32,), (), (30,),
+)  # fmt: skip
+assert len(MEDIAPIPE33_TO_BODY25) == len(BODY25_NAMES)
+# Body parts for the "cut off by the image border" report: part -> MediaPipe landmarks.
+PARTS = {
+    "head": (0, 7, 8), "left arm": (13, 15), "right arm": (14, 16), "hips": (23, 24), "left leg": (25, 27),
+    "right leg": (26, 28), "feet": (29, 30, 31, 32),
+}
+MIN_PRESENCE = 0.5
+
+
+def keypoint_confidence(person) -> np.ndarray:
+    """(33,) confidence per landmark: MediaPipe's visibility, 0 where the landmark lies outside the image."""
+    h, w = person.mask.shape
+    lm = person.landmarks
+    inside = (lm[:, 0] >= -0.5) & (lm[:, 0] <= w - 0.5) & (lm[:, 1] >= -0.5) & (lm[:, 1] <= h - 0.5)
+    return np.where(inside, lm[:, 3], 0.0)
+
+
+def coco17(person) -> np.ndarray:
+    """(17, 3) u, v, confidence in ``mgt.fitting.keypoints`` COCO-17 order."""
+    conf = keypoint_confidence(person)
+    idx = list(MEDIAPIPE33_TO_COCO17)
+    return np.concatenate([person.landmarks[idx, :2], conf[idx, None]], axis=1)
+
+
+def body25(person) -> np.ndarray:
+    """(25, 3) u, v, confidence in OpenPose BODY_25 order (missing joints 0, 0, 0)."""
+    conf = keypoint_confidence(person)
+    out = np.zeros((len(BODY25_NAMES), 3))
+    for k, src in enumerate(MEDIAPIPE33_TO_BODY25):
+        if src:
+            out[k, :2] = person.landmarks[list(src), :2].mean(0)
+            out[k, 2] = conf[list(src)].min()
+    return out
+
+
+def missing_parts(person) -> list[str]:
+    """Body parts the image border cuts off (or the model finds absent), e.g. ``["left leg", "feet"]``."""
+    h, w = person.mask.shape
+    lm = person.landmarks
+    out = []
+    for part, idx in PARTS.items():
+        u, v, pres = lm[list(idx), 0], lm[list(idx), 1], lm[list(idx), 4]
+        outside = (u < -0.5) | (u > w - 0.5) | (v < -0.5) | (v > h - 0.5) | (pres < MIN_PRESENCE)
+        if outside.any():
+            out.append(part)
+    return out
+
+
+def _r(x: float, nd: int = 5) -> float:
+    return round(float(x), nd)
+
+
+def people_json(people: list, width: int, height: int, mask_names: list[str] | None = None) -> dict:
+    """The ``keypoints.json`` object (MediaPipe layout, normalised to [0, 1] of the image edges)."""
+    landmarks, meta = [], []
+    for k, p in enumerate(people):
+        lm = p.landmarks
+        landmarks.append([{"x": _r((u + 0.5) / width), "y": _r((v + 0.5) / height), "z": _r(z / width),
+                           "visibility": _r(vis, 4), "presence": _r(pres, 4)}
+                          for u, v, z, vis, pres in lm])
+        meta.append({"score": _r(p.score, 4), "presence": _r(p.presence, 4),
+                     "box": [_r(b, 1) for b in p.box], "mask_area_px": p.area(),
+                     "cut_off": missing_parts(p),
+                     "world_landmarks": [[_r(c, 4) for c in xyz] for xyz in p.world],
+                     **({"mask": mask_names[k]} if mask_names else {})})
+    return {"format": "mediapipe", "layout": list(MEDIAPIPE33_NAMES), "image_width": int(width),
+            "image_height": int(height), "normalized": True, "landmarks": landmarks, "detections": meta}
+
+
+def openpose_json(people: list) -> dict:
+    return {"version": 1.3, "people": [{"pose_keypoints_2d": [_r(c, 2) for c in body25(p).ravel()]}
+                                       for p in people]}
+
+
+def coco_json(people: list) -> list[dict]:
+    out = []
+    for p in people:
+        kp = coco17(p)
+        x0, y0, x1, y1 = p.box
+        out.append({"keypoints": [_r(c, 2) for c in kp.ravel()], "score": _r(p.score, 4),
+                    "bbox": [_r(x0, 1), _r(y0, 1), _r(x1 - x0, 1), _r(y1 - y0, 1)], "category_id": 1})
+    return out
+
+
+_COLOURS = ((230, 57, 70), (42, 157, 143), (244, 162, 97), (69, 123, 157), (155, 93, 229), (233, 196, 106))
+
+
+def draw_overlay(image: np.ndarray, people: list) -> np.ndarray:
+    """The image with each person's mask tinted and COCO-17 skeleton drawn (uint8 RGB)."""
+    import cv2
+
+    out = image.astype(np.float32).copy()
+    for k, p in enumerate(people):
+        col = np.array(_COLOURS[k % len(_COLOURS)], np.float32)
+        m = p.binary_mask()
+        out[m] = 0.6 * out[m] + 0.4 * col
+    out = np.clip(out, 0, 255).astype(np.uint8)
+    thick = max(1, round(max(image.shape[:2]) / 300))
+    for k, p in enumerate(people):
+        col = tuple(int(c) for c in _COLOURS[k % len(_COLOURS)])
+        kp = coco17(p)
+        for a, b in COCO17_EDGES:
+            if kp[a, 2] > 0.3 and kp[b, 2] > 0.3:
+                cv2.line(out, tuple(int(round(c)) for c in kp[a, :2]), tuple(int(round(c)) for c in kp[b, :2]),
+                         (255, 255, 255), thick + 1, cv2.LINE_AA)
+                cv2.line(out, tuple(int(round(c)) for c in kp[a, :2]), tuple(int(round(c)) for c in kp[b, :2]),
+                         col, thick, cv2.LINE_AA)
+        for u, v, c in kp:
+            if c > 0.3:
+                cv2.circle(out, (int(round(u)), int(round(v))), thick + 1, col, -1, cv2.LINE_AA)
+        x0, y0 = int(p.box[0]), int(p.box[1])
+        cv2.putText(out, str(k), (max(0, x0), max(12, y0)), cv2.FONT_HERSHEY_SIMPLEX, 0.4 * thick + 0.2, col,
+                    thick, cv2.LINE_AA)
+    return out
+
+
+def write_detections(out_dir: str | Path, image: np.ndarray, people: list, overlay: bool = True) -> dict[str, Path]:
+    """Write every file of ``mgt detect`` into ``out_dir`` (each atomically). Returns {kind: path}."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    h, w = image.shape[:2]
+    files: dict[str, Path] = {}
+    names = [f"mask_{k}.png" for k in range(len(people))]
+    for k, p in enumerate(people):
+        files[f"mask {k}"] = write_image(out_dir / names[k], p.binary_mask().astype(np.uint8) * 255, rgb=False)
+
+    def dump(name: str, obj) -> Path:
+        text = json.dumps(obj, indent=1) + "\n"
+        return atomic_write(out_dir / name, lambda tmp: Path(tmp).write_text(text))
+
+    files["keypoints"] = dump("keypoints.json", people_json(people, w, h, names))
+    files["openpose"] = dump("keypoints_openpose.json", openpose_json(people))
+    files["coco"] = dump("keypoints_coco.json", coco_json(people))
+    if overlay:
+        files["overlay"] = write_image(out_dir / "overlay.png", draw_overlay(image, people))
+    return files

@@ -1,0 +1,271 @@
+"""mgt.detect: BlazePose pre/post-processing by hand-computed cases, the model files, and real photos end to end."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mgt.detect import blazepose as bp
+from mgt.detect import models
+
+
+# ------------------------------------------------------------------------------------------------ pure maths
+def test_anchor_count_and_order():
+    a = bp.ssd_anchors()
+    assert a.shape == (bp.N_ANCHORS, 2)
+    # stride 8: 28 x 28 locations, 2 anchors each, row-major (x fastest)
+    assert np.allclose(a[0], [0.5 / 28, 0.5 / 28]) and np.allclose(a[1], a[0])
+    assert np.allclose(a[2], [1.5 / 28, 0.5 / 28])
+    assert np.allclose(a[2 * 28], [0.5 / 28, 1.5 / 28])
+    # stride 16 starts after 1568 anchors; the three stride-32 layers share a 7 x 7 map with 6 anchors a location
+    assert np.allclose(a[1568], [0.5 / 14, 0.5 / 14])
+    tail = a[1568 + 392:]
+    assert len(tail) == 294 and np.allclose(tail[:6], [0.5 / 7, 0.5 / 7]) and np.allclose(tail[6], [1.5 / 7, 0.5 / 7])
+
+
+def test_decode_detection_by_hand():
+    anchors = np.array([[0.5, 0.5], [0.25, 0.75]])
+    raw = np.zeros((2, 12))
+    raw[0, :4] = [22.4, -11.2, 44.8, 22.4]  # centre +0.1, -0.05; size 0.2 x 0.1
+    raw[0, 4:6] = [-22.4, 0.0]  # keypoint 0 at (0.4, 0.5)
+    boxes, kps, scores = bp.decode_detections(raw, np.array([0.0, 2.0]), anchors)
+    assert np.allclose(boxes[0], [0.5, 0.4, 0.7, 0.5])
+    assert np.allclose(kps[0, 0], [0.4, 0.5]) and np.allclose(kps[1], [0.25, 0.75])
+    assert np.allclose(scores, [0.5, 1 / (1 + math.exp(-2))])
+    # score logits are clipped (+-100): no overflow, no NaN
+    _, _, s = bp.decode_detections(raw, np.array([-1e6, 1e6]), anchors)
+    assert np.isfinite(s).all() and s[0] < 1e-40 and s[1] == 1.0
+
+
+def test_weighted_nms_by_hand():
+    boxes = np.array([[0, 0, 1, 1], [0.1, 0, 1.1, 1], [5, 5, 6, 6], [0, 0, 1, 1.0]], float)
+    kps = np.array([[[0, 0]], [[1, 1]], [[5, 5]], [[9, 9]]], float)
+    scores = np.array([0.9, 0.6, 0.7, 0.2])  # the last is below the threshold
+    out = bp.weighted_nms(boxes, kps, scores, score_threshold=0.5, iou_threshold=0.3)
+    assert len(out) == 2
+    (b0, k0, s0), (b1, k1, s1) = out
+    assert s0 == 0.9 and s1 == 0.7
+    assert np.allclose(b0, (0.9 * boxes[0] + 0.6 * boxes[1]) / 1.5)
+    assert np.allclose(k0, [[0.4, 0.4]]) and np.allclose(b1, boxes[2]) and np.allclose(k1, [[5, 5]])
+    assert bp.weighted_nms(boxes, kps, np.zeros(4)) == []
+
+
+@pytest.mark.parametrize("angle", [0.0, 0.5, math.pi / 2, 2.5, -2.0])
+def test_roi_puts_the_circle_point_straight_up(angle):
+    centre = np.array([40.0, 60.0])
+    # image direction "up" is -v; a person whose hip -> circle vector is turned by `angle` (clockwise on screen)
+    r = 17.0
+    circle = centre + r * np.array([math.sin(angle), -math.cos(angle)])
+    c, size, rot = bp.roi_from_points(centre, circle)
+    assert size == pytest.approx(2 * r * bp.ROI_EXPANSION)
+    assert rot == pytest.approx((angle + math.pi) % (2 * math.pi) - math.pi)
+    # the crop's top-centre direction maps onto the circle point
+    top = bp.roi_to_image(np.array([0.5, 0.5 - 0.5 / bp.ROI_EXPANSION]), c, size, rot)
+    assert np.allclose(top, circle)
+    assert np.allclose(bp.roi_to_image(np.array([0.5, 0.5]), c, size, rot), centre)
+
+
+def test_roi_affine_matches_roi_to_image_and_cuts_the_right_pixels():
+    import cv2
+
+    roi = (np.array([30.2, 41.7]), 37.0, 0.7)
+    n = 16
+    m = bp.roi_affine(*roi, n)
+    j = np.array([[0, 0], [n - 1, 3], [5, n - 1]], float)
+    assert np.allclose(j @ m[:, :2].T + m[:, 2], bp.roi_to_image((j + 0.5) / n, *roi))
+    # an image whose value is its own u (then v) coordinate: the crop holds the mapped coordinates (bilinear is
+    # exact for a linear function)
+    h, w = 90, 80
+    uu, vv = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    for k, field in enumerate((uu, vv)):
+        crop = cv2.warpAffine(field, m, (n, n), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP)
+        jj = np.stack(np.meshgrid(np.arange(n), np.arange(n)), -1).reshape(-1, 2).astype(float)
+        want = bp.roi_to_image((jj + 0.5) / n, *roi)[:, k].reshape(n, n)
+        assert np.allclose(crop, want, atol=1e-3)
+
+
+def test_letterbox_maps_model_edges_to_the_padded_square():
+    c, size, rot = bp.letterbox_roi(300, 200)
+    assert size == 300 and rot == 0
+    # the model's [0, 1] spans the edges of the 300 x 300 square around the image (pixel centres at integers)
+    assert np.allclose(bp.roi_to_image(np.array([[0, 0], [1, 1]]), c, size, rot), [[-0.5, -50.5], [299.5, 249.5]])
+
+
+def test_decode_landmarks_and_world_by_hand():
+    roi = (np.array([100.0, 50.0]), 64.0, math.pi / 2)
+    raw = np.zeros((39, 5))
+    raw[0, :3] = [128, 128, 256]  # crop centre, z = one crop side
+    raw[1, :2] = [128, 0]  # crop top-centre: "up" in the crop is +u in the image for a 90-degree ROI
+    raw[2, 3:] = [100.0, -100.0]
+    lm = bp.decode_landmarks(raw.ravel(), *roi)
+    assert np.allclose(lm[0, :3], [100, 50, 64]) and np.allclose(lm[1, :2], [132, 50])
+    assert lm[0, 3] == pytest.approx(0.5) and lm[2, 3] == pytest.approx(1.0) and lm[2, 4] < 1e-40
+    w = bp.decode_world(np.tile([0.0, -1.0, 0.3], 39), math.pi / 2)
+    assert np.allclose(w[0], [1.0, 0.0, 0.3])
+
+
+# ------------------------------------------------------------------------------------------------ model files
+def test_cached_model_files_match_their_checksums():
+    paths = models.fetch_models()  # set-up (scripts/_env.sh) fetched them; a no-op when cached and verified
+    for name, spec in models.MODELS.items():
+        assert paths[name].stat().st_size == spec.size
+        assert models.sha256_file(paths[name]) == spec.sha256
+    assert (models.model_dir() / "LICENSE").is_file() and (models.model_dir() / "NOTICE").is_file()
+
+
+def _fake_wheel(path: Path, members: dict[str, bytes]) -> Path:
+    with zipfile.ZipFile(path, "w") as z:
+        for name, data in members.items():
+            z.writestr(name, data)
+    return path
+
+
+def test_fetch_from_a_local_wheel_and_refuse_a_tampered_one(tmp_path):
+    real = models.fetch_models()
+    good = {spec.member: real[name].read_bytes() for name, spec in models.MODELS.items()}
+    good[models.LICENSE.member] = (models.model_dir() / "LICENSE").read_bytes()
+    wheel = _fake_wheel(tmp_path / "good.whl", good)
+    got = models.fetch_models(wheel=wheel, cache_dir=tmp_path / "cache")
+    assert all(p.is_file() and p.parent == models.model_dir(tmp_path / "cache") for p in got.values())
+    assert models.models_present(tmp_path / "cache")
+
+    bad = dict(good)
+    bad[models.MODELS["pose_detection"].member] = b"not a model"
+    wheel = _fake_wheel(tmp_path / "bad.whl", bad)
+    with pytest.raises(models.ModelFetchError, match="sha256") as err:
+        models.fetch_models(wheel=wheel, cache_dir=tmp_path / "cache2")
+    assert hashlib.sha256(b"not a model").hexdigest() in str(err.value)
+    assert not (models.model_dir(tmp_path / "cache2") / "pose_detection.tflite").exists()
+    with pytest.raises(models.ModelFetchError, match="has no"):
+        models.fetch_models(wheel=_fake_wheel(tmp_path / "empty.whl", {"x": b""}), cache_dir=tmp_path / "c3")
+    (tmp_path / "junk.whl").write_text("junk")
+    with pytest.raises(models.ModelFetchError, match="not a readable wheel"):
+        models.fetch_models(wheel=tmp_path / "junk.whl", cache_dir=tmp_path / "c4")
+
+
+def test_offline_fetch_names_the_commands_to_retry(tmp_path, monkeypatch):
+    import subprocess
+
+    def offline(cmd, **kw):
+        assert "download" in cmd and "--no-deps" in cmd and models.WHEEL_REQUIREMENT in cmd
+        return subprocess.CompletedProcess(cmd, 1, "", "ERROR: Could not find a version (network unreachable)")
+
+    monkeypatch.setattr(models.subprocess, "run", offline)
+    with pytest.raises(models.ModelFetchError) as err:
+        models.model_path("pose_detection", cache_dir=tmp_path)
+    msg = str(err.value)
+    assert "network unreachable" in msg and "mgt fetch-models" in msg and "--wheel" in msg
+    assert models.WHEEL_NAME in msg and str(models.model_dir(tmp_path)) in msg
+    with pytest.raises(models.ModelFetchError, match="not cached"):
+        models.model_path("pose_detection", cache_dir=tmp_path, fetch=False)
+    with pytest.raises(ValueError, match="unknown model"):
+        models.model_path("nope")
+
+
+# ------------------------------------------------------------------------------------------------ real photos
+@pytest.fixture(scope="module")
+def detector():
+    from mgt.detect.detector import PoseDetector
+
+    return PoseDetector()
+
+
+@pytest.fixture(scope="module")
+def astronaut() -> Path:
+    """A real photo that ships inside scikit-image's wheel (NASA portrait: head to waist)."""
+    skimage = pytest.importorskip("skimage")
+    return Path(skimage.__file__).parent / "data" / "astronaut.png"
+
+
+def test_detect_cli_on_a_real_photo(astronaut, tmp_path, capsys):
+    from mgt.cli import main
+    from mgt.fitting.keypoints import read_keypoints
+
+    assert main(["detect", str(astronaut), "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "1 person" in out and "left leg" in out  # the portrait ends at the waist: the report says so
+    doc = json.loads((tmp_path / "keypoints.json").read_text())
+    assert doc["image_width"] == 512 and len(doc["landmarks"]) == 1 and len(doc["landmarks"][0]) == 33
+    assert "left leg" in doc["detections"][0]["cut_off"] and "head" not in doc["detections"][0]["cut_off"]
+    # what fit-body reads: the face keypoints land on the face (upper middle of the portrait)
+    for name in ("keypoints.json", "keypoints_openpose.json", "keypoints_coco.json"):
+        kp = read_keypoints(tmp_path / name, image_size=(512, 512))
+        assert kp.shape == (17, 3)
+        nose = kp[0]
+        assert nose[2] > 0.5 and 150 < nose[0] < 300 and 80 < nose[1] < 200, (name, nose)
+    from mgt.inference.inputs import read_mask
+
+    mask = read_mask(tmp_path / "mask_0.png", (512, 512))
+    assert 0.25 < mask.mean() < 0.7 and mask[150, 220] and not mask[20, 480]  # face in, top-right corner out
+    assert (tmp_path / "overlay.png").stat().st_size > 1000
+
+
+def test_two_people_side_by_side(astronaut, detector):
+    import cv2
+
+    from mgt.detect.detector import detect_people
+
+    im = cv2.imread(str(astronaut))[..., ::-1]
+    two = np.ascontiguousarray(np.concatenate([im, im[:, ::-1]], axis=1))
+    people = detect_people(two, detector)
+    assert len(people) == 2
+    centres = sorted(p.landmarks[0, 0] for p in people)  # noses, one in each half
+    assert centres[0] < 512 < centres[1]
+    masks = [p.binary_mask() for p in people]
+    assert (masks[0] & masks[1]).sum() < 0.02 * masks[0].sum()
+    assert len(detect_people(two, detector, max_people=1)) == 1
+
+
+def test_no_person_is_a_clear_error(tmp_path, capsys):
+    from mgt.cli import main
+    from mgt.io import write_image
+
+    write_image(tmp_path / "flat.png", np.full((64, 96, 3), 128, np.uint8))
+    assert main(["detect", str(tmp_path / "flat.png"), "--out", str(tmp_path / "out")]) == 2
+    assert "no person found" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_detector_on_a_synthetic_render(tiny_data, detector):
+    """On a generated render (64 x 64, person ~50 px tall) the landmarks land near the projected GT joints."""
+    import torch
+
+    from mgt.body import get_body_model
+    from mgt.body.base import BodyParams
+    from mgt.data.dataset import ShardDataset
+    from mgt.detect.detector import detect_people
+    from mgt.detect.formats import body25, coco17
+    from mgt.fitting.fit import body_keypoints, project_points
+    from mgt.render.camera import Camera
+
+    ds = ShardDataset(tiny_data, "train")
+    body = get_body_model(ds.body_model)
+    import cv2
+
+    errs, ious = [], []
+    for i in range(len(ds)):
+        a = ds.raw(i)
+        big = cv2.resize(a["image"], (256, 256), interpolation=cv2.INTER_CUBIC)  # the detector wants >= ~100 px
+        people = detect_people(big, detector, max_people=1)
+        if not people:
+            continue
+        cam = Camera(K=a["K"], R=a["R"], t=a["t"], width=64, height=64)
+        gt = BodyParams(**{k: torch.as_tensor(a["gt_" + k])[None] for k in
+                           ("phenotype", "bone_rotations", "global_orient", "translation")})
+        with torch.no_grad():
+            uv = project_points(cam, body_keypoints(body, gt)[0].numpy())
+        kp = coco17(people[0])
+        errs.append(np.median(np.linalg.norm((kp[:, :2] + 0.5) / 4 - 0.5 - uv, axis=1)))
+        m = cv2.resize(people[0].binary_mask().astype(np.uint8), (64, 64), interpolation=cv2.INTER_AREA) > 0
+        g = a["mask"].reshape(64, 64) > 0
+        ious.append((m & g).sum() / (m | g).sum())
+        b25 = body25(people[0])
+        assert np.allclose(b25[1, :2], kp[5:7, :2].mean(0)) and b25[20, 2] == 0  # neck = mid-shoulders
+    assert errs, "no person found in any render"
+    assert np.median(errs) < 3.0 and np.median(ious) > 0.7, (errs, ious)
