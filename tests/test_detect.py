@@ -269,3 +269,40 @@ def test_detector_on_a_synthetic_render(tiny_data, detector):
         assert np.allclose(b25[1, :2], kp[5:7, :2].mean(0)) and b25[20, 2] == 0  # neck = mid-shoulders
     assert errs, "no person found in any render"
     assert np.median(errs) < 3.0 and np.median(ious) > 0.7, (errs, ious)
+
+
+# ------------------------------------------------------------------------------------------------ photo only
+@pytest.mark.slow
+def test_reconstruct_from_the_photo_alone(astronaut, tmp_path, capsys):
+    """`mgt reconstruct photo` with no --body: detect -> fit-body -> network -> fit; every stage in the report."""
+    from mgt.cli import main
+    from mgt.inference.inputs import read_json
+
+    out = tmp_path / "out"
+    assert main(["reconstruct", str(astronaut), "--out", str(out), "--no-overlay"]) == 0
+    text = capsys.readouterr().out
+    assert "1 person found" in text and "left leg" in text
+    rep = read_json(out / "reconstruction.json")
+    assert rep["faces"] == 26692 and rep["photo"]["people_found"] == 1
+    stages = rep["photo"]["stages_s"]
+    assert all(stages[k] > 0 for k in ("detect_s", "fit_body_s", "network_s", "fit_s", "total_s"))
+    assert rep["fit"]["accepted"] and rep["fit"]["iou_after"] > rep["fit"]["iou_before"]
+    body = read_json(out / "body.json")
+    assert body["body_model"] == "anny" and (out / "detect" / "keypoints.json").is_file()
+    # the body JSON it wrote is what `--body` reads: the same mesh comes back without the detector
+    assert main(["reconstruct", str(astronaut), "--body", str(out / "body.json"), "--out", str(tmp_path / "again"),
+                 "--no-overlay", "--no-fit"]) == 0
+
+
+def test_reconstruct_photo_errors(tmp_path, capsys, astronaut):
+    from mgt.cli import main
+    from mgt.io import write_image
+
+    write_image(tmp_path / "flat.png", np.full((64, 96, 3), 128, np.uint8))
+    assert main(["reconstruct", str(tmp_path / "flat.png"), "--out", str(tmp_path / "o1")]) == 2
+    assert "no person found" in capsys.readouterr().err and not (tmp_path / "o1").exists()
+    assert main(["reconstruct", str(astronaut), "--person-index", "3", "--out", str(tmp_path / "o2")]) == 2
+    assert "only 1 person found" in capsys.readouterr().err and not (tmp_path / "o2").exists()
+    assert main(["reconstruct", str(astronaut), "--body", "b.json", "--person-index", "0",
+                 "--out", str(tmp_path / "o3")]) == 2
+    assert "--person-index" in capsys.readouterr().err

@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import argparse
 
-from mgt.cli.args import nonnegative_float, positive_float, positive_int, size_px
+from mgt.cli.args import nonnegative_float, nonnegative_int, positive_float, positive_int, size_px
 
 
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
     from mgt.inference.api import Reconstructor
 
+    if args.body is None:
+        return _cmd_reconstruct_photo(args)
+    if args.person_index is not None:
+        raise ValueError("--person-index: picks a detected person; it needs no --body (photo-only reconstruction)")
     if args.keypoints is not None and (args.mask is None or args.no_fit):
         raise ValueError("--keypoints: used by the fit to the mask; give --mask (and not --no-fit)")
     recon = Reconstructor.from_pretrained(args.weights, normal_weights=args.normal_weights)
@@ -17,6 +21,41 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
                             normals=args.normals, fit=args.mask is not None and not args.no_fit,
                             keypoints=args.keypoints)
     files = out.save(args.out, image=args.image, mask=args.mask, overlay=not args.no_overlay)
+    _print_result(args, out, files)
+    return 0
+
+
+def _cmd_reconstruct_photo(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from mgt.detect.formats import write_detections
+    from mgt.fitting.fit import params_to_json
+    from mgt.inference.api import Reconstructor
+    from mgt.inference.inputs import read_image
+    from mgt.io import atomic_write
+
+    recon = Reconstructor.from_pretrained(args.weights, normal_weights=args.normal_weights)
+    image = read_image(args.image)
+    out = recon.reconstruct_photo(image, camera=args.camera, person_index=args.person_index, mask=args.mask,
+                                  keypoints=args.keypoints, fit=not args.no_fit, refine=args.refine,
+                                  normals=args.normals)
+    inputs = out.photo_inputs
+    files = out.save(args.out, image=image, mask=inputs["mask"], overlay=not args.no_overlay)
+    body = json.dumps(params_to_json(inputs["params"], recon.body_model), indent=1) + "\n"
+    files["body fit"] = atomic_write(Path(args.out) / "body.json", lambda tmp: Path(tmp).write_text(body))
+    det = write_detections(Path(args.out) / "detect", image, inputs["people"], overlay=not args.no_overlay)
+    files.update({f"detect {k}": v for k, v in det.items() if k in ("keypoints", "overlay")})
+    rep = out.photo
+    cut = f"; cut off or not visible: {', '.join(rep['cut_off'])}" if rep["cut_off"] else ""
+    print(f"{args.image}: {rep['people_found']} {'person' if rep['people_found'] == 1 else 'people'} found, "
+          f"reconstructing person {rep['person_index']} (detection {out.timings['detect']:.2f} s, body fit "
+          f"{out.timings['fit_body']:.2f} s, reprojection {rep['body_fit']['reprojection_px']:.1f} px{cut})")
+    _print_result(args, out, files)
+    return 0
+
+
+def _print_result(args: argparse.Namespace, out, files: dict) -> None:
     t = out.timings
     extra = f", refinement {t['refine']:.2f} s" if "refine" in t else ""
     if out.fit_info is not None:
@@ -29,7 +68,6 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
           f"in {t['total']:.2f} s (network + rebuild {t['network']:.2f} s{extra})")
     for kind, path in files.items():
         print(f"wrote {kind:8s} {path}")
-    return 0
 
 
 def _cmd_video(args: argparse.Namespace) -> int:
@@ -50,12 +88,19 @@ def _cmd_video(args: argparse.Namespace) -> int:
 
 
 def add_parsers(sub) -> None:
-    rc = sub.add_parser("reconstruct", help="reconstruct a clothed mesh from one image and a body estimate",
-                        description="Reconstruct IMAGE given a body estimate (body parameters JSON or a mesh in "
-                        "template topology; formats in docs/formats.md). Writes OBJ, PLY and GLB with vertex "
-                        "colours sampled from the image where visible, an overlay PNG and a JSON report.")
+    rc = sub.add_parser("reconstruct", help="reconstruct a clothed mesh from one image (and a body estimate, if any)",
+                        description="Reconstruct IMAGE. With --body (body parameters JSON or a mesh in template "
+                        "topology; formats in docs/formats.md) the network starts from it; without, the photo "
+                        "alone is used: the built-in detector finds the person (keypoints and mask, `mgt detect`), "
+                        "the body model is fitted to them (`mgt fit-body`) and the result is fitted to the mask. "
+                        "Writes OBJ, PLY and GLB with vertex colours sampled from the image where visible, an "
+                        "overlay PNG and a JSON report (every stage and its time); photo-only runs add body.json "
+                        "and detect/ (keypoints, masks, overlay).")
     rc.add_argument("image", help="input image (PNG/JPEG/...)")
-    rc.add_argument("--body", required=True, help="body JSON (parameters or vertices) or mesh file")
+    rc.add_argument("--body", default=None,
+                    help="body JSON (parameters or vertices) or mesh file; default: detect and fit it from the photo")
+    rc.add_argument("--person-index", type=nonnegative_int, default=None,
+                    help="without --body: which detected person (largest first; default 0)")
     rc.add_argument("--camera", default=None,
                     help="camera JSON (K or fov_deg, optional R, t); default: a 37 degree horizontal field of view "
                     "with the body in camera coordinates")
@@ -65,7 +110,8 @@ def add_parsers(sub) -> None:
     rc.add_argument("--no-fit", action="store_true",
                     help="keep the network's output as it is (no silhouette / keypoint fit to the mask)")
     rc.add_argument("--keypoints", default=None,
-                    help="2D keypoints of the person (OpenPose / COCO / MediaPipe JSON) for the fit to the mask")
+                    help="2D keypoints of the person (OpenPose / COCO / MediaPipe JSON) for the fit to the mask "
+                    "(without --body: instead of the detected ones)")
     rc.add_argument("--out", required=True, help="output folder")
     rc.add_argument("--weights", default=None, help="weights or checkpoint (default: the shipped weights)")
     rc.add_argument("--no-overlay", action="store_true", help="skip the overlay PNG")

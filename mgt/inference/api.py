@@ -45,6 +45,8 @@ class Reconstruction:
         refine_info: losses before/after and pixels of the refinement (None: not refined).
         fit_info: the fit-to-image report (``mgt.fitting.image_fit``: IoU before/after, accepted, reason;
             None: no mask, or ``fit=False``).
+        photo: the photo front end's report (``mgt.inference.photo``; None: a body estimate was given);
+        photo_inputs: what it detected and fitted (people, body params, keypoints, mask), not saved in the report.
     """
 
     vertices: np.ndarray
@@ -58,6 +60,8 @@ class Reconstruction:
     network_vertices: np.ndarray | None = None
     refine_info: dict | None = None
     fit_info: dict | None = None
+    photo: dict | None = None
+    photo_inputs: dict | None = field(default=None, repr=False)
 
     def vertex_colors(self, image, mask=None) -> np.ndarray:
         """(n, 3) float colours in [0, 1] sampled from ``image`` where vertices are visible.
@@ -99,6 +103,8 @@ class Reconstruction:
                   "save": t_save}, "camera": self.camera.to_dict(), "files": {k: str(v) for k, v in files.items()}}
         if self.fit_info is not None:
             report["fit"] = {k: v for k, v in self.fit_info.items() if k != "state"}
+        if self.photo is not None:
+            report["photo"] = self.photo
         files["report"] = atomic_write(out_dir / f"{stem}.json",
                                        lambda tmp: Path(tmp).write_text(json.dumps(report, indent=2)))
         return files
@@ -224,6 +230,13 @@ class Reconstructor:
         if refine or normals is not None:
             out = self.refine(out, image, mask=mask, normals=normals, cfg=refine_cfg)
         return out
+
+    def reconstruct_photo(self, image, **kwargs) -> Reconstruction:
+        """Reconstruct from the photo alone (detect -> body fit -> network -> fit); see
+        ``mgt.inference.photo.reconstruct_photo`` for the arguments."""
+        from mgt.inference.photo import reconstruct_photo
+
+        return reconstruct_photo(self, image, **kwargs)
 
     def fit_operators(self, cfg):
         """The fit-to-image operators of this template for ``cfg`` (built once, cached)."""
