@@ -6,8 +6,8 @@ Per sample (the largest detected person):
 * PCK@5 % / 10 %: detected COCO-17 keypoints within 5 % / 10 % of the person's height (the GT mask's vertical
   extent) of the GT body's projected COCO-17 joints (confidence ignored; a missed person counts as all wrong);
 * mask IoU against the GT mask (a missed person: 0);
-* chain (first ``--chain`` samples): ``fit_body`` on the detected keypoints + mask, against ``fit_body`` on the GT
-  keypoints with 3 px noise (the previous reference); MPJPE / PA-MPJPE / P2S (cm, mid-hip aligned,
+* chain (first ``--chain`` samples): ``fit_body`` on the detected keypoints + mask + world landmarks, against
+  ``fit_body`` on the GT keypoints with 3 px noise; MPJPE / PA-MPJPE / P2S (cm, mid-hip aligned,
   ``mgt.evaluation.fit_benchmark.body_errors``) and the torso-facing error (degrees; > 90 counts as turned round).
 Both fits use the sample's camera. Prints means and writes every row as JSON.
 """
@@ -48,18 +48,30 @@ def main() -> None:
     ap.add_argument("--out", default=None)
     ap.add_argument("--refine", type=int, default=2, help="landmark passes per person")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--no-world", action="store_true", help="fit without the world-landmark 3D term")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the GT-keypoint (3 px noise) fit")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="FitConfig fields for the detected chain, e.g. w_world=3 world_sigma_m=0.15")
     args = ap.parse_args()
 
     from mgt.body import get_body_model
     from mgt.body.base import BodyParams
     from mgt.data.dataset import ShardDataset
     from mgt.detect.detector import PoseDetector, detect_people
-    from mgt.detect.formats import coco17
+    from mgt.detect.formats import coco17, coco17_world
     from mgt.evaluation.fit_benchmark import body_errors, synthetic_keypoints
     from mgt.fitting.fit import body_keypoints, fit_body, project_points
     from mgt.render.camera import Camera
 
     torch.set_num_threads(args.threads)
+    from mgt.fitting.fit import FitConfig
+
+    fcfg = FitConfig()
+    for item in args.set:
+        key, value = item.split("=", 1)
+        kind = type(getattr(fcfg, key))
+        setattr(fcfg, key, value.lower() in ("1", "true", "yes") if kind is bool else kind(value))
+    fcfg.validate()
     ds = ShardDataset(args.data, args.split)
     body = get_body_model(ds.body_model)
     det = PoseDetector(refine=args.refine)
@@ -95,13 +107,15 @@ def main() -> None:
             fits = {}
             if people:
                 t0 = time.perf_counter()
-                params, _ = fit_body(kp, camera, body, mask=m)
+                params, _ = fit_body(kp, camera, body, mask=m, world=None if args.no_world else coco17_world(p),
+                                     cfg=fcfg)
                 fits["detected"] = (params, time.perf_counter() - t0)
-            rng = np.random.default_rng([0, i])
-            kp_noisy, _, _ = synthetic_keypoints(body, a, rng, noise_px=3.0)
-            t0 = time.perf_counter()
-            params, _ = fit_body(kp_noisy, camera, body)
-            fits["gt3px"] = (params, time.perf_counter() - t0)
+            if not args.no_baseline:
+                rng = np.random.default_rng([0, i])
+                kp_noisy, _, _ = synthetic_keypoints(body, a, rng, noise_px=3.0)
+                t0 = time.perf_counter()
+                params, _ = fit_body(kp_noisy, camera, body)
+                fits["gt3px"] = (params, time.perf_counter() - t0)
             for tag, (params, secs) in fits.items():
                 row[tag] = {**body_errors(body, params, gt), "facing_deg": angle_deg(facing(body, params), gt_fwd),
                             "fit_s": secs}

@@ -306,3 +306,40 @@ def test_reconstruct_photo_errors(tmp_path, capsys, astronaut):
     assert main(["reconstruct", str(astronaut), "--body", "b.json", "--person-index", "0",
                  "--out", str(tmp_path / "o3")]) == 2
     assert "--person-index" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_video_without_bodies_tracks_fits_and_reuses(astronaut, tmp_path, capsys):
+    """`mgt video clip.mp4` with no --bodies: the person is tracked, fitted per frame, and each frame fitted to its
+    mask; the same command again reuses the detections and bodies."""
+    import cv2
+
+    from mgt.cli import main
+
+    im = cv2.resize(cv2.imread(str(astronaut)), (256, 256), interpolation=cv2.INTER_AREA)
+    path = tmp_path / "clip.mp4"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 10.0, (256, 256))
+    for k in range(3):
+        writer.write(np.roll(im, 3 * k, axis=1))
+    writer.release()
+    out = tmp_path / "out"
+    assert main(["video", str(path), "--out", str(out), "--no-progress", "--no-overlay"]) == 0
+    assert "3 frames: person tracked" in capsys.readouterr().out
+    data = np.load(out / "vertices.npz")
+    assert data["vertices"].shape[:2] == (3, 13348)
+    lines = (out / "detect" / "bodies.jsonl").read_text().splitlines()
+    assert len(lines) == 3 and json.loads(lines[0])["body_model"] == "anny"
+    assert len(list((out / "detect" / "masks").glob("*.png"))) == 3
+    kp = [json.loads(x) for x in (out / "detect" / "keypoints.jsonl").read_text().splitlines()]
+    noses = [d["landmarks"][0][0]["x"] * 256 for d in kp]
+    assert noses[0] < noses[1] < noses[2] and 4 < noses[2] - noses[0] < 8  # the clip moves 3 px a frame
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["frames"] == 3
+    from mgt.body import get_body_model
+    from mgt.inference.photo import video_bodies
+
+    again = video_bodies(get_body_model("anny"), path, out, progress=False)
+    assert again["reused"] and again["frames"] == 3 and again["missing"] == []
+    assert main(["video", str(path), "--out", str(tmp_path / "out2"), "--no-progress", "--no-overlay",
+                 "--bodies", str(out / "detect" / "bodies.jsonl"), "--person-index", "0"]) == 2
+    assert "--person-index" in capsys.readouterr().err

@@ -297,3 +297,34 @@ def test_cli_image_and_video(body, samples, tmp_path, capsys):
     with pytest.raises(FileNotFoundError, match="nothing.png"):
         _cli(["fit-body", str(tmp_path / "nothing.png"), "--keypoints", str(kp_json), "--out", str(out)])
     assert not (tmp_path / "x.json").exists()
+
+
+def _gt_world(body, s, noise_m=0.0, seed=0):
+    """The GT body's COCO keypoints in camera axes relative to the mid-hip (what a detector's world landmarks are)."""
+    with torch.no_grad():
+        k = body_keypoints(body, s["gt"])[0].numpy()
+    kc = k @ s["camera"].R.T + s["camera"].t
+    kc = kc - kc[11:13].mean(0)
+    return kc + np.random.default_rng(seed).normal(0.0, noise_m, kc.shape)
+
+
+def test_world_keypoints_improve_the_3d_pose(body, samples, fits):
+    """With 3D evidence (GT + 3 cm noise, as world landmarks) the fit's 3D errors drop below the 2D-only fit's."""
+    wins = []
+    for s, (p2d, _) in zip(samples, fits, strict=True):
+        p3d, info = fit_body(s["keypoints"], s["camera"], body, world=_gt_world(body, s, 0.03))
+        e2, e3 = body_errors(body, p2d, s["gt"]), body_errors(body, p3d, s["gt"])
+        wins.append(e3["mpjpe_cm"] < e2["mpjpe_cm"])
+        assert e3["mpjpe_cm"] < 8.0, e3
+        assert "world" in info["loss_terms"]
+    assert sum(wins) >= 3, wins
+
+
+def test_world_keypoints_are_checked(body, samples):
+    s = samples[0]
+    with pytest.raises(ValueError, match="world keypoints"):
+        fit_body(s["keypoints"], s["camera"], body, world=np.zeros((16, 3)))
+    bad = _gt_world(body, s)
+    bad[3, 1] = np.inf
+    with pytest.raises(ValueError, match="world keypoints"):
+        fit_body(s["keypoints"], s["camera"], body, world=bad)

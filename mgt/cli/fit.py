@@ -89,6 +89,33 @@ def _config(args: argparse.Namespace):
     return cfg
 
 
+def _detected_world(path: Path, kp, image_size):
+    """The world landmarks (17, 3) of the chosen person when ``path`` is a ``mgt detect`` keypoints.json, else None.
+
+    The person is the one whose landmarks equal the chosen keypoints (``read_keypoints`` picked it).
+    """
+    import numpy as np
+
+    from mgt.fitting.keypoints import MEDIAPIPE33_TO_COCO17, parse_people
+    from mgt.schemas import parse_json
+
+    try:
+        doc = parse_json(path.read_bytes(), str(path))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(doc, dict) or doc.get("format") != "mediapipe" or not isinstance(doc.get("detections"), list):
+        return None
+    _, people = parse_people(doc, "mediapipe", image_size, name=str(path))
+    for k, person in enumerate(people):
+        if isinstance(person, np.ndarray) and np.allclose(person, kp) and k < len(doc["detections"]):
+            world = np.asarray(doc["detections"][k].get("world_landmarks", []), dtype=np.float64)
+            if world.shape != (33, 3) or not np.isfinite(world).all():
+                return None
+            w = world[list(MEDIAPIPE33_TO_COCO17)]
+            return w - w[11:13].mean(0)
+    return None
+
+
 def run_fit_body(args: argparse.Namespace) -> int:
     """The ``fit-body`` handler: returns the exit code (errors are raised as ValueError / FileNotFoundError)."""
     import numpy as np
@@ -117,12 +144,13 @@ def run_fit_body(args: argparse.Namespace) -> int:
 
     if not video:
         kp = read_keypoints(kp_path, fmt=args.format, person_index=args.person_index, image_size=(width, height))
+        world = _detected_world(kp_path, kp, (width, height))
         if keypoints_in_image(kp, width, height) < 0.5:
             raise ValueError(f"{kp_path}: most keypoints lie far outside the {width} x {height} image "
                              f"{args.image}; are they for this image?")
         mask = read_mask(args.mask, (height, width)) if args.mask else None
         camera = _cameras(args.camera, width, height, None)
-        params, info = fit_body(kp, camera, body, mask=mask, init=init, cfg=cfg, name=str(kp_path))
+        params, info = fit_body(kp, camera, body, mask=mask, init=init, cfg=cfg, name=str(kp_path), world=world)
         path = _write_json(str(out), params_to_json(params, body))
         print(f"fitted {kp_path}: {info['keypoints_used']} keypoints, reprojection error {info['reprojection_px']:.1f} "
               f"px (confidence-weighted mean), depth {info['depth_m']:.2f} m, {info['seconds']:.1f} s")

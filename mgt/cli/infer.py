@@ -76,10 +76,25 @@ def _cmd_video(args: argparse.Namespace) -> int:
 
     smooth = {"min_cutoff": args.min_cutoff, "beta": args.beta} if args.smooth else None
     recon = Reconstructor.from_pretrained(args.weights)
-    rep = run_video(recon, args.video, args.bodies, args.out, camera=args.camera, batch=args.batch, ply=args.ply,
+    bodies, masks = args.bodies, args.masks
+    if bodies is None:
+        from mgt.inference.photo import video_bodies
+
+        if args.masks is not None:
+            raise ValueError("--masks: without --bodies the masks come from the detector; give both or neither")
+        front = video_bodies(recon.body_model, args.video, args.out, camera=args.camera,
+                             person_index=args.person_index or 0, progress=not args.no_progress)
+        bodies, masks = front["bodies"], front["masks"]
+        print(f"{front['frames']} frames: person tracked"
+              + (f", missing in {len(front['missing'])}" if front["missing"] else "")
+              + (" (detections and bodies reused from an earlier run)" if front["reused"] else
+                 f"; detection {front['detect_s']:.1f} s, body fit {front['fit_body_s']:.1f} s"))
+    elif args.person_index is not None:
+        raise ValueError("--person-index: picks a detected person; it needs no --bodies")
+    rep = run_video(recon, args.video, bodies, args.out, camera=args.camera, batch=args.batch, ply=args.ply,
                     smooth=smooth, overlay=not args.no_overlay, overlay_size=args.overlay_size,
                     progress=not args.no_progress, restart=args.restart,
-                    masks=None if args.no_fit else args.masks)
+                    masks=None if args.no_fit else masks)
     print(f"{rep['frames']} frames ({rep['resumed_from']} from an earlier run), "
           f"{rep['frames_per_s']:.2f} frames/s; outputs written in {rep['write_seconds']:.1f} s")
     for kind, path in rep["files"].items():
@@ -126,11 +141,17 @@ def add_parsers(sub) -> None:
 
     vd = sub.add_parser("video", help="reconstruct every frame of a video (one topology, resumable)",
                         description="Reconstruct each frame of VIDEO with the body of the same line of BODIES "
-                        "(JSON Lines). Writes vertices.npz (frames x n x 3 + faces), sequence.glb (morph-target "
-                        "animation), overlay.mp4 and report.json; --ply adds per-frame PLYs. An interrupted run "
-                        "resumes from the last finished frame when the same command is run again.")
+                        "(JSON Lines); without --bodies, the built-in detector tracks the person and the body is "
+                        "fitted to every frame first (OUT/detect/: keypoints.jsonl, masks/, bodies.jsonl), and each "
+                        "frame is fitted to its detected mask. Writes vertices.npz (frames x n x 3 + faces), "
+                        "sequence.glb (morph-target animation), overlay.mp4 and report.json; --ply adds per-frame "
+                        "PLYs. An interrupted run resumes from the last finished frame when the same command is run "
+                        "again.")
     vd.add_argument("video", help="input video (any format OpenCV reads)")
-    vd.add_argument("--bodies", required=True, help="JSON Lines file, one body per frame")
+    vd.add_argument("--bodies", default=None,
+                    help="JSON Lines file, one body per frame; default: detect, track and fit from the video")
+    vd.add_argument("--person-index", type=nonnegative_int, default=None,
+                    help="without --bodies: which person of the first frame to track (largest first; default 0)")
     vd.add_argument("--camera", default=None, help="camera JSON for all frames, or .jsonl with one per frame")
     vd.add_argument("--out", required=True, help="output folder")
     vd.add_argument("--weights", default=None, help="weights or checkpoint (default: the shipped weights)")

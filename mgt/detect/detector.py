@@ -236,3 +236,40 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
         work = _paint_out(image, people)
     people.sort(key=lambda p: -p.area())
     return people
+
+
+def _box_iou(a, b) -> float:
+    lo, hi = np.maximum(a[:2], b[:2]), np.minimum(a[2:], b[2:])
+    inter = float(np.prod(np.clip(hi - lo, 0.0, None)))
+    union = float(np.prod(a[2:] - a[:2]) + np.prod(b[2:] - b[:2])) - inter
+    return inter / union if union > 0 else 0.0
+
+
+def landmark_box(person: Person) -> np.ndarray:
+    """[u_min, v_min, u_max, v_max] of the 33 landmarks."""
+    return np.concatenate([person.landmarks[:, :2].min(0), person.landmarks[:, :2].max(0)])
+
+
+def track_person(image, detector: PoseDetector, previous: Person | None = None, person_index: int = 0,
+                 min_presence: float = MIN_PRESENCE) -> Person | None:
+    """The person of a video frame: re-cropped from the previous frame's landmarks, else detected again.
+
+    Without ``previous`` (the first frame, or after losing the person) every person is detected and the
+    ``person_index``-th largest taken; with it, the landmark model runs on the ROI the previous landmarks predict
+    (MediaPipe's tracking), and when that finds no pose, the detection overlapping the previous person most.
+
+    Returns:
+        the ``Person``, or None when nobody is in the frame.
+    """
+    image = np.asarray(image)
+    if previous is not None:
+        p = detector.person(image, previous.next_roi(), score=previous.score)
+        if p.presence >= min_presence:
+            return p
+    people = detect_people(image, detector, min_presence=min_presence)
+    if not people:
+        return None
+    if previous is None:
+        return people[min(int(person_index), len(people) - 1)] if person_index < len(people) else None
+    box = landmark_box(previous)
+    return max(people, key=lambda q: _box_iou(landmark_box(q), box))

@@ -48,6 +48,12 @@ def coco17(person) -> np.ndarray:
     return np.concatenate([person.landmarks[idx, :2], conf[idx, None]], axis=1)
 
 
+def coco17_world(person) -> np.ndarray:
+    """(17, 3) world landmarks (metres, camera axes) in COCO-17 order, relative to the mid-hip (for ``fit_body``)."""
+    w = person.world[list(MEDIAPIPE33_TO_COCO17)]
+    return w - w[11:13].mean(0)
+
+
 def body25(person) -> np.ndarray:
     """(25, 3) u, v, confidence in OpenPose BODY_25 order (missing joints 0, 0, 0)."""
     conf = keypoint_confidence(person)

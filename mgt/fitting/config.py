@@ -34,8 +34,12 @@ class FitConfig:
     w_phenotype: float = 0.02  # L2 of the phenotype change from its initial value
     w_silhouette: float = 1.0  # mean squared outside distance of the projected vertices, per (sigma_m)^2
     w_temporal: float = 0.3  # mean squared 3D keypoint velocity (m / frame), per (sigma_m)^2
+    w_world: float = 10.0  # Geman-McClure 3D error against a detector's world landmarks (when given)
+    world_sigma_m: float = 0.2  # its scale, metres (weights and scale chosen on 40 test renders, experiments.md)
     bones: str | tuple = "major"  # "major" (MAJOR_BONES), "body" (all but fingers / toes / eyes) or bone names
     fit_phenotype: bool = True
+    refine_silhouette: bool = False  # stage 4 with the mask term too (poses the whole mesh: ~2x the fit's time
+    # with a mask, for no measured gain: experiments.md)
     yaw_hypotheses: int = 4  # rigid-stage starts, evenly spaced yaws about the torso axis
     keep_hypotheses: int = 1  # hypotheses carried into the pose stage
     min_confidence: float = 0.05  # keypoints below this count as missing
@@ -48,10 +52,10 @@ class FitConfig:
         for key in ("global_iters", "pose_iters", "shape_iters", "refine_iters", "sequence_iters"):
             if int(getattr(self, key)) < 0:
                 raise ValueError(f"cfg.{key}: expected >= 0, got {getattr(self, key)}")
-        for key in ("sigma_m", "global_sigma_m", "pose_sigma_m", "adam_lr"):
+        for key in ("sigma_m", "global_sigma_m", "pose_sigma_m", "adam_lr", "world_sigma_m"):
             if not float(getattr(self, key)) > 0:
                 raise ValueError(f"cfg.{key}: expected > 0, got {getattr(self, key)}")
-        for key in ("w_keypoints", "w_limits", "w_pose", "w_phenotype", "w_silhouette", "w_temporal"):
+        for key in ("w_keypoints", "w_limits", "w_pose", "w_phenotype", "w_silhouette", "w_temporal", "w_world"):
             v = float(getattr(self, key))
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"cfg.{key}: expected a finite value >= 0, got {v}")

@@ -106,8 +106,16 @@ def _check_inputs(keypoints, camera, body_model, name: str) -> np.ndarray:
     return check_keypoints(keypoints, name)
 
 
+def _check_world(world, name: str) -> np.ndarray:
+    w = np.asarray(world, np.float64)
+    if w.shape != (N_KEYPOINTS, 3) or not np.isfinite(w).all():
+        raise ValueError(f"{name}: world keypoints must be a finite ({N_KEYPOINTS}, 3) array, got shape {w.shape}")
+    return w
+
+
 def _fit_one(keypoints: np.ndarray, camera: Camera, body: BodyModel, mask, init, cfg: FitConfig,
-             temporal: _Temporal | None, name: str, warm: BodyParams | None = None) -> tuple[BodyParams, dict]:
+             temporal: _Temporal | None, name: str, warm: BodyParams | None = None,
+             world: np.ndarray | None = None) -> tuple[BodyParams, dict]:
     t0 = time.perf_counter()
     init_p = _as_params(init, body)
     n_valid = int((keypoints[:, 2] >= cfg.min_confidence).sum())
@@ -119,7 +127,8 @@ def _fit_one(keypoints: np.ndarray, camera: Camera, body: BodyModel, mask, init,
     if spread < MIN_SPREAD_PX:
         raise ValueError(f"{name}: the confident keypoints span only {spread:.3g} pixels (collapsed onto one point); "
                          "a body cannot be placed from them")
-    problem = _Problem(body, keypoints, camera, cfg, mask, warm if warm is not None else init_p, temporal, name)
+    problem = _Problem(body, keypoints, camera, cfg, mask, warm if warm is not None else init_p, temporal, name,
+                       world=world)
     if problem.dist is not None:
         _check_mask_overlap(problem, name)
     stages = []
@@ -165,8 +174,9 @@ def _fit_one(keypoints: np.ndarray, camera: Camera, body: BodyModel, mask, init,
             stages.append({"stage": "shape", "loss": float(per[0]), "evaluations": n})
         # stage 4: the pose again with the final phenotype (cheap without a mask)
         if cfg.refine_iters > 0:
+            with_mask = cfg.refine_silhouette
             per, n = _optimise(problem, state, ("rot_delta", "ab", "log_z", "theta"), int(cfg.refine_iters),
-                               lambda s: _sum_terms(problem.losses(s, cfg.sigma_m, use_mask=True)))
+                               lambda s: _sum_terms(problem.losses(s, cfg.sigma_m, use_mask=with_mask)))
             stages.append({"stage": "refine", "loss": float(per[0]), "evaluations": n})
         best = 0
 
@@ -203,7 +213,7 @@ def _fit_one(keypoints: np.ndarray, camera: Camera, body: BodyModel, mask, init,
 
 
 def fit_body(keypoints, camera: Camera, body_model: BodyModel, mask=None, init=None, cfg: FitConfig | None = None,
-             name: str = "keypoints") -> tuple[BodyParams, dict]:
+             name: str = "keypoints", world=None) -> tuple[BodyParams, dict]:
     """Fit the body model to one person's 2D keypoints.
 
     Args:
@@ -217,6 +227,9 @@ def fit_body(keypoints, camera: Camera, body_model: BodyModel, mask=None, init=N
             translation; a body behind the camera gets the keypoint-based placement instead).
         cfg: ``FitConfig``.
         name: how errors refer to the input (e.g. the file name).
+        world: optional (17, 3) COCO-17 3D keypoints in metres, camera axes (x right, y down, z forward), relative
+            to the mid-hip (``mgt.detect.formats.coco17_world``: BlazePose's world landmarks); a robust 3D term
+            (``cfg.w_world``) then resolves which limbs point toward the camera and the body's size.
     Returns:
         (``BodyParams`` of batch 1, float64; info dict: ``reprojection_px`` (confidence-weighted mean pixel error
         of the confident keypoints), ``per_keypoint_px``, ``projected_keypoints`` (17, 2), ``loss_terms``,
@@ -227,13 +240,14 @@ def fit_body(keypoints, camera: Camera, body_model: BodyModel, mask=None, init=N
         raise ValueError(f"cfg: expected a FitConfig, got {type(cfg).__name__}")
     cfg.validate()
     kp = _check_inputs(keypoints, camera, body_model, name)
-    params, info = _fit_one(kp, camera, body_model, mask, init, cfg, None, name)
+    world = None if world is None else _check_world(world, name)
+    params, info = _fit_one(kp, camera, body_model, mask, init, cfg, None, name, world=world)
     info["keypoints3d"] = info["keypoints3d"].tolist()
     return params, info
 
 
 def fit_sequence(keypoints, cameras, body_model: BodyModel, masks=None, init=None, cfg: FitConfig | None = None,
-                 progress: bool = False, name: str = "keypoints") -> tuple[list[BodyParams], dict]:
+                 progress: bool = False, name: str = "keypoints", world=None) -> tuple[list[BodyParams], dict]:
     """Fit a body to every frame of a video, frames in order, with temporal smoothness.
 
     The first frame with at least ``cfg.min_keypoints`` confident keypoints gets a full ``fit_body``; every later
@@ -248,6 +262,7 @@ def fit_sequence(keypoints, cameras, body_model: BodyModel, masks=None, init=Non
         body_model: the body model.
         masks: optional list of T masks (or None entries).
         init: optional start of the first fitted frame (as ``fit_body``).
+        world: optional list of T (17, 3) world keypoints (or None entries), as ``fit_body``'s ``world``.
         cfg: ``FitConfig``; ``progress``: a tqdm bar.
     Returns:
         (list of T ``BodyParams`` (batch 1), info: ``per_frame`` (reprojection_px, seconds), ``copied``, ``seconds``).
@@ -265,9 +280,13 @@ def fit_sequence(keypoints, cameras, body_model: BodyModel, masks=None, init=Non
     cams = list(cameras) if isinstance(cameras, (list, tuple)) else [cameras] * n
     if len(cams) != n:
         raise ValueError(f"cameras: {len(cams)} cameras for {n} frames")
-    ms = list(masks) if masks is not None else [None] * n
+    ms = masks if masks is not None else [None] * n  # any sequence (read on access)
     if len(ms) != n:
         raise ValueError(f"masks: {len(ms)} masks for {n} frames")
+    ws = [None] * n if world is None else [None if w is None else _check_world(w, f"{name}: frame {t}")
+                                           for t, w in enumerate(world)]
+    if len(ws) != n:
+        raise ValueError(f"world: {len(ws)} entries for {n} frames")
     for t in range(n):
         _check_inputs(kps[t], cams[t], body_model, f"{name}: frame {t}")
     good = [(kps[t, :, 2] >= cfg.min_confidence).sum() >= cfg.min_keypoints for t in range(n)]
@@ -281,7 +300,8 @@ def fit_sequence(keypoints, cameras, body_model: BodyModel, masks=None, init=Non
     per_frame: list[dict | None] = [None] * n
     copied = []
     bar = tqdm(total=n, unit="frame", desc="fit-body", disable=not progress)
-    params, info = _fit_one(kps[first], cams[first], body_model, ms[first], init, cfg, None, f"{name}: frame {first}")
+    params, info = _fit_one(kps[first], cams[first], body_model, ms[first], init, cfg, None, f"{name}: frame {first}",
+                            world=ws[first])
     out[first], kp3d[first] = params, torch.as_tensor(info["keypoints3d"])
     per_frame[first] = {"reprojection_px": info["reprojection_px"], "seconds": info["seconds"]}
     bar.update(1)
@@ -300,7 +320,7 @@ def fit_sequence(keypoints, cameras, body_model: BodyModel, masks=None, init=Non
             warm.translation = 2 * p_prev.translation - out[prev2].translation  # constant velocity
         temporal = _Temporal(keypoints3d=kp3d[prev])
         params, info = _fit_one(kps[t], cams[t], body_model, ms[t], None, cfg, temporal, f"{name}: frame {t}",
-                                warm=warm)
+                                warm=warm, world=ws[t])
         out[t], kp3d[t] = params, torch.as_tensor(info["keypoints3d"])
         per_frame[t] = {"reprojection_px": info["reprojection_px"], "seconds": info["seconds"]}
         bar.update(1)

@@ -198,8 +198,10 @@ class _Problem:
     """One fit: the keypoints, camera, mask distance and priors; poses states and evaluates the loss terms."""
 
     def __init__(self, body: BodyModel, keypoints: np.ndarray, camera: Camera, cfg: FitConfig, mask, init: BodyParams,
-                 temporal: _Temporal | None, name: str):
+                 temporal: _Temporal | None, name: str, world: np.ndarray | None = None):
         self.body, self.cfg, self.camera, self.name = body, cfg, camera, name
+        # 3D keypoints (17, 3) in camera axes, relative to the mid-hip (a detector's world landmarks), or None
+        self.world = None if world is None else torch.as_tensor(np.asarray(world, np.float64))
         self.W = torch.as_tensor(keypoint_regressor(body))
         kp = keypoints.copy()
         kp[kp[:, 2] < cfg.min_confidence, 2] = 0.0
@@ -284,6 +286,12 @@ class _Problem:
             vw = self.to_world(s, verts[:, self.sil_idx])
             vuv, _ = self.project(vw)
             out["silhouette"] = cfg.w_silhouette * self._outside(vuv).pow(2).mean(-1) / (cfg.sigma_m ** 2)
+        if self.world is not None and cfg.w_world > 0:
+            kp_c = kp_w @ self.R.T + self.t
+            rel = kp_c - kp_c[:, 11:13].mean(1, keepdim=True)
+            d2 = ((rel - self.world) ** 2).sum(-1)
+            ws = cfg.world_sigma_m ** 2
+            out["world"] = cfg.w_world * (self.conf * d2 / (d2 + ws)).sum(-1) / N_KEYPOINTS
         if self.temporal is not None:
             vel = kp_w - self.temporal.keypoints3d
             out["temporal"] = cfg.w_temporal * (vel * vel).sum(-1).mean(-1) / (cfg.sigma_m ** 2)

@@ -1,7 +1,8 @@
 """Reconstruction from a bare photo: detect -> fit the body -> network -> fit to the image, one call.
 
 ``reconstruct_photo`` runs ``mgt.detect`` (people, keypoints, mask), picks one person (``person_index``, default the
-largest), fits the body model to the detected COCO-17 keypoints and mask (``mgt.fitting.fit_body``), reconstructs
+largest), fits the body model to the detected COCO-17 keypoints, mask and world landmarks (``mgt.fitting.fit_body``),
+reconstructs
 with the network and fits the result to the mask and keypoints (``mgt.fitting.image_fit``). The returned
 ``Reconstruction`` carries a ``photo`` report: every stage with its time, the people found, the chosen one, the
 parts cut off by the image border and the body fit's reprojection error; ``Reconstruction.save`` writes it into
@@ -10,8 +11,10 @@ the report JSON.
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
@@ -39,7 +42,7 @@ def reconstruct_photo(recon, image, camera=None, person_index: int | None = None
         ValueError: no person found, ``person_index`` out of range, or too few usable keypoints.
     """
     from mgt.detect.detector import PoseDetector, detect_people
-    from mgt.detect.formats import coco17, missing_parts
+    from mgt.detect.formats import coco17, coco17_world, missing_parts
     from mgt.fitting.fit import fit_body
     from mgt.fitting.keypoints import read_keypoints
 
@@ -69,7 +72,8 @@ def reconstruct_photo(recon, image, camera=None, person_index: int | None = None
     cut = missing_parts(person)
 
     t0 = time.perf_counter()
-    params, info = fit_body(kp, cam, recon.body_model, mask=m, cfg=fit_body_cfg, name=name)
+    world = coco17_world(person) if keypoints is None else None  # 3D evidence only for the detected keypoints
+    params, info = fit_body(kp, cam, recon.body_model, mask=m, cfg=fit_body_cfg, name=name, world=world)
     stages["fit_body_s"] = time.perf_counter() - t0
 
     out = recon.reconstruct(img, params, camera=cam, mask=m, fit=fit, fit_cfg=fit_cfg, keypoints=kp,
@@ -88,3 +92,108 @@ def reconstruct_photo(recon, image, camera=None, person_index: int | None = None
     report["stages_s"]["total_s"] = timings["total"]
     return replace(out, timings=timings, photo=report,
                    photo_inputs={"people": people, "params": params, "keypoints": kp, "mask": m})
+
+
+class _MaskFiles:
+    """Masks read from disk on access (a long video's masks never all sit in memory)."""
+
+    def __init__(self, paths: list):
+        self.paths = paths
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+    def __getitem__(self, k: int):
+        from mgt.io import decode_mask, read_bytes
+
+        m = decode_mask(read_bytes(self.paths[k], "mask file"), str(self.paths[k]))
+        return m if m.any() else None  # no person detected in this frame: no silhouette term
+
+
+def video_bodies(body_model, video, out_dir, camera=None, person_index: int = 0, detector=None,
+                 progress: bool = True, cfg=None) -> dict:
+    """Bodies and masks for ``mgt video`` without ``--bodies``: track the person, then fit every frame.
+
+    Frame by frame, ``mgt.detect.detector.track_person`` follows one person (the ``person_index``-th largest in the
+    first frame) and its COCO-17 keypoints, world landmarks and mask are kept; ``fit_sequence`` then fits the body
+    to all frames with temporal smoothness (frames without the person copy a neighbour). Written into
+    ``out_dir/detect/``: ``keypoints.jsonl`` (one ``mgt detect`` keypoints object per frame), ``masks/NNNNNN.png``,
+    ``bodies.jsonl`` and ``done.json``; a later run with the same video, camera and person reuses them.
+
+    Returns:
+        {"bodies": path, "masks": folder, "frames", "missing" (frames without the person), "redetected" (frames
+        where tracking restarted from a detection), "copied" (frames whose body copies a neighbour), "detect_s",
+        "fit_body_s", "seconds", "reused"}.
+    """
+    import cv2
+    from tqdm import tqdm
+
+    from mgt.detect.detector import PoseDetector, track_person
+    from mgt.detect.formats import coco17, coco17_world, people_json
+    from mgt.fitting.fit import fit_sequence, params_to_json
+    from mgt.fitting.keypoints import N_KEYPOINTS
+    from mgt.inference.video import _cameras, _digest, _open_video
+    from mgt.io import atomic_write, write_image
+
+    video, folder = Path(video), Path(out_dir) / "detect"
+    key = {"video": _digest(video), "camera": None if camera is None else _digest(Path(camera)),
+           "person_index": int(person_index), "body_model": body_model.name, "version": 1}
+    done_path = folder / "done.json"
+    if done_path.is_file():
+        try:
+            done = json.loads(done_path.read_text())
+        except ValueError:
+            done = {}
+        if done.get("key") == key and (folder / "bodies.jsonl").is_file():
+            return {**done["report"], "bodies": folder / "bodies.jsonl", "masks": folder / "masks", "reused": True}
+    t0 = time.perf_counter()
+    cap = _open_video(video)
+    try:
+        width, height = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        counted = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+        detector = detector or PoseDetector()
+        (folder / "masks").mkdir(parents=True, exist_ok=True)
+        kps, worlds, mask_paths, lines = [], [], [], []
+        prev, redetected, missing = None, 0, []
+        bar = tqdm(total=counted if counted > 0 else None, unit="frame", desc="detect", disable=not progress)
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                break
+            k = len(kps)
+            rgb = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
+            person = track_person(rgb, detector, prev, person_index)
+            if person is None:
+                missing.append(k)
+                kps.append(np.zeros((N_KEYPOINTS, 3)))
+                worlds.append(None)
+                mask = np.zeros((height, width), bool)
+            else:
+                redetected += prev is None
+                kps.append(coco17(person))
+                worlds.append(coco17_world(person))
+                mask = person.binary_mask()
+            prev = person
+            path = folder / "masks" / f"{k:06d}.png"
+            mask_paths.append(write_image(path, mask.astype(np.uint8) * 255, rgb=False))
+            lines.append(json.dumps(people_json([] if person is None else [person], width, height)))
+            bar.update(1)
+        bar.close()
+    finally:
+        cap.release()
+    if not kps:
+        raise ValueError(f"{video}: no frames could be read")
+    if len(missing) == len(kps):
+        raise ValueError(f"{video}: no person found in any of its {len(kps)} frames")
+    text = "".join(line + "\n" for line in lines)
+    atomic_write(folder / "keypoints.jsonl", lambda tmp: Path(tmp).write_text(text))
+    t_detect = time.perf_counter() - t0
+    cams = _cameras(camera, len(kps), width, height)
+    bodies, info = fit_sequence(np.stack(kps), cams, body_model, masks=_MaskFiles(mask_paths), world=worlds,
+                                cfg=cfg, progress=progress, name=str(video))
+    rows = "".join(json.dumps({"frame": t, **params_to_json(p, body_model)}) + "\n" for t, p in enumerate(bodies))
+    bodies_path = atomic_write(folder / "bodies.jsonl", lambda tmp: Path(tmp).write_text(rows))
+    report = {"frames": len(kps), "missing": missing, "redetected": int(redetected), "copied": info["copied"],
+              "detect_s": t_detect, "fit_body_s": info["seconds"], "seconds": time.perf_counter() - t0}
+    atomic_write(done_path, lambda tmp: Path(tmp).write_text(json.dumps({"key": key, "report": report}, indent=1)))
+    return {**report, "bodies": bodies_path, "masks": folder / "masks", "reused": False}
