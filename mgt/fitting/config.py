@@ -36,6 +36,7 @@ class FitConfig:
     w_temporal: float = 0.3  # mean squared 3D keypoint velocity (m / frame), per (sigma_m)^2
     w_world: float = 10.0  # Geman-McClure 3D error against a detector's world landmarks (when given)
     world_sigma_m: float = 0.2  # its scale, metres (weights and scale chosen on 40 test renders, experiments.md)
+    world_scale_free: bool = False  # compare with the landmarks scaled to the body (they are average-adult sized)
     bones: str | tuple = "major"  # "major" (MAJOR_BONES), "body" (all but fingers / toes / eyes) or bone names
     fit_phenotype: bool = True
     refine_silhouette: bool = False  # stage 4 with the mask term too (poses the whole mesh: ~2x the fit's time
