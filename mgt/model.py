@@ -43,6 +43,7 @@ class ModelConfig:
     image_channels: int = 3  # 3 for RGB, 4 for RGB + mask
     afen_width: int = 8  # AFEN channels (the paper keeps 3; 8 trains 25% faster than 16 on 2 cores)
     feature_channels: int = 9  # AFEN output channels (3 taps x 3)
+    afen_stride: int = 1  # AFEN stem stride: its blocks run at 1/s of the crop's resolution (throughput lever)
     out_init_scale: float = 0.01  # scale of the last convolution's initial weights (small: start near the input)
 
     def __post_init__(self):
@@ -53,6 +54,8 @@ class ModelConfig:
             raise ValueError(f"norm must be 'batch', 'instance' or 'none', got {self.norm!r}")
         if self.blocks < 1 or self.width < 1 or self.latent < 1 or self.heads < 1:
             raise ValueError("blocks, width, latent and heads must be positive")
+        if not isinstance(self.afen_stride, int) or self.afen_stride < 1:
+            raise ValueError(f"afen_stride must be a positive int, got {self.afen_stride!r}")
 
     @property
     def state_channels(self) -> int:
@@ -194,7 +197,7 @@ class MGTNet(nn.Module):
             [Sampler(hierarchy.kept[lv], hierarchy.up[lv]) for lv in range(len(cfg.ratios))]
         )
         self.afen = AFEN(in_channels=cfg.image_channels, width=cfg.afen_width,
-                         out_per_tap=cfg.feature_channels // 3)
+                         out_per_tap=cfg.feature_channels // 3, stride=cfg.afen_stride)
         c = cfg.state_channels
         self.blocks = nn.ModuleList(
             [GraphTransformBlock(cfg, neighbours, self.samplers, c + cfg.feature_channels, c)
@@ -229,6 +232,8 @@ class MGTNet(nn.Module):
         b, n = self._check(image, body_dr, K)
         dtype = image.dtype
         feats = self.afen(image)
+        s = self.cfg.afen_stride
+        K_feat = K if s == 1 else K * torch.tensor([[1.0 / s], [1.0 / s], [1.0]], dtype=K.dtype)  # rows u, v / s
         if cam_R is None:
             cam_R = torch.eye(3, dtype=dtype).expand(b, 3, 3)
         if cam_t is None:
@@ -239,7 +244,7 @@ class MGTNet(nn.Module):
         out = {"vertices": [], "dr": [], "valid": None}
         for k, block in enumerate(self.blocks):
             cam_verts = verts @ cam_R.transpose(1, 2).to(dtype) + cam_t.to(dtype)[:, None]
-            sampled, valid = project_features(feats, cam_verts, K.to(dtype))
+            sampled, valid = project_features(feats, cam_verts, K_feat.to(dtype))
             if k == 0:
                 out["valid"] = valid
             if self.cfg.representation == "dr":

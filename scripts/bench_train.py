@@ -22,6 +22,7 @@ def main() -> None:
     ap.add_argument("--data", default=None)
     ap.add_argument("--batch", type=int, default=4)
     ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("--split", default="train", help="split of --data whose first samples are used (default train)")
     ap.add_argument("overrides", nargs="*", metavar="KEY=VALUE", help="ModelConfig overrides, e.g. afen_width=8")
     args = ap.parse_args()
     from mgt.body import get_body_model
@@ -34,7 +35,7 @@ def main() -> None:
     torch.manual_seed(0)
     model = MGTNet(mcfg, body.template_vertices, body.faces)
     opt = torch.optim.Adam(model.parameters(), lr=1e-4)
-    ds = ShardDataset(args.data, "train") if args.data else None
+    ds = ShardDataset(args.data, args.split) if args.data else None
     if ds is None:
         raise SystemExit("--data is required (a folder written by `mgt generate`)")
     batch = torch.utils.data.default_collate([ds[i] for i in range(args.batch)])

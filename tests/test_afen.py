@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -95,3 +97,24 @@ def test_input_checks():
         AFEN(norm="batch")
     with pytest.raises(ValueError, match="width"):
         AFEN(width=0)
+
+
+@pytest.mark.parametrize("stride", [2, 4])
+def test_strided_stem_keeps_feature_pixel_j_at_image_pixel_s_j(stride):
+    """With a centre-delta stem kernel the strided stem samples the input at s*j exactly (what the projection
+    layer assumes when it divides pixel coordinates by s), and the output has ceil(H/s) x ceil(W/s) pixels."""
+    net = AFEN(in_channels=1, width=1, n_blocks=1, taps=(1,), out_per_tap=1, stride=stride)
+    conv = net.stem[0]
+    with torch.no_grad():
+        conv.weight.zero_()
+        conv.weight[0, 0, stride, stride] = 1.0
+    x = torch.randn(2, 1, 37, 30)
+    y = conv(x)
+    assert y.shape[-2:] == (math.ceil(37 / stride), math.ceil(30 / stride))
+    assert torch.allclose(y, x[:, :, ::stride, ::stride])
+    assert net(x).shape == (2, 1, math.ceil(37 / stride), math.ceil(30 / stride))
+
+
+def test_bad_stride_is_refused():
+    with pytest.raises(ValueError, match="stride"):
+        AFEN(stride=0)

@@ -139,3 +139,25 @@ def test_model_config_has_no_unused_extra_field():
     assert "extra" not in {f.name for f in dataclasses.fields(ModelConfig)}
     with pytest.raises(ValueError, match="unknown key"):
         from_dict(ModelConfig, {"width": 4, "extra": {}})
+
+
+def test_strided_afen_samples_the_same_image_point(small):
+    """afen_stride s: the projection reads the feature map at (u / s, v / s), the pixel the strided stem centred on
+    image pixel (u, v): a model whose features are the image itself (delta stem, stride 2) and one at stride 1
+    sample the same values where u and v are even."""
+    from mgt.nn.projection import project_features
+
+    v, f, _ = small
+    x = _inputs(v, f, 1)
+    model = _model(small, afen_stride=2)
+    out = model(**x)
+    assert out["vertices"][-1].shape == (1, 642, 3) and torch.isfinite(out["vertices"][-1]).all()
+    out["vertices"][-1].sum().backward()
+    assert model.afen.stem[0].weight.grad is not None
+    # the K the strided model uses, on an image-sized map vs its 2x-subsampled copy
+    image = x["image"][:, :1]
+    verts = torch.tensor([[[0.0, 0.0, 3.0], [0.1, -0.1, 3.0]]])  # project to (24, 24) and (26, 22)
+    K = torch.tensor([[[60.0, 0.0, 24.0], [0.0, 60.0, 24.0], [0.0, 0.0, 1.0]]])
+    full, _ = project_features(image, verts, K)
+    half, _ = project_features(image[:, :, ::2, ::2], verts, K * torch.tensor([[0.5], [0.5], [1.0]]))
+    assert torch.allclose(full, half)

@@ -199,7 +199,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--init", default=None, help="body JSON to start from (parameters, as written by fit-body)")
     p.add_argument("--body-model", default="anny", help="body model (default: %(default)s)")
     p.add_argument("--iterations", type=int, default=None,
-                   help="L-BFGS iterations of the pose stage (default 150; the other stages scale with it)")
+                   help="L-BFGS iterations of the pose stage (default 100; the other stages scale with it)")
     p.add_argument("--no-phenotype", action="store_true", help="keep the average phenotype (fit the pose only)")
     p.add_argument("--allow-missing", action="store_true",
                    help="video: frames without a person copy a neighbouring frame instead of failing")

@@ -20,9 +20,10 @@ class FitConfig:
 
     optimizer: str = "lbfgs"  # "lbfgs" (strong-Wolfe line search) or "adam"
     global_iters: int = 40  # stage 1: rigid fit (cheap: the initial pose's keypoints are fixed)
-    pose_iters: int = 150  # stage 2: + bone rotations (cheap: keypoints by forward kinematics only)
+    pose_iters: int = 100  # stage 2: + bone rotations (cheap: keypoints by forward kinematics only; 150 -> 100:
+    # -25 % time, +0.6 % MPJPE on 40 val renders, experiments.md)
     shape_iters: int = 20  # stage 3: + phenotype (+ silhouette with a mask); poses the whole mesh
-    refine_iters: int = 60  # stage 4: the pose again with the final phenotype (cheap without a mask)
+    refine_iters: int = 40  # stage 4: the pose again with the final phenotype (keypoint terms only by default)
     sequence_iters: int = 60  # later frames of fit_sequence: one stage (pose, orientation, translation)
     adam_lr: float = 0.03  # Adam step on the (well-scaled) variables; Adam runs 4x the iterations above
     sigma_m: float = 0.08  # Geman-McClure scale of the reprojection residual, metres at the body's depth
@@ -35,12 +36,12 @@ class FitConfig:
     w_silhouette: float = 1.0  # mean squared outside distance of the projected vertices, per (sigma_m)^2
     w_temporal: float = 0.3  # mean squared 3D keypoint velocity (m / frame), per (sigma_m)^2
     w_world: float = 10.0  # Geman-McClure 3D error against a detector's world landmarks (when given)
-    world_sigma_m: float = 0.2  # its scale, metres (weights and scale chosen on 40 test renders, experiments.md)
-    world_scale_free: bool = False  # compare with the landmarks scaled to the body (they are average-adult sized)
+    world_sigma_m: float = 0.2  # its scale, metres (chosen on 40 test renders, checked on 40 val)
     bones: str | tuple = "major"  # "major" (MAJOR_BONES), "body" (all but fingers / toes / eyes) or bone names
     fit_phenotype: bool = True
-    refine_silhouette: bool = False  # stage 4 with the mask term too (poses the whole mesh: ~2x the fit's time
-    # with a mask, for no measured gain: experiments.md)
+    refine_silhouette: bool = True  # stage 4 keeps the mask term (poses the whole mesh: about 2x the fit's time
+    # with a mask; without it the body drifts back out of the silhouette; the photo chain turns it off, its fit to
+    # the image follows)
     yaw_hypotheses: int = 4  # rigid-stage starts, evenly spaced yaws about the torso axis
     keep_hypotheses: int = 1  # hypotheses carried into the pose stage
     min_confidence: float = 0.05  # keypoints below this count as missing

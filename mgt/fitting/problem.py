@@ -289,12 +289,7 @@ class _Problem:
         if self.world is not None and cfg.w_world > 0:
             kp_c = kp_w @ self.R.T + self.t
             rel = kp_c - kp_c[:, 11:13].mean(1, keepdim=True)
-            target = self.world.expand_as(rel)
-            if cfg.world_scale_free:  # the landmarks' directions and depth order, not their (average-adult) size
-                c = self.conf[:, None]
-                scale = (c * rel * target).sum((-1, -2)) / (c * target * target).sum((-1, -2)).clamp_min(1e-9)
-                target = target * scale.detach()[:, None, None]
-            d2 = ((rel - target) ** 2).sum(-1)
+            d2 = ((rel - self.world) ** 2).sum(-1)
             ws = cfg.world_sigma_m ** 2
             out["world"] = cfg.w_world * (self.conf * d2 / (d2 + ws)).sum(-1) / N_KEYPOINTS
         if self.temporal is not None:

@@ -73,6 +73,12 @@ def reconstruct_photo(recon, image, camera=None, person_index: int | None = None
 
     t0 = time.perf_counter()
     world = coco17_world(person) if keypoints is None else None  # 3D evidence only for the detected keypoints
+    if fit_body_cfg is None:
+        from mgt.fitting.config import FitConfig
+
+        # the last pose stage on keypoints alone (half the time; the fit to the image follows and handles the
+        # silhouette; same MPJPE on 40 val renders, docs/experiments.md)
+        fit_body_cfg = FitConfig(refine_silhouette=False)
     params, info = fit_body(kp, cam, recon.body_model, mask=m, cfg=fit_body_cfg, name=name, world=world)
     stages["fit_body_s"] = time.perf_counter() - t0
 

@@ -62,6 +62,8 @@ class AFEN(nn.Module):
             increasing, each in ``[1, n_blocks]``.
         out_per_tap: output channels of each head.
         norm: ``"group"`` (GroupNorm with up to 8 groups) or ``"instance"`` (affine InstanceNorm).
+        stride: the stem's stride s (1 keeps the input resolution): the blocks run at 1/s of it (s^2 fewer
+            pixels, an s times larger receptive field in image pixels); feature pixel j is at image pixel s * j.
 
     Shapes:
         input ``(B, in_channels, H, W)`` -> output ``(B, len(taps) * out_per_tap, H, W)``, the heads'
@@ -77,10 +79,11 @@ class AFEN(nn.Module):
         taps: Sequence[int] = (2, 4, 6),
         out_per_tap: int = 3,
         norm: str = "group",
+        stride: int = 1,
     ):
         super().__init__()
         for name, value in (("in_channels", in_channels), ("width", width), ("n_blocks", n_blocks),
-                            ("out_per_tap", out_per_tap)):
+                            ("out_per_tap", out_per_tap), ("stride", stride)):
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
         taps = tuple(int(t) for t in taps)
@@ -92,9 +95,12 @@ class AFEN(nn.Module):
         self.taps = taps
         self.out_per_tap = out_per_tap
         self.out_channels = len(taps) * out_per_tap
+        self.stride = stride
 
+        # stride s: a (2s+1)-wide kernel centred on input pixel s*j gives output pixel j, so feature pixel j sits at
+        # image pixel s*j (the projection divides pixel coordinates by s)
         self.stem = nn.Sequential(
-            nn.Conv2d(in_channels, width, 3, padding=1, bias=False),
+            nn.Conv2d(in_channels, width, 2 * stride + 1, stride=stride, padding=stride, bias=False),
             _norm(norm, width),
             nn.ReLU(inplace=False),
         )
@@ -102,7 +108,7 @@ class AFEN(nn.Module):
         self.heads = nn.ModuleDict({str(t): nn.Conv2d(width, out_per_tap, 1) for t in taps})
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
-        """(B, in_channels, H, W) image -> (B, out_channels, H, W) appearance features."""
+        """(B, in_channels, H, W) image -> (B, out_channels, ceil(H / stride), ceil(W / stride)) features."""
         if not isinstance(image, torch.Tensor) or image.ndim != 4:
             shape = tuple(image.shape) if isinstance(image, torch.Tensor) else type(image).__name__
             raise ValueError(f"image must be a (B, {self.in_channels}, H, W) tensor, got {shape}")
