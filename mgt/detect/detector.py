@@ -199,7 +199,8 @@ def _is_known(hip: np.ndarray, people: list[Person]) -> bool:
 
 
 def detect_people(image, detector: PoseDetector | None = None, max_people: int = 4,
-                  min_score: float = MIN_DETECTION_SCORE, min_presence: float = MIN_PRESENCE) -> list[Person]:
+                  min_score: float = MIN_DETECTION_SCORE, min_presence: float = MIN_PRESENCE,
+                  whole_image: bool = True) -> list[Person]:
     """Every person in ``image``, largest first.
 
     Args:
@@ -207,6 +208,7 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
         detector: a loaded ``PoseDetector`` (default: a new one).
         max_people: stop after this many.
         min_score: detector score threshold; min_presence: landmark pose-presence threshold.
+        whole_image: when the detector finds nobody, try the landmark model on the whole image (score 0).
     Returns:
         list of ``Person`` (possibly empty).
     """
@@ -234,6 +236,14 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
         if not added or len(people) >= max_people:
             break
         work = _paint_out(image, people)
+    if not people and whole_image:
+        # the detector keys on the face: a person seen from behind, crouched or with the head down can be missed;
+        # the landmark model on the whole image (its second pass re-crops on the person) finds them when the
+        # photo holds one person (9 of the 10 misses of 200 test renders; docs/experiments.md)
+        h, w = image.shape[:2]
+        person = detector.person(image, bp.letterbox_roi(w, h), score=0.0)
+        if person.presence >= min_presence and person.area() > 0:
+            people.append(person)
     people.sort(key=lambda p: -p.area())
     return people
 
