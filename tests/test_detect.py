@@ -365,3 +365,32 @@ def test_fit_body_reads_the_world_landmarks_of_a_detect_file(astronaut, tmp_path
                            (512, 512)) is None
     assert main(["fit-body", str(astronaut), "--keypoints", str(path), "--out", str(tmp_path / "body.json")]) == 0
     assert (tmp_path / "body.json").is_file()
+
+
+def test_bad_inputs_of_the_photo_commands(tmp_path, capsys):
+    import cv2
+
+    from mgt.cli import main
+    from mgt.io import write_image
+
+    write_image(tmp_path / "tiny.png", np.zeros((4, 4, 3), np.uint8))
+    (tmp_path / "a_file").write_text("x")
+    for argv, want in [
+        (["detect", str(tmp_path / "tiny.png"), "--out", str(tmp_path / "o")], "tiny.png: expected"),
+        (["reconstruct", str(tmp_path / "tiny.png"), "--out", str(tmp_path / "o")], "tiny.png: expected"),
+        (["video", str(tmp_path / "missing.mp4"), "--out", str(tmp_path / "o")], "missing.mp4: no such video file"),
+    ]:
+        assert main(argv) == 2
+        assert want in capsys.readouterr().err
+    for cmd in (["detect", str(tmp_path / "tiny.png")], ["reconstruct", str(tmp_path / "tiny.png")]):
+        with pytest.raises(SystemExit):
+            main([*cmd, "--out", str(tmp_path / "a_file" / "sub")])
+        assert "which is a file, not a folder" in capsys.readouterr().err
+    # a video with nobody in it: a clear error and no output folder left behind
+    writer = cv2.VideoWriter(str(tmp_path / "grey.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 10.0, (64, 64))
+    for _ in range(3):
+        writer.write(np.full((64, 64, 3), 128, np.uint8))
+    writer.release()
+    assert main(["video", str(tmp_path / "grey.mp4"), "--out", str(tmp_path / "v"), "--no-progress"]) == 2
+    assert "no person found in any of its 3 frames" in capsys.readouterr().err
+    assert not (tmp_path / "v").exists() and not (tmp_path / "o").exists()

@@ -67,6 +67,18 @@ def image_path(text: str) -> str:
     return text
 
 
+def output_folder(text: str) -> str:
+    """An output folder: missing (created later) or an existing folder, never an existing file (on the path)."""
+    path = Path(text)
+    for part in (path, *path.parents):
+        if part.exists():
+            if not part.is_dir():
+                what = "is" if part == path else f"lies inside {part}, which is"
+                raise argparse.ArgumentTypeError(f"{text!r} {what} a file, not a folder")
+            break
+    return text
+
+
 def weights_path(text: str) -> str:
     """An output ``.pt`` file."""
     if Path(text).suffix.lower() != ".pt":

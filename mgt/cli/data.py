@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from mgt.cli.args import image_path, nonnegative_int, positive_int, size_px
+from mgt.cli.args import image_path, nonnegative_int, output_folder, positive_int, size_px
 
 
 def _cmd_generate(args: argparse.Namespace) -> int:
@@ -76,5 +76,5 @@ def add_parsers(sub) -> None:
     exp.add_argument("data")
     exp.add_argument("--split", default="test")
     exp.add_argument("--count", type=positive_int, default=2, help="samples (default: %(default)s)")
-    exp.add_argument("--out", required=True, help="output folder")
+    exp.add_argument("--out", type=output_folder, required=True, help="output folder")
     exp.set_defaults(func=_cmd_export_registered)

@@ -12,7 +12,7 @@ import json
 import time
 from pathlib import Path
 
-from mgt.cli.args import nonnegative_float, nonnegative_int
+from mgt.cli.args import nonnegative_float, nonnegative_int, output_folder
 from mgt.io import atomic_write, save_mesh, write_image
 
 
@@ -194,7 +194,7 @@ def add_parsers(sub) -> None:
         "write the mesh (OBJ, GLB) and a PNG (input | body estimate | reconstruction | ground truth | error after "
         "ICP), print the metrics. Without weights: the deformation-representation round trip on a random body.",
     )
-    demo.add_argument("--out", default="outputs/demo", help="output folder (default: %(default)s)")
+    demo.add_argument("--out", type=output_folder, default="outputs/demo", help="output folder (default: %(default)s)")
     demo.add_argument("--seed", type=nonnegative_int, default=0, help="random seed of the body (default: %(default)s)")
     demo.add_argument("--weights", default=None,
                       help="trained weights or checkpoint; default: the shipped weights if present, else the "

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from mgt.cli.args import positive_int
+from mgt.cli.args import output_folder, positive_int
 
 
 def _cmd_detect(args: argparse.Namespace) -> int:
@@ -16,7 +16,7 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     image = read_image(args.image)
     detector = PoseDetector(threads=args.threads)
-    people = detect_people(image, detector, max_people=args.max_people)
+    people = detect_people(image, detector, max_people=args.max_people, name=args.image)
     seconds = time.perf_counter() - t0
     if not people:
         raise ValueError(f"{args.image}: no person found (the detector needs a person at least ~1/8 of the image "
@@ -53,7 +53,7 @@ def add_parsers(sub) -> None:
                        "keypoints_openpose.json (BODY_25), keypoints_coco.json (COCO-17), mask_K.png per person "
                        "and overlay.png. People are ordered largest first; `mgt fit-body --person-index K` picks one.")
     d.add_argument("image", help="input photo (PNG/JPEG/...)")
-    d.add_argument("--out", required=True, help="output folder")
+    d.add_argument("--out", type=output_folder, required=True, help="output folder")
     d.add_argument("--max-people", type=positive_int, default=4, help="stop after this many (default: %(default)s)")
     d.add_argument("--threads", type=positive_int, default=2, help="interpreter threads (default: %(default)s)")
     d.add_argument("--no-overlay", action="store_true", help="skip overlay.png")

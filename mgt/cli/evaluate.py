@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from mgt.cli.args import nonnegative_int, positive_int
+from mgt.cli.args import nonnegative_int, output_folder, positive_int
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
@@ -35,7 +35,7 @@ def add_parsers(sub) -> None:
     ev.add_argument("--heatmaps", type=nonnegative_int, nargs="*", default=[], metavar="INDEX",
                     help="samples to draw heat maps of")
     ev.add_argument("--no-upper-bound", action="store_true", help="skip the ground-truth-body runs")
-    ev.add_argument("--out", default="outputs/evaluate")
+    ev.add_argument("--out", type=output_folder, default="outputs/evaluate")
     ev.add_argument("--no-progress", action="store_true")
     ev.set_defaults(func=_cmd_evaluate)
 

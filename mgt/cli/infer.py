@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from mgt.cli.args import nonnegative_float, nonnegative_int, positive_float, positive_int, size_px
+from mgt.cli.args import nonnegative_float, nonnegative_int, output_folder, positive_float, positive_int, size_px
 
 
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
@@ -39,7 +39,7 @@ def _cmd_reconstruct_photo(args: argparse.Namespace) -> int:
     image = read_image(args.image)
     out = recon.reconstruct_photo(image, camera=args.camera, person_index=args.person_index, mask=args.mask,
                                   keypoints=args.keypoints, fit=not args.no_fit, refine=args.refine,
-                                  normals=args.normals)
+                                  normals=args.normals, name=args.image)
     inputs = out.photo_inputs
     files = out.save(args.out, image=image, mask=inputs["mask"], overlay=not args.no_overlay)
     body = json.dumps(params_to_json(inputs["params"], recon.body_model), indent=1) + "\n"
@@ -127,7 +127,7 @@ def add_parsers(sub) -> None:
     rc.add_argument("--keypoints", default=None,
                     help="2D keypoints of the person (OpenPose / COCO / MediaPipe JSON) for the fit to the mask "
                     "(without --body: instead of the detected ones)")
-    rc.add_argument("--out", required=True, help="output folder")
+    rc.add_argument("--out", type=output_folder, required=True, help="output folder")
     rc.add_argument("--weights", default=None, help="weights or checkpoint (default: the shipped weights)")
     rc.add_argument("--no-overlay", action="store_true", help="skip the overlay PNG")
     rc.add_argument("--refine", action="store_true",
@@ -153,7 +153,7 @@ def add_parsers(sub) -> None:
     vd.add_argument("--person-index", type=nonnegative_int, default=None,
                     help="without --bodies: which person of the first frame to track (largest first; default 0)")
     vd.add_argument("--camera", default=None, help="camera JSON for all frames, or .jsonl with one per frame")
-    vd.add_argument("--out", required=True, help="output folder")
+    vd.add_argument("--out", type=output_folder, required=True, help="output folder")
     vd.add_argument("--weights", default=None, help="weights or checkpoint (default: the shipped weights)")
     vd.add_argument("--batch", type=positive_int, default=4, help="frames per network pass (default: %(default)s)")
     vd.add_argument("--ply", action="store_true", help="also write frames/NNNNNN.ply")

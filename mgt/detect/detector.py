@@ -200,7 +200,7 @@ def _is_known(hip: np.ndarray, people: list[Person]) -> bool:
 
 def detect_people(image, detector: PoseDetector | None = None, max_people: int = 4,
                   min_score: float = MIN_DETECTION_SCORE, min_presence: float = MIN_PRESENCE,
-                  whole_image: bool = True) -> list[Person]:
+                  whole_image: bool = True, name: str = "image") -> list[Person]:
     """Every person in ``image``, largest first.
 
     Args:
@@ -209,13 +209,14 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
         max_people: stop after this many.
         min_score: detector score threshold; min_presence: landmark pose-presence threshold.
         whole_image: when the detector finds nobody, try the landmark model on the whole image (score 0).
+        name: how errors refer to the image (e.g. its path).
     Returns:
         list of ``Person`` (possibly empty).
     """
     image = np.asarray(image)
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8 or min(image.shape[:2]) < 8:
-        raise ValueError(f"image: expected an (H, W, 3) uint8 RGB array of at least 8 x 8 pixels, got "
-                         f"{image.shape} {image.dtype}")
+        raise ValueError(f"{name}: expected an (H, W, 3) uint8 RGB image of at least 8 x 8 pixels, got shape "
+                         f"{image.shape} ({image.dtype})")
     if int(max_people) < 1:
         raise ValueError(f"max_people: expected >= 1, got {max_people}")
     detector = detector or PoseDetector()

@@ -23,7 +23,7 @@ from mgt.inference.inputs import read_camera, read_image, read_mask
 
 def reconstruct_photo(recon, image, camera=None, person_index: int | None = None, mask=None, keypoints=None,
                       fit: bool = True, refine: bool = False, normals=None, detector=None, fit_body_cfg=None,
-                      fit_cfg=None, max_people: int = 4):
+                      fit_cfg=None, max_people: int = 4, name: str | None = None):
     """Reconstruct the person in ``image`` without a body estimate.
 
     Args:
@@ -35,6 +35,7 @@ def reconstruct_photo(recon, image, camera=None, person_index: int | None = None
         fit: fit the network's output to the mask (and keypoints); refine / normals: the normal-map stage.
         detector: a loaded ``mgt.detect.PoseDetector`` (reused between calls); fit_body_cfg: ``FitConfig`` of the
             body fit; fit_cfg: ``ImageFitConfig`` of the fit to the image.
+        name: how errors refer to the image (default: its path, or "image" for an array).
     Returns:
         the ``Reconstruction``; ``photo`` holds the front end's report, ``photo_inputs`` the detected ``people``,
         the fitted body ``params``, the ``keypoints`` (17, 3) and ``mask`` (H, W) used.
@@ -47,8 +48,9 @@ def reconstruct_photo(recon, image, camera=None, person_index: int | None = None
     from mgt.fitting.keypoints import read_keypoints
 
     t_start = time.perf_counter()
-    name = str(image) if not isinstance(image, np.ndarray) else "image"
-    img = read_image(image)
+    if name is None:
+        name = str(image) if not isinstance(image, np.ndarray) else "image"
+    img = read_image(image, name=name)
     h, w = img.shape[:2]
     cam = read_camera(camera, w, h)
     if person_index is not None and (isinstance(person_index, bool) or int(person_index) < 0):
@@ -57,7 +59,7 @@ def reconstruct_photo(recon, image, camera=None, person_index: int | None = None
 
     t0 = time.perf_counter()
     detector = detector or PoseDetector()
-    people = detect_people(img, detector, max_people=max_people)
+    people = detect_people(img, detector, max_people=max_people, name=name)
     stages["detect_s"] = time.perf_counter() - t0
     if not people:
         raise ValueError(f"{name}: no person found (the detector needs a person at least ~1/8 of the image height, "
@@ -142,6 +144,8 @@ def video_bodies(body_model, video, out_dir, camera=None, person_index: int = 0,
     from mgt.io import atomic_write, write_image
 
     video, folder = Path(video), Path(out_dir) / "detect"
+    if not video.is_file():
+        raise FileNotFoundError(f"{video}: no such video file")
     key = {"video": _digest(video), "camera": None if camera is None else _digest(Path(camera)),
            "person_index": int(person_index), "body_model": body_model.name, "version": 1}
     done_path = folder / "done.json"
@@ -153,6 +157,7 @@ def video_bodies(body_model, video, out_dir, camera=None, person_index: int = 0,
         if done.get("key") == key and (folder / "bodies.jsonl").is_file():
             return {**done["report"], "bodies": folder / "bodies.jsonl", "masks": folder / "masks", "reused": True}
     t0 = time.perf_counter()
+    existed, out_existed = folder.exists(), folder.parent.exists()
     cap = _open_video(video)
     try:
         width, height = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
@@ -187,10 +192,15 @@ def video_bodies(body_model, video, out_dir, camera=None, person_index: int = 0,
         bar.close()
     finally:
         cap.release()
-    if not kps:
-        raise ValueError(f"{video}: no frames could be read")
-    if len(missing) == len(kps):
-        raise ValueError(f"{video}: no person found in any of its {len(kps)} frames")
+    if not kps or len(missing) == len(kps):
+        import shutil
+
+        if not existed:  # nothing of this failed run stays behind
+            shutil.rmtree(folder, ignore_errors=True)
+            if not out_existed and folder.parent.is_dir() and not any(folder.parent.iterdir()):
+                folder.parent.rmdir()
+        raise ValueError(f"{video}: no frames could be read" if not kps else
+                         f"{video}: no person found in any of its {len(kps)} frames")
     text = "".join(line + "\n" for line in lines)
     atomic_write(folder / "keypoints.jsonl", lambda tmp: Path(tmp).write_text(text))
     t_detect = time.perf_counter() - t0
