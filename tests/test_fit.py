@@ -328,3 +328,19 @@ def test_world_keypoints_are_checked(body, samples):
     bad[3, 1] = np.inf
     with pytest.raises(ValueError, match="world keypoints"):
         fit_body(s["keypoints"], s["camera"], body, world=bad)
+
+
+def test_world_keypoints_keep_a_standing_body_standing_with_one_bad_ankle(body, samples):
+    """One ankle keypoint 30 px off (the issue's 'standing man turned into a sitting pose' case): with the world
+    landmarks the ankles stay under the hips (small depth offset from the pelvis), as in the ground truth."""
+    s = samples[0]
+    kp = s["keypoints"].copy()
+    kp[15, 1] -= 30.0 * SIZE / 256  # the left ankle 30 px (at 256 px) too high
+    world = _gt_world(body, s, 0.02)
+    params, _ = fit_body(kp, s["camera"], body, world=world)
+    with torch.no_grad():
+        k = body_keypoints(body, params)[0].numpy() @ s["camera"].R.T + s["camera"].t
+        g = body_keypoints(body, s["gt"])[0].numpy() @ s["camera"].R.T + s["camera"].t
+    depth_fit = k[15:17, 2] - k[11:13, 2].mean()
+    depth_gt = g[15:17, 2] - g[11:13, 2].mean()
+    assert np.abs(depth_fit - depth_gt).max() < 0.15, (depth_fit, depth_gt)
