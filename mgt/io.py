@@ -202,6 +202,27 @@ def decode_mask(data: bytes, where: str):
     return (arr > 0).any(axis=2) if arr.ndim == 3 else arr > 0
 
 
+def as_rgb_image(image, name: str = "image"):
+    """An image array as (H, W, 3) uint8 RGB: grey (H, W) repeated, RGBA's alpha dropped, floats in [0, 1] scaled.
+
+    Raises:
+        ValueError: another shape, smaller than 8 x 8 pixels, or non-finite / non-numeric values (names ``name``).
+    """
+    import numpy as np
+
+    arr = np.asarray(image)
+    if arr.ndim == 2:
+        arr = np.repeat(arr[..., None], 3, axis=2)
+    if arr.ndim != 3 or arr.shape[2] not in (3, 4) or min(arr.shape[:2]) < 8:
+        raise ValueError(f"{name}: expected an (H, W, 3) RGB image of at least 8x8 pixels, got shape {arr.shape}")
+    arr = arr[..., :3]
+    if arr.dtype == np.uint8:
+        return np.ascontiguousarray(arr)
+    if not np.issubdtype(arr.dtype, np.floating) or not np.isfinite(arr).all():
+        raise ValueError(f"{name}: expected uint8 or finite float values in [0, 1]")
+    return (np.clip(arr, 0.0, 1.0) * 255 + 0.5).astype(np.uint8)
+
+
 def write_image(path: str | os.PathLike, image, rgb: bool = True, params: tuple = ()) -> Path:
     """Encode ``image`` (uint8 (H, W, 3) RGB, or BGR with ``rgb=False``, or (H, W) grey) by the suffix of
     ``path`` and write it atomically. OpenCV never sees the path (any file name the OS accepts works)."""

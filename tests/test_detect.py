@@ -136,12 +136,16 @@ def test_fetch_from_a_local_wheel_and_refuse_a_tampered_one(tmp_path):
     assert models.models_present(tmp_path / "cache")
 
     bad = dict(good)
-    bad[models.MODELS["pose_detection"].member] = b"not a model"
+    bad[models.MODELS["pose_landmark_full"].member] = b"not a model"  # the second member: the first is fine
     wheel = _fake_wheel(tmp_path / "bad.whl", bad)
     with pytest.raises(models.ModelFetchError, match="sha256") as err:
         models.fetch_models(wheel=wheel, cache_dir=tmp_path / "cache2")
-    assert hashlib.sha256(b"not a model").hexdigest() in str(err.value)
-    assert not (models.model_dir(tmp_path / "cache2") / "pose_detection.tflite").exists()
+    assert hashlib.sha256(b"not a model").hexdigest() in str(err.value) and "nothing was written" in str(err.value)
+    assert not models.model_dir(tmp_path / "cache2").exists()
+    # a forced fetch from a bad wheel leaves the good cached files in place
+    with pytest.raises(models.ModelFetchError):
+        models.fetch_models(wheel=wheel, cache_dir=tmp_path / "cache", force=True)
+    assert models.models_present(tmp_path / "cache")
     with pytest.raises(models.ModelFetchError, match="has no"):
         models.fetch_models(wheel=_fake_wheel(tmp_path / "empty.whl", {"x": b""}), cache_dir=tmp_path / "c3")
     (tmp_path / "junk.whl").write_text("junk")
@@ -320,7 +324,7 @@ def test_video_without_bodies_tracks_fits_and_reuses(astronaut, tmp_path, capsys
     path = tmp_path / "clip.mp4"
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 10.0, (256, 256))
     for k in range(3):
-        writer.write(np.roll(im, 3 * k, axis=1))
+        writer.write(np.roll(im, 10 * k, axis=1))
     writer.release()
     out = tmp_path / "out"
     assert main(["video", str(path), "--out", str(out), "--no-progress", "--no-overlay"]) == 0
@@ -332,7 +336,7 @@ def test_video_without_bodies_tracks_fits_and_reuses(astronaut, tmp_path, capsys
     assert len(list((out / "detect" / "masks").glob("*.png"))) == 3
     kp = [json.loads(x) for x in (out / "detect" / "keypoints.jsonl").read_text().splitlines()]
     noses = [d["landmarks"][0][0]["x"] * 256 for d in kp]
-    assert noses[0] < noses[1] < noses[2] and 4 < noses[2] - noses[0] < 8  # the clip moves 3 px a frame
+    assert noses[0] < noses[1] < noses[2] and 14 < noses[2] - noses[0] < 26  # the clip moves 10 px a frame
     rep = json.loads((out / "report.json").read_text())
     assert rep["frames"] == 3
     from mgt.body import get_body_model
@@ -363,8 +367,12 @@ def test_fit_body_reads_the_world_landmarks_of_a_detect_file(astronaut, tmp_path
     # the other layouts carry no world landmarks: the fit runs on the 2D keypoints only
     assert _detected_world(tmp_path / "keypoints_coco.json", read_keypoints(tmp_path / "keypoints_coco.json"),
                            (512, 512)) is None
+    capsys.readouterr()
     assert main(["fit-body", str(astronaut), "--keypoints", str(path), "--out", str(tmp_path / "body.json")]) == 0
-    assert (tmp_path / "body.json").is_file()
+    assert "+ world landmarks" in capsys.readouterr().out and (tmp_path / "body.json").is_file()
+    # landmarks outside the image (the legs of this portrait) get confidence 0 in every layout
+    kp_coco = read_keypoints(tmp_path / "keypoints_coco.json")
+    assert np.allclose(kp[:, 2], kp_coco[:, 2], atol=0.01) and kp[11:, 2].max() == 0.0
 
 
 def test_bad_inputs_of_the_photo_commands(tmp_path, capsys):
@@ -376,12 +384,12 @@ def test_bad_inputs_of_the_photo_commands(tmp_path, capsys):
     write_image(tmp_path / "tiny.png", np.zeros((4, 4, 3), np.uint8))
     (tmp_path / "a_file").write_text("x")
     for argv, want in [
-        (["detect", str(tmp_path / "tiny.png"), "--out", str(tmp_path / "o")], "tiny.png: expected"),
-        (["reconstruct", str(tmp_path / "tiny.png"), "--out", str(tmp_path / "o")], "tiny.png: expected"),
+        (["detect", str(tmp_path / "tiny.png"), "--out", str(tmp_path / "o")], "tiny.png: expected an (H, W, 3)"),
+        (["reconstruct", str(tmp_path / "tiny.png"), "--out", str(tmp_path / "o")], "tiny.png: expected an (H, W, 3)"),
         (["video", str(tmp_path / "missing.mp4"), "--out", str(tmp_path / "o")], "missing.mp4: no such video file"),
     ]:
         assert main(argv) == 2
-        assert want in capsys.readouterr().err
+        assert want in capsys.readouterr().err, want
     for cmd in (["detect", str(tmp_path / "tiny.png")], ["reconstruct", str(tmp_path / "tiny.png")]):
         with pytest.raises(SystemExit):
             main([*cmd, "--out", str(tmp_path / "a_file" / "sub")])

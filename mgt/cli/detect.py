@@ -12,6 +12,7 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     from mgt.detect.detector import PoseDetector, detect_people
     from mgt.detect.formats import missing_parts, write_detections
     from mgt.inference.inputs import read_image
+    from mgt.inference.photo import NO_PERSON
 
     t0 = time.perf_counter()
     image = read_image(args.image)
@@ -19,8 +20,7 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     people = detect_people(image, detector, max_people=args.max_people, name=args.image)
     seconds = time.perf_counter() - t0
     if not people:
-        raise ValueError(f"{args.image}: no person found (the detector needs a person at least ~1/8 of the image "
-                         "height, mostly in view)")
+        raise ValueError(f"{args.image}: {NO_PERSON}")
     files = write_detections(args.out, image, people, overlay=not args.no_overlay)
     print(f"{args.image}: {len(people)} {'person' if len(people) == 1 else 'people'} in {seconds:.2f} s "
           "(largest first; --person-index picks one downstream)")
@@ -34,11 +34,9 @@ def _cmd_detect(args: argparse.Namespace) -> int:
 
 
 def _cmd_fetch_models(args: argparse.Namespace) -> int:
-    from mgt.detect.models import fetch_models, model_dir, remove_models
+    from mgt.detect.models import fetch_models, model_dir
 
-    if args.force:
-        remove_models()
-    paths = fetch_models(wheel=args.wheel)
+    paths = fetch_models(wheel=args.wheel, force=args.force)
     print(f"detector models ready in {model_dir()}:")
     for name, path in paths.items():
         print(f"  {name:20s} {path}")
@@ -65,5 +63,7 @@ def add_parsers(sub) -> None:
                        "(default ~/.cache/mgt/models). Offline machines: download the wheel elsewhere and pass "
                        "--wheel.")
     f.add_argument("--wheel", default=None, help="a local mediapipe-0.10.21 wheel instead of downloading")
-    f.add_argument("--force", action="store_true", help="delete the cached files first")
+    f.add_argument("--force", action="store_true",
+                   help="fetch again even when the cached files are good (they are replaced only once the new ones "
+                   "are verified)")
     f.set_defaults(func=_cmd_fetch_models)

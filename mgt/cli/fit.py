@@ -96,7 +96,8 @@ def _detected_world(path: Path, kp, image_size):
     """
     import numpy as np
 
-    from mgt.fitting.keypoints import MEDIAPIPE33_TO_COCO17, parse_people
+    from mgt.detect.formats import world33_to_coco17
+    from mgt.fitting.keypoints import parse_people
     from mgt.schemas import parse_json
 
     try:
@@ -108,11 +109,13 @@ def _detected_world(path: Path, kp, image_size):
     _, people = parse_people(doc, "mediapipe", image_size, name=str(path))
     for k, person in enumerate(people):
         if isinstance(person, np.ndarray) and np.allclose(person, kp) and k < len(doc["detections"]):
-            world = np.asarray(doc["detections"][k].get("world_landmarks", []), dtype=np.float64)
+            try:
+                world = np.asarray(doc["detections"][k].get("world_landmarks", []), dtype=np.float64)
+            except (TypeError, ValueError, AttributeError):
+                return None
             if world.shape != (33, 3) or not np.isfinite(world).all():
                 return None
-            w = world[list(MEDIAPIPE33_TO_COCO17)]
-            return w - w[11:13].mean(0)
+            return world33_to_coco17(world)
     return None
 
 
@@ -152,8 +155,9 @@ def run_fit_body(args: argparse.Namespace) -> int:
         camera = _cameras(args.camera, width, height, None)
         params, info = fit_body(kp, camera, body, mask=mask, init=init, cfg=cfg, name=str(kp_path), world=world)
         path = _write_json(str(out), params_to_json(params, body))
-        print(f"fitted {kp_path}: {info['keypoints_used']} keypoints, reprojection error {info['reprojection_px']:.1f} "
-              f"px (confidence-weighted mean), depth {info['depth_m']:.2f} m, {info['seconds']:.1f} s")
+        print(f"fitted {kp_path}: {info['keypoints_used']} keypoints" + (" + world landmarks" if world is not None
+              else "") + f", reprojection error {info['reprojection_px']:.1f} px (confidence-weighted mean), depth "
+              f"{info['depth_m']:.2f} m, {info['seconds']:.1f} s")
         print(f"wrote {path}")
         return 0
 

@@ -111,13 +111,15 @@ class PoseDetector:
 
     # ------------------------------------------------------------------------------------------ model passes
     @staticmethod
-    def crop(image: np.ndarray, roi, n: int, border: int = 0) -> np.ndarray:
-        """The ROI of ``image`` (H, W, 3) uint8 as an (n, n, 3) uint8 crop (outside the image: ``border``)."""
+    def crop(image: np.ndarray, roi, n: int, replicate: bool = False) -> np.ndarray:
+        """The ROI of ``image`` (H, W, 3) uint8 as an (n, n, 3) uint8 crop; outside the image black, or the edge
+        pixels repeated (``replicate``: what the landmark model was trained with; the detector gets black)."""
         import cv2
 
         m = bp.roi_affine(*roi, n)
-        return cv2.warpAffine(image, m, (n, n), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                              borderMode=cv2.BORDER_CONSTANT, borderValue=(border, border, border))
+        border = cv2.BORDER_REPLICATE if replicate else cv2.BORDER_CONSTANT
+        return cv2.warpAffine(image, m, (n, n), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=border,
+                              borderValue=(0, 0, 0))
 
     def detections(self, image: np.ndarray, min_score: float = MIN_DETECTION_SCORE):
         """Person detections on the whole (letter-boxed) image.
@@ -149,7 +151,7 @@ class PoseDetector:
 
         h, w = image.shape[:2]
         n = bp.LANDMARK_SIZE
-        crop = self.crop(image, roi, n)
+        crop = self.crop(image, roi, n, replicate=True)
         self._lm.set_tensor(self._lm_in, (crop.astype(np.float32) / 255.0)[None])
         self._lm.invoke()
         lms = bp.decode_landmarks(self._lm.get_tensor(self._lm_points)[0], *roi)
@@ -160,15 +162,19 @@ class PoseDetector:
                               borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         return lms, world, mask, presence
 
-    def person(self, image: np.ndarray, roi, score: float = 1.0, box=None) -> Person:
-        """Landmarks, world landmarks and mask of the person in ``roi`` (``self.refine`` passes)."""
+    def person(self, image: np.ndarray, roi, score: float = 1.0, box=None,
+               min_presence: float = MIN_PRESENCE) -> Person:
+        """Landmarks, world landmarks and mask of the person in ``roi`` (``self.refine`` passes; a pass that finds
+        no pose, presence < ``min_presence``, ends the refinement)."""
         t0 = time.perf_counter()
         for k in range(self.refine):
             lms, world, mask, presence = self.landmarks(image, roi)
-            if k + 1 < self.refine and presence >= MIN_PRESENCE:
+            if presence < min_presence:
+                break
+            if k + 1 < self.refine:
                 roi = bp.roi_from_points(lms[33, :2], lms[34, :2])
         if box is None:
-            box = np.concatenate([lms[:33, :2].min(0), lms[:33, :2].max(0)])
+            box = np.concatenate([lms[:bp.N_LANDMARKS, :2].min(0), lms[:bp.N_LANDMARKS, :2].max(0)])
         return Person(landmarks=lms[:bp.N_LANDMARKS], world=world[:bp.N_LANDMARKS], mask=mask, score=float(score),
                       presence=presence, box=np.asarray(box, np.float64), roi=roi,
                       seconds=time.perf_counter() - t0, aux=lms[bp.N_LANDMARKS:])
@@ -213,10 +219,9 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
     Returns:
         list of ``Person`` (possibly empty).
     """
-    image = np.asarray(image)
-    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8 or min(image.shape[:2]) < 8:
-        raise ValueError(f"{name}: expected an (H, W, 3) uint8 RGB image of at least 8 x 8 pixels, got shape "
-                         f"{image.shape} ({image.dtype})")
+    from mgt.io import as_rgb_image
+
+    image = as_rgb_image(image, name)
     if int(max_people) < 1:
         raise ValueError(f"max_people: expected >= 1, got {max_people}")
     detector = detector or PoseDetector()
@@ -249,20 +254,13 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
     return people
 
 
-def _box_iou(a, b) -> float:
-    lo, hi = np.maximum(a[:2], b[:2]), np.minimum(a[2:], b[2:])
-    inter = float(np.prod(np.clip(hi - lo, 0.0, None)))
-    union = float(np.prod(a[2:] - a[:2]) + np.prod(b[2:] - b[:2])) - inter
-    return inter / union if union > 0 else 0.0
-
-
 def landmark_box(person: Person) -> np.ndarray:
     """[u_min, v_min, u_max, v_max] of the 33 landmarks."""
     return np.concatenate([person.landmarks[:, :2].min(0), person.landmarks[:, :2].max(0)])
 
 
 def track_person(image, detector: PoseDetector, previous: Person | None = None, person_index: int = 0,
-                 min_presence: float = MIN_PRESENCE) -> Person | None:
+                 min_presence: float = MIN_PRESENCE) -> tuple[Person | None, bool]:
     """The person of a video frame: re-cropped from the previous frame's landmarks, else detected again.
 
     Without ``previous`` (the first frame, or after losing the person) every person is detected and the
@@ -270,17 +268,17 @@ def track_person(image, detector: PoseDetector, previous: Person | None = None, 
     (MediaPipe's tracking), and when that finds no pose, the detection overlapping the previous person most.
 
     Returns:
-        the ``Person``, or None when nobody is in the frame.
+        (the ``Person`` or None when nobody (or not person ``person_index``) is in the frame, whether it came from a
+        fresh detection rather than tracking).
     """
-    image = np.asarray(image)
     if previous is not None:
-        p = detector.person(image, previous.next_roi(), score=previous.score)
+        p = detector.person(image, previous.next_roi(), score=previous.score, min_presence=min_presence)
         if p.presence >= min_presence:
-            return p
-    people = detect_people(image, detector, min_presence=min_presence)
-    if not people:
-        return None
+            return p, False
+    people = detect_people(image, detector, max_people=max(4, int(person_index) + 1), min_presence=min_presence)
     if previous is None:
-        return people[min(int(person_index), len(people) - 1)] if person_index < len(people) else None
+        return (people[int(person_index)] if int(person_index) < len(people) else None), True
+    if not people:
+        return None, True
     box = landmark_box(previous)
-    return max(people, key=lambda q: _box_iou(landmark_box(q), box))
+    return max(people, key=lambda q: float(bp.box_iou(box, landmark_box(q)[None])[0])), True

@@ -2,7 +2,8 @@
 
 Written by ``mgt detect`` into its output folder (people largest first; ``--person-index`` downstream picks one):
 
-* ``keypoints.json``: MediaPipe-33 landmarks normalised to the image (what ``mgt fit-body`` reads), with
+* ``keypoints.json``: MediaPipe-33 landmarks normalised to the image (what ``mgt fit-body`` reads; ``visibility`` is 0
+  for landmarks outside the image, the model's own value is ``model_visibility``), with
   ``image_width`` / ``image_height`` and, per person (``detections``), score, presence, box, world landmarks
   (metres), the parts cut off by the image border and the mask file.
 * ``keypoints_openpose.json`` (BODY_25) and ``keypoints_coco.json`` (COCO-17): the same people in those layouts.
@@ -50,7 +51,12 @@ def coco17(person) -> np.ndarray:
 
 def coco17_world(person) -> np.ndarray:
     """(17, 3) world landmarks (metres, camera axes) in COCO-17 order, relative to the mid-hip (for ``fit_body``)."""
-    w = person.world[list(MEDIAPIPE33_TO_COCO17)]
+    return world33_to_coco17(person.world)
+
+
+def world33_to_coco17(world33) -> np.ndarray:
+    """(33, 3) MediaPipe world landmarks -> (17, 3) COCO-17 order, relative to the mid-hip."""
+    w = np.asarray(world33, np.float64)[list(MEDIAPIPE33_TO_COCO17)]
     return w - w[11:13].mean(0)
 
 
@@ -87,9 +93,10 @@ def people_json(people: list, width: int, height: int, mask_names: list[str] | N
     landmarks, meta = [], []
     for k, p in enumerate(people):
         lm = p.landmarks
+        conf = keypoint_confidence(p)  # 0 outside the image: readers must not fit extrapolated points
         landmarks.append([{"x": _r((u + 0.5) / width), "y": _r((v + 0.5) / height), "z": _r(z / width),
-                           "visibility": _r(vis, 4), "presence": _r(pres, 4)}
-                          for u, v, z, vis, pres in lm])
+                           "visibility": _r(c, 4), "model_visibility": _r(vis, 4), "presence": _r(pres, 4)}
+                          for (u, v, z, vis, pres), c in zip(lm, conf, strict=True)])
         meta.append({"score": _r(p.score, 4), "presence": _r(p.presence, 4),
                      "box": [_r(b, 1) for b in p.box], "mask_area_px": p.area(),
                      "cut_off": missing_parts(p),
@@ -153,6 +160,9 @@ def write_detections(out_dir: str | Path, image: np.ndarray, people: list, overl
     h, w = image.shape[:2]
     files: dict[str, Path] = {}
     names = [f"mask_{k}.png" for k in range(len(people))]
+    for old in out_dir.glob("mask_*.png"):  # an earlier run that found more people
+        if old.name not in names and old.stem[5:].isdigit():
+            old.unlink()
     for k, p in enumerate(people):
         files[f"mask {k}"] = write_image(out_dir / names[k], p.binary_mask().astype(np.uint8) * 255, rgb=False)
 

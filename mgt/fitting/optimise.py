@@ -280,7 +280,7 @@ def fit_sequence(keypoints, cameras, body_model: BodyModel, masks=None, init=Non
     cams = list(cameras) if isinstance(cameras, (list, tuple)) else [cameras] * n
     if len(cams) != n:
         raise ValueError(f"cameras: {len(cams)} cameras for {n} frames")
-    ms = masks if masks is not None else [None] * n  # any sequence (read on access)
+    ms = [None] * n if masks is None else masks if hasattr(masks, "__getitem__") else list(masks)  # read on access
     if len(ms) != n:
         raise ValueError(f"masks: {len(ms)} masks for {n} frames")
     ws = [None] * n if world is None else [None if w is None else _check_world(w, f"{name}: frame {t}")

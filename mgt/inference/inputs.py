@@ -46,17 +46,9 @@ def read_image(image, name: str = "image") -> np.ndarray:
     """An RGB image as (H, W, 3) uint8 from a path or an array ((H, W), (H, W, 3|4), uint8 or float in [0, 1])."""
     if isinstance(image, (str, Path)):
         return imread(image)
-    arr = np.asarray(image)
-    if arr.ndim == 2:
-        arr = np.repeat(arr[..., None], 3, axis=2)
-    if arr.ndim != 3 or arr.shape[2] not in (3, 4) or min(arr.shape[:2]) < 8:
-        raise ValueError(f"{name}: expected an (H, W, 3) RGB image of at least 8x8 pixels, got shape {arr.shape}")
-    arr = arr[..., :3]
-    if arr.dtype == np.uint8:
-        return np.ascontiguousarray(arr)
-    if not np.issubdtype(arr.dtype, np.floating) or not np.isfinite(arr).all():
-        raise ValueError(f"{name}: expected uint8 or finite float values in [0, 1]")
-    return (np.clip(arr, 0.0, 1.0) * 255 + 0.5).astype(np.uint8)
+    from mgt.io import as_rgb_image
+
+    return as_rgb_image(image, name)
 
 
 def read_mask(mask, shape: tuple[int, int], name: str = "mask") -> np.ndarray | None:

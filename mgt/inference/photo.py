@@ -12,6 +12,7 @@ the report JSON.
 from __future__ import annotations
 
 import json
+import shutil
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -19,6 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from mgt.inference.inputs import read_camera, read_image, read_mask
+
+NO_PERSON = "no person found (the detector needs a person at least ~1/8 of the image height, mostly in view)"
 
 
 def reconstruct_photo(recon, image, camera=None, person_index: int | None = None, mask=None, keypoints=None,
@@ -59,11 +62,11 @@ def reconstruct_photo(recon, image, camera=None, person_index: int | None = None
 
     t0 = time.perf_counter()
     detector = detector or PoseDetector()
-    people = detect_people(img, detector, max_people=max_people, name=name)
+    wanted = max(int(max_people), 1 if person_index is None else int(person_index) + 1)
+    people = detect_people(img, detector, max_people=wanted, name=name)
     stages["detect_s"] = time.perf_counter() - t0
     if not people:
-        raise ValueError(f"{name}: no person found (the detector needs a person at least ~1/8 of the image height, "
-                         "mostly in view); give --body to reconstruct from your own body estimate")
+        raise ValueError(f"{name}: {NO_PERSON}; give --body to reconstruct from your own body estimate")
     k = 0 if person_index is None else int(person_index)
     if k >= len(people):
         raise ValueError(f"person_index {k}: only {len(people)} {'person' if len(people) == 1 else 'people'} found "
@@ -157,15 +160,17 @@ def video_bodies(body_model, video, out_dir, camera=None, person_index: int = 0,
         if done.get("key") == key and (folder / "bodies.jsonl").is_file():
             return {**done["report"], "bodies": folder / "bodies.jsonl", "masks": folder / "masks", "reused": True}
     t0 = time.perf_counter()
-    existed, out_existed = folder.exists(), folder.parent.exists()
+    out_existed = folder.parent.exists()
+    if folder.exists():  # another job's detections (the key differs): start clean, no stale masks
+        shutil.rmtree(folder)
     cap = _open_video(video)
+    bar = None
     try:
-        width, height = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
         counted = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
         detector = detector or PoseDetector()
         (folder / "masks").mkdir(parents=True, exist_ok=True)
         kps, worlds, mask_paths, lines = [], [], [], []
-        prev, redetected, missing = None, 0, []
+        prev, redetected, missing, size = None, 0, [], None
         bar = tqdm(total=counted if counted > 0 else None, unit="frame", desc="detect", disable=not progress)
         while True:
             ok, frame = cap.read()
@@ -173,14 +178,17 @@ def video_bodies(body_model, video, out_dir, camera=None, person_index: int = 0,
                 break
             k = len(kps)
             rgb = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
-            person = track_person(rgb, detector, prev, person_index)
+            if size is None:
+                size = rgb.shape[1], rgb.shape[0]  # the decoded frames' size (a header can say otherwise)
+            width, height = size
+            person, fresh = track_person(rgb, detector, prev, person_index)
             if person is None:
                 missing.append(k)
                 kps.append(np.zeros((N_KEYPOINTS, 3)))
                 worlds.append(None)
                 mask = np.zeros((height, width), bool)
             else:
-                redetected += prev is None
+                redetected += bool(fresh and k > 0)
                 kps.append(coco17(person))
                 worlds.append(coco17_world(person))
                 mask = person.binary_mask()
@@ -189,22 +197,21 @@ def video_bodies(body_model, video, out_dir, camera=None, person_index: int = 0,
             mask_paths.append(write_image(path, mask.astype(np.uint8) * 255, rgb=False))
             lines.append(json.dumps(people_json([] if person is None else [person], width, height)))
             bar.update(1)
-        bar.close()
     finally:
+        if bar is not None:
+            bar.close()
         cap.release()
     if not kps or len(missing) == len(kps):
-        import shutil
-
-        if not existed:  # nothing of this failed run stays behind
-            shutil.rmtree(folder, ignore_errors=True)
-            if not out_existed and folder.parent.is_dir() and not any(folder.parent.iterdir()):
-                folder.parent.rmdir()
+        shutil.rmtree(folder, ignore_errors=True)  # nothing of this failed run stays behind
+        if not out_existed and folder.parent.is_dir() and not any(folder.parent.iterdir()):
+            folder.parent.rmdir()
+        who = "no person" if int(person_index) == 0 else f"no person {person_index} (largest first, from 0)"
         raise ValueError(f"{video}: no frames could be read" if not kps else
-                         f"{video}: no person found in any of its {len(kps)} frames")
+                         f"{video}: {who} found in any of its {len(kps)} frames")
     text = "".join(line + "\n" for line in lines)
     atomic_write(folder / "keypoints.jsonl", lambda tmp: Path(tmp).write_text(text))
     t_detect = time.perf_counter() - t0
-    cams = _cameras(camera, len(kps), width, height)
+    cams = _cameras(camera, len(kps), *size)
     bodies, info = fit_sequence(np.stack(kps), cams, body_model, masks=_MaskFiles(mask_paths), world=worlds,
                                 cfg=cfg, progress=progress, name=str(video))
     rows = "".join(json.dumps({"frame": t, **params_to_json(p, body_model)}) + "\n" for t, p in enumerate(bodies))
