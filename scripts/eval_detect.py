@@ -50,6 +50,7 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--no-world", action="store_true", help="fit without the world-landmark 3D term")
     ap.add_argument("--no-baseline", action="store_true", help="skip the GT-keypoint (3 px noise) fit")
+    ap.add_argument("--ray", action="store_true", help="turn the world landmarks onto the ray through the hips")
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                     help="FitConfig fields for the detected chain, e.g. w_world=3 world_sigma_m=0.15")
     args = ap.parse_args()
@@ -58,7 +59,7 @@ def main() -> None:
     from mgt.body.base import BodyParams
     from mgt.data.dataset import ShardDataset
     from mgt.detect.detector import PoseDetector, detect_people
-    from mgt.detect.formats import coco17, coco17_world
+    from mgt.detect.formats import coco17, coco17_world, world_to_camera
     from mgt.evaluation.fit_benchmark import body_errors, synthetic_keypoints
     from mgt.fitting.fit import body_keypoints, fit_body, project_points
     from mgt.render.camera import Camera
@@ -107,8 +108,10 @@ def main() -> None:
             fits = {}
             if people:
                 t0 = time.perf_counter()
-                params, _ = fit_body(kp, camera, body, mask=m, world=None if args.no_world else coco17_world(p),
-                                     cfg=fcfg)
+                world = None if args.no_world else coco17_world(p)
+                if world is not None and args.ray:
+                    world = world_to_camera(world, p.landmarks[23:25, :2].mean(0), camera.K)
+                params, _ = fit_body(kp, camera, body, mask=m, world=world, cfg=fcfg)
                 fits["detected"] = (params, time.perf_counter() - t0)
             if not args.no_baseline:
                 rng = np.random.default_rng([0, i])

@@ -59,14 +59,15 @@ def main() -> None:
     cfg = from_dict(ImageFitConfig, apply_overrides(to_dict(ImageFitConfig()), args.set))
     model = model_from_checkpoint(args.weights or DEFAULT_WEIGHTS)
     from mgt.body import get_body_model
-    from mgt.body.groups import vertex_groups
+    from mgt.body.groups import limb_segments, vertex_groups
 
     body = get_body_model("anny")
     faces = body.faces
     from mesh_ops.sampling import load_or_build_hierarchy
 
     hierarchy = load_or_build_hierarchy(body.template_vertices, faces, model.cfg.ratios)
-    ops = fit_operators(hierarchy, vertex_groups(body, cfg.exclude), cfg.levels)
+    _, seg_w, seg_p = limb_segments(body)
+    ops = fit_operators(hierarchy, vertex_groups(body, cfg.exclude), cfg.levels, segments=(seg_w, seg_p))
     regressor = body.keypoint_regressor() if args.keypoints else None
     ds = ShardDataset(args.data, args.split)
     rows = []

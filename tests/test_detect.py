@@ -402,3 +402,15 @@ def test_bad_inputs_of_the_photo_commands(tmp_path, capsys):
     assert main(["video", str(tmp_path / "grey.mp4"), "--out", str(tmp_path / "v"), "--no-progress"]) == 2
     assert "no person found in any of its 3 frames" in capsys.readouterr().err
     assert not (tmp_path / "v").exists() and not (tmp_path / "o").exists()
+
+
+def test_world_to_camera_turns_the_crop_axes_onto_the_ray():
+    from mgt.detect.formats import world_to_camera
+
+    K = np.array([[300.0, 0, 128], [0, 300.0, 128], [0, 0, 1]])
+    w = np.random.default_rng(0).normal(size=(17, 3))
+    assert np.allclose(world_to_camera(w, (128, 128), K), w)  # on the optical axis: unchanged
+    out = world_to_camera(w, (428, 28), K)
+    assert np.allclose(np.linalg.norm(out, axis=1), np.linalg.norm(w, axis=1))  # a rotation
+    ray = np.linalg.solve(K, [428, 28, 1.0])
+    assert np.allclose(world_to_camera(np.array([[0, 0, 1.0]] * 17), (428, 28), K)[0], ray / np.linalg.norm(ray))

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+import torch
 
 from mgt.fitting.image_fit import ImageFitConfig, fit_operators, fit_to_image, iou, silhouette
 from mgt.render.camera import Camera
@@ -140,3 +141,25 @@ def test_a_mesh_already_on_its_mask_is_left_as_it_is(setup, body):
     fitted, rep = fit_to_image(v, body.faces, cam, mask, ops, cfg=FAST)
     assert rep["iou_before"] == 1.0 and not rep["accepted"] and "did not improve" in rep["reason"]
     np.testing.assert_array_equal(fitted, v)
+
+
+def test_articulation_turns_segments_about_their_joints_children_following():
+    from mgt.fitting.image_fit import _rotvec, articulate, segment_pivots
+
+    # torso (column 0) -> upper (1) -> lower (2): three points fully in one segment, one shared point per joint
+    base = torch.tensor([[0.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0], [0.5, 0, 0], [1.5, 0, 0]], dtype=torch.float64)
+    w = torch.tensor([[1, 0, 0], [0, 1, 0], [0, 0, 1], [0.5, 0.5, 0], [0, 0.5, 0.5]], dtype=torch.float64)
+    parents = (-1, 0, 1)
+    piv = torch.from_numpy(segment_pivots(base.numpy(), w.numpy(), parents))
+    assert torch.allclose(piv[1], torch.tensor([0.5, 0, 0], dtype=torch.float64))  # the shared point = the joint
+    assert torch.allclose(piv[2], torch.tensor([1.5, 0, 0], dtype=torch.float64))
+    zero = torch.zeros(2, 3, dtype=torch.float64)
+    assert torch.allclose(articulate(base, zero, w, piv, parents), base)
+    quarter = torch.tensor([[0, 0, np.pi / 2], [0, 0, 0]], dtype=torch.float64)  # the upper segment, 90 deg about z
+    out = articulate(base, quarter, w, piv, parents)
+    assert torch.allclose(out[0], base[0])  # the torso stays
+    assert torch.allclose(out[1], torch.tensor([0.5, 0.5, 0], dtype=torch.float64))  # turned about the joint
+    assert torch.allclose(out[2], torch.tensor([0.5, 1.5, 0], dtype=torch.float64))  # the child follows
+    assert torch.allclose(_rotvec(quarter)[1], torch.eye(3, dtype=torch.float64))
+    rot = (0.3 * torch.randn(2, 3, dtype=torch.float64)).requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda r: articulate(base, r, w, piv, parents), (rot,))

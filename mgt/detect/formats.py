@@ -54,6 +54,31 @@ def coco17_world(person) -> np.ndarray:
     return world33_to_coco17(person.world)
 
 
+def world_to_camera(world17: np.ndarray, hip_uv, K) -> np.ndarray:
+    """World keypoints (17, 3) turned from the landmark crop's axes into the camera's.
+
+    The landmark model sees a crop centred on the hips, so its 3D axes are those of a camera looking along the ray
+    through the hip centre, not along the optical axis; for a person off the image centre that differs by the
+    ray's angle (about 18 degrees at the edge of a 37-degree view). The minimal rotation taking the optical axis
+    onto that ray undoes it.
+
+    Args:
+        world17: (17, 3) metres, camera-like axes (x right, y down, z away), e.g. ``coco17_world``.
+        hip_uv: (2,) the hip centre in pixels; K: (3, 3) camera intrinsics.
+    """
+    ray = np.linalg.solve(np.asarray(K, np.float64), np.array([hip_uv[0], hip_uv[1], 1.0]))
+    ray /= np.linalg.norm(ray)
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(z, ray)
+    s, c = np.linalg.norm(axis), float(z @ ray)
+    if s < 1e-12:
+        return np.asarray(world17, np.float64).copy()
+    k = axis / s
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    rot = np.eye(3) + s * kx + (1 - c) * kx @ kx  # Rodrigues: z -> ray
+    return np.asarray(world17, np.float64) @ rot.T
+
+
 def world33_to_coco17(world33) -> np.ndarray:
     """(33, 3) MediaPipe world landmarks -> (17, 3) COCO-17 order, relative to the mid-hip."""
     w = np.asarray(world33, np.float64)[list(MEDIAPIPE33_TO_COCO17)]

@@ -4,7 +4,13 @@ joints to 2D keypoints. The topology never changes; face and hands keep their sh
 Unknowns, coarse to fine (each stage L-BFGS, ``torch.optim.LBFGS``):
 
 1. a global translation (3D: moving along the camera ray scales the projection);
-2. smooth vertex offsets, defined on a coarse level of the mesh hierarchy (``mesh_ops.sampling``) and
+2. with ``pose_iters`` and limb segments in the operators (``mgt.body.groups.limb_segments``): a rotation of each
+   limb segment (upper arm, forearm + hand, thigh, shin + foot, each side) about its joint, children following
+   their parents, blended by the body model's skinning weights (``articulate``): wrong limb angles of the body
+   estimate are turned, not smeared by offsets; the joints are where a segment's vertices share weight with
+   its parent's (``segment_pivots``), the prior is the squared angles (``pose_weight``); the rotations stay free in
+   the later stages;
+3. smooth vertex offsets, defined on a coarse level of the mesh hierarchy (``mesh_ops.sampling``) and
    interpolated to every vertex with the hierarchy's barycentric up-sampling (834 vertices, then 3337); along
    the edges of the face and hands the offsets must (nearly) agree, so those parts move but keep their shape.
 
@@ -44,6 +50,8 @@ class ImageFitConfig:
 
     max_side: int = 320  # the fit runs at this image resolution at most (longer side, pixels)
     translation_iters: int = 20
+    pose_iters: int = 20  # articulation stage: rotations of the limb segments about their joints (0: off)
+    pose_weight: float = 1.0  # its prior: squared rotation angles (radians^2), summed over the segments
     shape_iters: tuple[int, ...] = (30, 30)  # L-BFGS iterations per offset level, coarse first
     levels: tuple[int, ...] = (2, 1)  # hierarchy levels that carry the offsets, coarse first
     warm_translation_iters: int = 0  # with a warm start (the previous video frame's fit): fewer iterations
@@ -75,8 +83,10 @@ class ImageFitConfig:
         for name in ("robust_px", "translation_robust_px", "offset_scale_m", "max_translation_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
+        if self.pose_iters < 0:
+            raise ValueError("pose_iters must be >= 0")
         for name in ("rigid_weight", "outside_weight", "outline_weight", "cover_weight", "keypoint_weight",
-                     "smooth_weight", "offset_weight"):
+                     "smooth_weight", "offset_weight", "pose_weight"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0")
 
@@ -89,6 +99,8 @@ class FitOperators:
     laplacian: torch.Tensor  # (n, n) torch sparse uniform Laplacian I - D^-1 A
     rigid_edges: torch.Tensor  # (E, 2) int64: edges between two vertices that keep their shape (face, hands)
     mean_edge: float
+    segment_weights: torch.Tensor | None = None  # (n, S + 1) limb-segment weights, column 0 the torso
+    segment_parents: tuple = ()  # (S + 1,) parent column per segment (-1 for the torso), parents first
 
 
 def _torch_sparse(m: sp.spmatrix) -> torch.Tensor:
@@ -98,8 +110,10 @@ def _torch_sparse(m: sp.spmatrix) -> torch.Tensor:
                                    check_invariants=False).coalesce()
 
 
-def fit_operators(hierarchy, fixed: np.ndarray | None, levels=(2, 1)) -> FitOperators:
-    """Up-sampling chains, Laplacian and free-vertex mask for a template's hierarchy (``mesh_ops.sampling``)."""
+def fit_operators(hierarchy, fixed: np.ndarray | None, levels=(2, 1), segments=None) -> FitOperators:
+    """Up-sampling chains, Laplacian and free-vertex mask for a template's hierarchy (``mesh_ops.sampling``);
+    ``segments``: optional ``(weights (n, S + 1), parents)`` of ``mgt.body.groups.limb_segments`` for the
+    articulation stage."""
     n = hierarchy.sizes[0]
     ups = []
     for lv in levels:
@@ -119,7 +133,57 @@ def fit_operators(hierarchy, fixed: np.ndarray | None, levels=(2, 1)) -> FitOper
     if fixed.shape != (n,):
         raise ValueError(f"fixed: expected ({n},) bool, got {fixed.shape}")
     rigid = torch.from_numpy(e[fixed[e[:, 0]] & fixed[e[:, 1]]].astype(np.int64))
-    return FitOperators(up=ups, laplacian=_torch_sparse(lap), rigid_edges=rigid, mean_edge=mean_edge)
+    seg_w, seg_p = None, ()
+    if segments is not None:
+        seg_w = torch.as_tensor(np.asarray(segments[0], dtype=np.float64))
+        seg_p = tuple(int(x) for x in segments[1])
+        if seg_w.shape != (n, len(seg_p)) or any(not -1 <= q < k for k, q in enumerate(seg_p)):
+            raise ValueError(f"segments: expected ({n}, S) weights and S parent columns (parents first)")
+    return FitOperators(up=ups, laplacian=_torch_sparse(lap), rigid_edges=rigid, mean_edge=mean_edge,
+                        segment_weights=seg_w, segment_parents=seg_p)
+
+
+def _rotvec(v: torch.Tensor) -> torch.Tensor:
+    """Axis-angle (S, 3) -> rotation matrices (S, 3, 3) (Rodrigues; smooth at 0)."""
+    theta2 = (v * v).sum(-1, keepdim=True)
+    theta = torch.sqrt(theta2 + 1e-12)
+    k = torch.zeros(v.shape[0], 3, 3, dtype=v.dtype)
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    k = k - k.transpose(1, 2)
+    a = (torch.sin(theta) / theta)[..., None]
+    b = ((1 - torch.cos(theta)) / (theta2 + 1e-12))[..., None]
+    return torch.eye(3, dtype=v.dtype) + a * k + b * (k @ k)
+
+
+def segment_pivots(vertices: np.ndarray, weights: np.ndarray, parents) -> np.ndarray:
+    """(S + 1, 3) joint of each segment: the centroid of the vertices it shares with its parent (weighted by the
+    product of the two segments' weights; the torso's row is its centroid)."""
+    v = np.asarray(vertices, np.float64)
+    w = np.asarray(weights, np.float64)
+    out = np.empty((w.shape[1], 3))
+    for k, q in enumerate(parents):
+        share = w[:, k] * (w[:, q] if q >= 0 else 1.0)
+        if share.sum() < 1e-9:  # no overlap: the segment's own centroid
+            share = w[:, k]
+        out[k] = share @ v / max(share.sum(), 1e-12)
+    return out
+
+
+def articulate(base: torch.Tensor, rotvecs: torch.Tensor, weights: torch.Tensor, pivots: torch.Tensor,
+               parents) -> torch.Tensor:
+    """Vertices (n, 3) with each limb segment turned about its joint, children following their parents,
+    blended by the segment weights (linear blend skinning). ``rotvecs`` (S, 3) for the segments after the torso."""
+    rots = _rotvec(rotvecs)
+    eye = torch.eye(3, dtype=base.dtype)
+    A, b = [eye], [torch.zeros(3, dtype=base.dtype)]
+    for k in range(1, len(parents)):
+        q = parents[k]
+        r, p = rots[k - 1], pivots[k]
+        A.append(A[q] @ r)
+        b.append(A[q] @ (p - r @ p) + b[q])
+    A, b = torch.stack(A), torch.stack(b)  # (S + 1, 3, 3), (S + 1, 3)
+    moved = torch.einsum("sij,nj->nsi", A, base) + b  # (n, S + 1, 3)
+    return (weights[..., None] * moved).sum(1)
 
 
 def _resize_mask(mask: np.ndarray, camera: Camera, max_side: int) -> tuple[np.ndarray, Camera]:
@@ -266,18 +330,29 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
 
     trans = torch.zeros(3, dtype=torch.float64, requires_grad=True)
     coarse = [torch.zeros((u.shape[1], 3), dtype=torch.float64, requires_grad=True) for u in operators.up]
+    articulated = operators.segment_weights is not None and cfg.pose_iters > 0
+    rot = pivots = None
+    if articulated:
+        if operators.segment_weights.shape[0] != len(v0):
+            raise ValueError("operators: the limb segments were built for another template")
+        rot = torch.zeros((len(operators.segment_parents) - 1, 3), dtype=torch.float64, requires_grad=True)
+        pivots = torch.from_numpy(segment_pivots(v0, operators.segment_weights.numpy(), operators.segment_parents))
     if warm is not None:
         with torch.no_grad():
             trans.copy_(torch.as_tensor(warm["translation"]))
             for c, w in zip(coarse, warm["coarse"], strict=True):
                 if tuple(w.shape) == tuple(c.shape):
                     c.copy_(w)
+            if rot is not None and warm.get("rotations") is not None and warm["rotations"].shape == rot.shape:
+                rot.copy_(warm["rotations"])
 
     def offsets() -> torch.Tensor:
         return sum(torch.sparse.mm(u, c) for u, c in zip(operators.up, coarse, strict=True))
 
     def current() -> torch.Tensor:
-        return base + trans + offsets()
+        posed = base if rot is None else articulate(base, rot, operators.segment_weights, pivots,
+                                                    operators.segment_parents)
+        return posed + trans + offsets()
 
     def terms(v: torch.Tensor, with_shape: bool) -> dict:
         s2 = robust["s"]
@@ -302,11 +377,14 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
             if len(re):  # face and hands: offsets (nearly) equal along their edges = moved, not deformed
                 out["rigid"] = ((d[re[:, 0]] - d[re[:, 1]]) ** 2).sum(1).mean() / h2
             out["offset"] = (d ** 2).sum(1).mean() / cfg.offset_scale_m ** 2
+        if rot is not None:
+            out["pose"] = (rot ** 2).sum()
         return out
 
     weights = {"outside": cfg.outside_weight, "outline": cfg.outline_weight, "cover": cfg.cover_weight,
                "keypoints": cfg.keypoint_weight,
-               "smooth": cfg.smooth_weight, "offset": cfg.offset_weight, "rigid": cfg.rigid_weight}
+               "smooth": cfg.smooth_weight, "offset": cfg.offset_weight, "rigid": cfg.rigid_weight,
+               "pose": cfg.pose_weight}
 
     def total(parts: dict) -> torch.Tensor:
         return sum(weights[k] * v for k, v in parts.items())
@@ -355,10 +433,13 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
             robust["s"] = cfg.translation_robust_px
             run([trans], t_iters, False, "translation")
             robust["s"] = cfg.robust_px
+        joints = [] if rot is None else [rot]
+        if rot is not None and warm is None:
+            run([trans, rot], cfg.pose_iters, False, "pose")
         for lv, c, iters in zip(cfg.levels, coarse, cfg.shape_iters if warm is None else cfg.warm_shape_iters,
                                 strict=True):
             if iters > 0:
-                run([trans, c], iters, True, f"offsets level {lv}")
+                run([trans, c, *joints], iters, True, f"offsets level {lv}")
     except _Diverged:
         return v0.copy(), {"accepted": False, "iou_before": iou_before, "iou_after": iou_before, "stages": stages,
                            "reason": "the optimisation diverged (non-finite values); kept the network's output",
@@ -383,6 +464,8 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
         "offset_mean_m": float(np.linalg.norm(d, axis=1).mean()),
         "offset_max_m": float(np.linalg.norm(d, axis=1).max()),
         "stages": stages, "fit_resolution": [cam.width, cam.height], "seconds": time.perf_counter() - t0,
-        "state": {"translation": trans.detach().clone(), "coarse": [c.detach().clone() for c in coarse]},
+        "pose_deg": None if rot is None else [float(np.degrees(np.linalg.norm(r))) for r in rot.detach().numpy()],
+        "state": {"translation": trans.detach().clone(), "coarse": [c.detach().clone() for c in coarse],
+                  "rotations": None if rot is None else rot.detach().clone()},
     }
     return (fitted if accepted else v0.copy()), report
