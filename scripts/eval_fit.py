@@ -52,22 +52,17 @@ def main() -> None:
     from mgt.checkpoints import DEFAULT_WEIGHTS, model_from_checkpoint
     from mgt.config import apply_overrides, from_dict, to_dict
     from mgt.data.dataset import ShardDataset
-    from mgt.fitting.image_fit import ImageFitConfig, fit_operators, fit_to_image
+    from mgt.fitting.image_fit import ImageFitConfig, fit_to_image, template_fit_operators
     from mgt.model import model_inputs
     from mgt.render.camera import Camera
 
     cfg = from_dict(ImageFitConfig, apply_overrides(to_dict(ImageFitConfig()), args.set))
     model = model_from_checkpoint(args.weights or DEFAULT_WEIGHTS)
     from mgt.body import get_body_model
-    from mgt.body.groups import limb_segments, vertex_groups
 
     body = get_body_model("anny")
     faces = body.faces
-    from mesh_ops.sampling import load_or_build_hierarchy
-
-    hierarchy = load_or_build_hierarchy(body.template_vertices, faces, model.cfg.ratios)
-    _, seg_w, seg_p = limb_segments(body)
-    ops = fit_operators(hierarchy, vertex_groups(body, cfg.exclude), cfg.levels, segments=(seg_w, seg_p))
+    ops = template_fit_operators(body, model.cfg.ratios, cfg)
     regressor = body.keypoint_regressor() if args.keypoints else None
     ds = ShardDataset(args.data, args.split)
     rows = []

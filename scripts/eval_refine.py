@@ -80,14 +80,11 @@ def main() -> None:
             image = (s["image"].permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
             target = estimate_normals(normal_model, image)
         if args.fit:
-            from mesh_ops.sampling import load_or_build_hierarchy
-            from mgt.body.groups import vertex_groups
-            from mgt.fitting.image_fit import ImageFitConfig, fit_operators, fit_to_image
+            from mgt.fitting.image_fit import ImageFitConfig, fit_to_image, template_fit_operators
 
             if i == 0:
                 fit_cfg = ImageFitConfig()
-                ops = fit_operators(load_or_build_hierarchy(body.template_vertices, body.faces, model.cfg.ratios),
-                                    vertex_groups(body, fit_cfg.exclude), fit_cfg.levels)
+                ops = template_fit_operators(body, model.cfg.ratios, fit_cfg)
             pred, _ = fit_to_image(pred, body.faces, cam, mask, ops, cfg=fit_cfg)
         out, info = refine(pred, body.faces, cam, target, mask, fixed, cfg)
         before, after = evaluate_mesh(pred, gt, body.faces, align=True), evaluate_mesh(out, gt, body.faces, align=True)

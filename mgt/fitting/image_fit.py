@@ -143,6 +143,19 @@ def fit_operators(hierarchy, fixed: np.ndarray | None, levels=(2, 1), segments=N
                         segment_weights=seg_w, segment_parents=seg_p)
 
 
+def template_fit_operators(body_model, ratios, cfg: ImageFitConfig | None = None) -> FitOperators:
+    """``fit_operators`` of a body model's template: its hierarchy (``ratios``, from the cache), the vertex groups
+    that keep their shape (``cfg.exclude``) and its limb segments."""
+    from mesh_ops.sampling import load_or_build_hierarchy
+    from mgt.body.groups import limb_segments, vertex_groups
+
+    cfg = cfg or ImageFitConfig()
+    hierarchy = load_or_build_hierarchy(body_model.template_vertices, body_model.faces, tuple(ratios))
+    names, weights, parents = limb_segments(body_model)
+    return fit_operators(hierarchy, vertex_groups(body_model, cfg.exclude), cfg.levels,
+                         segments=(weights, parents) if len(names) > 1 else None)
+
+
 def _rotvec(v: torch.Tensor) -> torch.Tensor:
     """Axis-angle (S, 3) -> rotation matrices (S, 3, 3) (Rodrigues; smooth at 0)."""
     theta2 = (v * v).sum(-1, keepdim=True)

@@ -240,16 +240,11 @@ class Reconstructor:
 
     def fit_operators(self, cfg):
         """The fit-to-image operators of this template for ``cfg`` (built once, cached)."""
-        from mesh_ops.sampling import load_or_build_hierarchy
-        from mgt.body.groups import limb_segments, vertex_groups
-        from mgt.fitting.image_fit import fit_operators
+        from mgt.fitting.image_fit import template_fit_operators
 
         key = (tuple(cfg.exclude), tuple(cfg.levels))
         if key not in self._fit_ops:
-            hierarchy = load_or_build_hierarchy(self.body_model.template_vertices, self.faces, self.model.cfg.ratios)
-            names, weights, parents = limb_segments(self.body_model)
-            self._fit_ops[key] = fit_operators(hierarchy, vertex_groups(self.body_model, cfg.exclude), cfg.levels,
-                                               segments=(weights, parents) if len(names) > 1 else None)
+            self._fit_ops[key] = template_fit_operators(self.body_model, self.model.cfg.ratios, cfg)
         return self._fit_ops[key]
 
     def fit(self, out: Reconstruction, mask, keypoints=None, cfg=None, warm: dict | None = None) -> Reconstruction:
