@@ -52,6 +52,17 @@ _TEMP_NAME = re.compile(r"^\..+\.[A-Za-z0-9_]{8}\.tmp(\.[A-Za-z0-9]+)?$")  # wha
 STALE_AFTER_S = 600.0  # a temporary file untouched this long belongs to no running write
 
 
+def sha256_file(path: str | os.PathLike) -> str:
+    """Hex SHA-256 of a file, read in 1 MiB chunks (model files, videos and bodies files can be large)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
 def require_free_space(folder: str | os.PathLike, n_bytes: int, what: str, advice: str) -> None:
     """Raise ``OSError`` naming ``folder`` unless its disk (of its nearest existing ancestor) has ``n_bytes``
     free: ``"{folder}: F MiB free, {what} needs N MiB ({advice})"``."""

@@ -352,21 +352,21 @@ def test_video_without_bodies_tracks_fits_and_reuses(astronaut, tmp_path, capsys
 def test_fit_body_reads_the_world_landmarks_of_a_detect_file(astronaut, tmp_path, capsys):
     """`mgt fit-body --keypoints keypoints.json` (from `mgt detect`) also uses the chosen person's world landmarks."""
     from mgt.cli import main
-    from mgt.cli.fit import _detected_world
-    from mgt.fitting.keypoints import read_keypoints
+    from mgt.detect.formats import detected_world
+    from mgt.fitting.keypoints import read_keypoints, read_person
 
     assert main(["detect", str(astronaut), "--out", str(tmp_path), "--no-overlay"]) == 0
     path = tmp_path / "keypoints.json"
-    kp = read_keypoints(path, image_size=(512, 512))
-    world = _detected_world(path, kp, (512, 512))
     doc = json.loads(path.read_text())
+    index, kp = read_person(doc, image_size=(512, 512))
+    assert index == 0 and np.array_equal(kp, read_keypoints(path, image_size=(512, 512)))
+    world = detected_world(doc, index)
     assert world.shape == (17, 3) and np.allclose(world[11:13].mean(0), 0.0)
     assert world[0, 1] < -0.4  # the nose is ~half a metre above the mid-hip (y down)
     assert np.allclose(world[0] + np.mean([doc["detections"][0]["world_landmarks"][i] for i in (23, 24)], axis=0),
                        doc["detections"][0]["world_landmarks"][0], atol=1e-3)
     # the other layouts carry no world landmarks: the fit runs on the 2D keypoints only
-    assert _detected_world(tmp_path / "keypoints_coco.json", read_keypoints(tmp_path / "keypoints_coco.json"),
-                           (512, 512)) is None
+    assert detected_world(json.loads((tmp_path / "keypoints_coco.json").read_text()), 0) is None
     capsys.readouterr()
     assert main(["fit-body", str(astronaut), "--keypoints", str(path), "--out", str(tmp_path / "body.json")]) == 0
     assert "+ world landmarks" in capsys.readouterr().out and (tmp_path / "body.json").is_file()

@@ -144,7 +144,8 @@ def test_a_mesh_already_on_its_mask_is_left_as_it_is(setup, body):
 
 
 def test_articulation_turns_segments_about_their_joints_children_following():
-    from mgt.fitting.image_fit import _rotvec, articulate, segment_pivots
+    from mesh_ops.rotations import exp_so3
+    from mgt.fitting.image_fit import articulate, segment_pivots
 
     # torso (column 0) -> upper (1) -> lower (2): three points fully in one segment, one shared point per joint
     base = torch.tensor([[0.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0], [0.5, 0, 0], [1.5, 0, 0]], dtype=torch.float64)
@@ -160,6 +161,6 @@ def test_articulation_turns_segments_about_their_joints_children_following():
     assert torch.allclose(out[0], base[0])  # the torso stays
     assert torch.allclose(out[1], torch.tensor([0.5, 0.5, 0], dtype=torch.float64))  # turned about the joint
     assert torch.allclose(out[2], torch.tensor([0.5, 1.5, 0], dtype=torch.float64))  # the child follows
-    assert torch.allclose(_rotvec(quarter)[1], torch.eye(3, dtype=torch.float64))
+    assert torch.allclose(exp_so3(quarter)[1], torch.eye(3, dtype=torch.float64))
     rot = (0.3 * torch.randn(2, 3, dtype=torch.float64)).requires_grad_(True)
     assert torch.autograd.gradcheck(lambda r: articulate(base, r, w, piv, parents), (rot,))

@@ -89,43 +89,14 @@ def _config(args: argparse.Namespace):
     return cfg
 
 
-def _detected_world(path: Path, kp, image_size):
-    """The world landmarks (17, 3) of the chosen person when ``path`` is a ``mgt detect`` keypoints.json, else None.
-
-    The person is the one whose landmarks equal the chosen keypoints (``read_keypoints`` picked it).
-    """
-    import numpy as np
-
-    from mgt.detect.formats import world33_to_coco17
-    from mgt.fitting.keypoints import parse_people
-    from mgt.schemas import parse_json
-
-    try:
-        doc = parse_json(path.read_bytes(), str(path))
-    except (OSError, ValueError):
-        return None
-    if not isinstance(doc, dict) or doc.get("format") != "mediapipe" or not isinstance(doc.get("detections"), list):
-        return None
-    _, people = parse_people(doc, "mediapipe", image_size, name=str(path))
-    for k, person in enumerate(people):
-        if isinstance(person, np.ndarray) and np.allclose(person, kp) and k < len(doc["detections"]):
-            try:
-                world = np.asarray(doc["detections"][k].get("world_landmarks", []), dtype=np.float64)
-            except (TypeError, ValueError, AttributeError):
-                return None
-            if world.shape != (33, 3) or not np.isfinite(world).all():
-                return None
-            return world33_to_coco17(world)
-    return None
-
-
 def run_fit_body(args: argparse.Namespace) -> int:
     """The ``fit-body`` handler: returns the exit code (errors are raised as ValueError / FileNotFoundError)."""
     import numpy as np
 
     from mgt.body import get_body_model
+    from mgt.detect.formats import detected_world
     from mgt.fitting.fit import fit_body, fit_sequence, params_to_json
-    from mgt.fitting.keypoints import keypoints_in_image, read_keypoints, read_keypoints_sequence
+    from mgt.fitting.keypoints import keypoints_in_image, load_keypoint_file, read_keypoints_sequence, read_person
     from mgt.inference.inputs import read_json, read_mask
 
     kp_path = Path(args.keypoints)
@@ -146,8 +117,10 @@ def run_fit_body(args: argparse.Namespace) -> int:
         raise ValueError(f"{args.init}: body_model {init['body_model']!r}, but the fit uses {body.name!r}")
 
     if not video:
-        kp = read_keypoints(kp_path, fmt=args.format, person_index=args.person_index, image_size=(width, height))
-        world = _detected_world(kp_path, kp, (width, height))
+        doc = load_keypoint_file(kp_path)  # read once: the keypoints and, from `mgt detect`, world landmarks
+        index, kp = read_person(doc, fmt=args.format, person_index=args.person_index, image_size=(width, height),
+                                name=str(kp_path))
+        world = detected_world(doc, index)
         if keypoints_in_image(kp, width, height) < 0.5:
             raise ValueError(f"{kp_path}: most keypoints lie far outside the {width} x {height} image "
                              f"{args.image}; are they for this image?")

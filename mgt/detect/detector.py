@@ -11,19 +11,20 @@ from __future__ import annotations
 import logging
 import os
 import sys
-import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from mgt.detect import blazepose as bp
 from mgt.detect.models import model_path
+from mgt.io import as_rgb_image
 
 log = logging.getLogger(__name__)
 
 MIN_DETECTION_SCORE = 0.5
 MIN_PRESENCE = 0.5  # the landmark model's "a pose is in this ROI" probability
 MASK_THRESHOLD = 0.5
+COVER_THRESHOLD = 0.3  # a pixel this likely a found person's is theirs when looking for the next person
 
 
 @dataclass
@@ -37,7 +38,6 @@ class Person:
         score: detector score; presence: the landmark model's pose-presence probability.
         box: detector box [u_min, v_min, u_max, v_max] in pixels.
         roi: (centre (2,), side, rotation) the landmarks were read from.
-        seconds: time spent on this person (landmark passes).
     """
 
     landmarks: np.ndarray
@@ -47,7 +47,6 @@ class Person:
     presence: float
     box: np.ndarray
     roi: tuple
-    seconds: float = 0.0
     aux: np.ndarray = field(default=None, repr=False)  # (6, 5) auxiliary landmarks (33, 34: next ROI)
 
     def binary_mask(self, threshold: float = MASK_THRESHOLD) -> np.ndarray:
@@ -60,6 +59,11 @@ class Person:
     def next_roi(self):
         """The ROI for the next video frame (from the auxiliary hip-centre and circle landmarks)."""
         return bp.roi_from_points(self.aux[0, :2], self.aux[1, :2])
+
+
+def _points_box(points: np.ndarray) -> np.ndarray:
+    """[u_min, v_min, u_max, v_max] of (N, >= 2) image points."""
+    return np.concatenate([points[:, :2].min(0), points[:, :2].max(0)])
 
 
 def _interpreter(path, threads: int):
@@ -166,7 +170,6 @@ class PoseDetector:
                min_presence: float = MIN_PRESENCE) -> Person:
         """Landmarks, world landmarks and mask of the person in ``roi`` (``self.refine`` passes; a pass that finds
         no pose, presence < ``min_presence``, ends the refinement)."""
-        t0 = time.perf_counter()
         for k in range(self.refine):
             lms, world, mask, presence = self.landmarks(image, roi)
             if presence < min_presence:
@@ -174,10 +177,9 @@ class PoseDetector:
             if k + 1 < self.refine:
                 roi = bp.roi_from_points(lms[33, :2], lms[34, :2])
         if box is None:
-            box = np.concatenate([lms[:bp.N_LANDMARKS, :2].min(0), lms[:bp.N_LANDMARKS, :2].max(0)])
+            box = _points_box(lms[:bp.N_LANDMARKS])
         return Person(landmarks=lms[:bp.N_LANDMARKS], world=world[:bp.N_LANDMARKS], mask=mask, score=float(score),
-                      presence=presence, box=np.asarray(box, np.float64), roi=roi,
-                      seconds=time.perf_counter() - t0, aux=lms[bp.N_LANDMARKS:])
+                      presence=presence, box=np.asarray(box, np.float64), roi=roi, aux=lms[bp.N_LANDMARKS:])
 
 
 def _paint_out(image: np.ndarray, people: list[Person]) -> np.ndarray:
@@ -186,7 +188,7 @@ def _paint_out(image: np.ndarray, people: list[Person]) -> np.ndarray:
 
     covered = np.zeros(image.shape[:2], np.uint8)
     for p in people:
-        covered |= p.binary_mask(0.3).astype(np.uint8)
+        covered |= p.binary_mask(COVER_THRESHOLD).astype(np.uint8)
     k = max(3, int(0.02 * max(image.shape[:2])) | 1)
     covered = cv2.dilate(covered, np.ones((k, k), np.uint8)) > 0
     out = image.copy()
@@ -199,7 +201,7 @@ def _is_known(hip: np.ndarray, people: list[Person]) -> bool:
     u, v = int(round(hip[0])), int(round(hip[1]))
     for p in people:
         h, w = p.mask.shape
-        if 0 <= v < h and 0 <= u < w and p.mask[v, u] >= 0.3:
+        if 0 <= v < h and 0 <= u < w and p.mask[v, u] >= COVER_THRESHOLD:
             return True
     return False
 
@@ -219,8 +221,6 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
     Returns:
         list of ``Person`` (possibly empty).
     """
-    from mgt.io import as_rgb_image
-
     image = as_rgb_image(image, name)
     if int(max_people) < 1:
         raise ValueError(f"max_people: expected >= 1, got {max_people}")
@@ -234,7 +234,8 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
                 break
             if _is_known(kps[0], people):
                 continue
-            person = detector.person(image, bp.roi_from_points(kps[0], kps[1]), score=score, box=box)
+            person = detector.person(image, bp.roi_from_points(kps[0], kps[1]), score=score, box=box,
+                                     min_presence=min_presence)
             if person.presence < min_presence or _is_known(person.landmarks[23:25, :2].mean(0), people):
                 continue
             people.append(person)
@@ -247,16 +248,11 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
         # the landmark model on the whole image (its second pass re-crops on the person) finds them when the
         # photo holds one person (9 of the 10 misses of 200 test renders; docs/experiments.md)
         h, w = image.shape[:2]
-        person = detector.person(image, bp.letterbox_roi(w, h), score=0.0)
+        person = detector.person(image, bp.letterbox_roi(w, h), score=0.0, min_presence=min_presence)
         if person.presence >= min_presence and person.area() > 0:
             people.append(person)
     people.sort(key=lambda p: -p.area())
     return people
-
-
-def landmark_box(person: Person) -> np.ndarray:
-    """[u_min, v_min, u_max, v_max] of the 33 landmarks."""
-    return np.concatenate([person.landmarks[:, :2].min(0), person.landmarks[:, :2].max(0)])
 
 
 def track_person(image, detector: PoseDetector, previous: Person | None = None, person_index: int = 0,
@@ -280,5 +276,5 @@ def track_person(image, detector: PoseDetector, previous: Person | None = None, 
         return (people[int(person_index)] if int(person_index) < len(people) else None), True
     if not people:
         return None, True
-    box = landmark_box(previous)
-    return max(people, key=lambda q: float(bp.box_iou(box, landmark_box(q)[None])[0])), True
+    box = _points_box(previous.landmarks)
+    return max(people, key=lambda q: float(bp.box_iou(box, _points_box(q.landmarks)[None])[0])), True

@@ -34,12 +34,16 @@ PARTS = {
 MIN_PRESENCE = 0.5
 
 
+def _inside(person) -> np.ndarray:
+    """(33,) bool: the landmark lies within the image (its edges at -0.5 and size - 0.5)."""
+    h, w = person.mask.shape
+    u, v = person.landmarks[:, 0], person.landmarks[:, 1]
+    return (u >= -0.5) & (u <= w - 0.5) & (v >= -0.5) & (v <= h - 0.5)
+
+
 def keypoint_confidence(person) -> np.ndarray:
     """(33,) confidence per landmark: MediaPipe's visibility, 0 where the landmark lies outside the image."""
-    h, w = person.mask.shape
-    lm = person.landmarks
-    inside = (lm[:, 0] >= -0.5) & (lm[:, 0] <= w - 0.5) & (lm[:, 1] >= -0.5) & (lm[:, 1] <= h - 0.5)
-    return np.where(inside, lm[:, 3], 0.0)
+    return np.where(_inside(person), person.landmarks[:, 3], 0.0)
 
 
 def coco17(person) -> np.ndarray:
@@ -66,23 +70,35 @@ def world_to_camera(world17: np.ndarray, hip_uv, K) -> np.ndarray:
         world17: (17, 3) metres, camera-like axes (x right, y down, z away), e.g. ``coco17_world``.
         hip_uv: (2,) the hip centre in pixels; K: (3, 3) camera intrinsics.
     """
+    from scipy.spatial.transform import Rotation
+
     ray = np.linalg.solve(np.asarray(K, np.float64), np.array([hip_uv[0], hip_uv[1], 1.0]))
     ray /= np.linalg.norm(ray)
-    z = np.array([0.0, 0.0, 1.0])
-    axis = np.cross(z, ray)
-    s, c = np.linalg.norm(axis), float(z @ ray)
-    if s < 1e-12:
-        return np.asarray(world17, np.float64).copy()
-    k = axis / s
-    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    rot = np.eye(3) + s * kx + (1 - c) * kx @ kx  # Rodrigues: z -> ray
-    return np.asarray(world17, np.float64) @ rot.T
+    axis = np.cross([0.0, 0.0, 1.0], ray)  # |axis| = sin, ray_z = cos of the angle between the two
+    rot = Rotation.from_rotvec(axis / max(np.linalg.norm(axis), 1e-300) * np.arctan2(np.linalg.norm(axis), ray[2]))
+    return np.asarray(world17, np.float64) @ rot.as_matrix().T
 
 
 def world33_to_coco17(world33) -> np.ndarray:
     """(33, 3) MediaPipe world landmarks -> (17, 3) COCO-17 order, relative to the mid-hip."""
     w = np.asarray(world33, np.float64)[list(MEDIAPIPE33_TO_COCO17)]
     return w - w[11:13].mean(0)
+
+
+def detected_world(doc, index: int) -> np.ndarray | None:
+    """The world keypoints (17, 3) of person ``index`` of a parsed ``keypoints.json`` (``people_json``), or None
+    when ``doc`` is another keypoint file or holds no usable world landmarks for that person."""
+    if not isinstance(doc, dict) or doc.get("format") != "mediapipe" or not isinstance(doc.get("detections"), list):
+        return None
+    if not 0 <= index < len(doc["detections"]) or not isinstance(doc["detections"][index], dict):
+        return None
+    try:
+        world = np.asarray(doc["detections"][index].get("world_landmarks", []), dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+    if world.shape != (33, 3) or not np.isfinite(world).all():
+        return None
+    return world33_to_coco17(world)
 
 
 def body25(person) -> np.ndarray:
@@ -98,15 +114,8 @@ def body25(person) -> np.ndarray:
 
 def missing_parts(person) -> list[str]:
     """Body parts the image border cuts off (or the model finds absent), e.g. ``["left leg", "feet"]``."""
-    h, w = person.mask.shape
-    lm = person.landmarks
-    out = []
-    for part, idx in PARTS.items():
-        u, v, pres = lm[list(idx), 0], lm[list(idx), 1], lm[list(idx), 4]
-        outside = (u < -0.5) | (u > w - 0.5) | (v < -0.5) | (v > h - 0.5) | (pres < MIN_PRESENCE)
-        if outside.any():
-            out.append(part)
-    return out
+    missing = ~_inside(person) | (person.landmarks[:, 4] < MIN_PRESENCE)
+    return [part for part, idx in PARTS.items() if missing[list(idx)].any()]
 
 
 def _r(x: float, nd: int = 5) -> float:

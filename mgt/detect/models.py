@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mgt.errors import MgtError
-from mgt.io import atomic_write
+from mgt.io import atomic_write, sha256_file
 
 WHEEL_REQUIREMENT = "mediapipe==0.10.21"
 # One fixed wheel (any platform's holds the same model files): pip fetches it whatever this machine is.
@@ -61,17 +61,9 @@ class ModelFetchError(MgtError, RuntimeError):
 
 def model_dir(cache_dir: str | os.PathLike | None = None) -> Path:
     """Folder of the cached model files: ``cache_dir`` or ``$MGT_CACHE_DIR`` or ``~/.cache/mgt``, + models/..."""
-    if cache_dir is None:
-        cache_dir = os.environ.get("MGT_CACHE_DIR") or Path.home() / ".cache" / "mgt"
-    return Path(cache_dir) / "models" / "mediapipe-0.10.21"
+    from mesh_ops.sampling import default_cache_dir
 
-
-def sha256_file(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+    return Path(cache_dir if cache_dir is not None else default_cache_dir()) / "models" / "mediapipe-0.10.21"
 
 
 def _retry_hint(folder: Path) -> str:

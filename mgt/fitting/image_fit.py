@@ -41,6 +41,8 @@ import torch
 
 from mesh_ops.checks import check_mesh
 from mesh_ops.projection import project
+from mesh_ops.rotations import exp_so3
+from mgt.fitting.problem import geman_mcclure
 from mgt.render.camera import Camera
 
 
@@ -156,18 +158,6 @@ def template_fit_operators(body_model, ratios, cfg: ImageFitConfig | None = None
                          segments=(weights, parents) if len(names) > 1 else None)
 
 
-def _rotvec(v: torch.Tensor) -> torch.Tensor:
-    """Axis-angle (S, 3) -> rotation matrices (S, 3, 3) (Rodrigues; smooth at 0)."""
-    theta2 = (v * v).sum(-1, keepdim=True)
-    theta = torch.sqrt(theta2 + 1e-12)
-    k = torch.zeros(v.shape[0], 3, 3, dtype=v.dtype)
-    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
-    k = k - k.transpose(1, 2)
-    a = (torch.sin(theta) / theta)[..., None]
-    b = ((1 - torch.cos(theta)) / (theta2 + 1e-12))[..., None]
-    return torch.eye(3, dtype=v.dtype) + a * k + b * (k @ k)
-
-
 def segment_pivots(vertices: np.ndarray, weights: np.ndarray, parents) -> np.ndarray:
     """(S + 1, 3) joint of each segment: the centroid of the vertices it shares with its parent (weighted by the
     product of the two segments' weights; the torso's row is its centroid)."""
@@ -186,7 +176,7 @@ def articulate(base: torch.Tensor, rotvecs: torch.Tensor, weights: torch.Tensor,
                parents) -> torch.Tensor:
     """Vertices (n, 3) with each limb segment turned about its joint, children following their parents,
     blended by the segment weights (linear blend skinning). ``rotvecs`` (S, 3) for the segments after the torso."""
-    rots = _rotvec(rotvecs)
+    rots = exp_so3(rotvecs)
     eye = torch.eye(3, dtype=base.dtype)
     A, b = [eye], [torch.zeros(3, dtype=base.dtype)]
     for k in range(1, len(parents)):
@@ -242,10 +232,6 @@ def _sample_map(dmap: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
 
 class _Diverged(Exception):
     """The fit's parameters became non-finite."""
-
-
-def _rho(d2: torch.Tensor, s: float) -> torch.Tensor:
-    return d2 / (d2 + s * s)
 
 
 class _Silhouette:
@@ -370,19 +356,20 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
     def terms(v: torch.Tensor, with_shape: bool) -> dict:
         s2 = robust["s"]
         uv, _ = project(v, K, R, tc, min_depth=1e-3)
-        out = {"outside": _rho(_sample_map(sil_state.dist_out, uv) ** 2, s2).mean()}
+        out = {"outside": geman_mcclure(_sample_map(sil_state.dist_out, uv) ** 2, s2).mean()}
         if len(sil_state.rim):
-            out["outline"] = _rho(_sample_map(sil_state.sdf, uv[sil_state.rim]) ** 2, s2).mean()
+            out["outline"] = geman_mcclure(_sample_map(sil_state.sdf, uv[sil_state.rim]) ** 2, s2).mean()
         else:
             out["outline"] = v.sum() * 0.0
         if len(sil_state.contour):
             d2 = ((uv[sil_state.contour] - sil_state.targets) ** 2).sum(1)
-            out["cover"] = _rho(d2, s2).mean() * (len(sil_state.targets) / max(m.sum(), 1)) ** 0.5
+            out["cover"] = geman_mcclure(d2, s2).mean() * (len(sil_state.targets) / max(m.sum(), 1)) ** 0.5
         else:
             out["cover"] = v.sum() * 0.0
         if kp is not None:
             juv, _ = project(W @ v, K, R, tc, min_depth=1e-3)
-            out["keypoints"] = (conf * _rho(((juv - kp) ** 2).sum(1), s2)).sum() / conf.sum().clamp_min(1e-9)
+            rho = geman_mcclure(((juv - kp) ** 2).sum(1), s2)
+            out["keypoints"] = (conf * rho).sum() / conf.sum().clamp_min(1e-9)
         if with_shape:
             d = offsets()
             out["smooth"] = (torch.sparse.mm(operators.laplacian, d) ** 2).sum(1).mean() / h2

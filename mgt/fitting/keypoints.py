@@ -402,7 +402,9 @@ def select_person(people: list[np.ndarray], person_index: int | None = None, nam
 
 
 # ---------------------------------------------------------------------------------------------- files
-def _load_json(path: Path):
+def load_keypoint_file(path: str | Path):
+    """The parsed JSON value of a keypoint file (a clear error for a missing, empty or malformed file)."""
+    path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such keypoint file")
     text = path.read_bytes()
@@ -424,19 +426,29 @@ def read_keypoints(source, *, fmt: str = "auto", person_index: int | None = None
     Returns:
         (17, 3) float64: u, v in pixels and a confidence in [0, 1].
     """
+    if isinstance(source, np.ndarray):
+        return check_keypoints(source, name or "keypoints")
+    return read_person(source, fmt=fmt, person_index=person_index, image_size=image_size, name=name)[1]
+
+
+def read_person(source, *, fmt: str = "auto", person_index: int | None = None,
+                image_size: tuple[int, int] | None = None, name: str | None = None) -> tuple[int, np.ndarray]:
+    """``read_keypoints`` of a file or parsed JSON value that also says which person it chose.
+
+    Returns:
+        (index of the person in the file, (17, 3) keypoints).
+    """
     if isinstance(source, (str, Path)):
         path = Path(source)
         if path.suffix.lower() == ".jsonl":
             raise ValueError(f"{path}: a JSON Lines file holds a video; use read_keypoints_sequence")
         name = name or str(path)
-        obj = _load_json(path)
-    elif isinstance(source, np.ndarray):
-        return check_keypoints(source, name or "keypoints")
+        obj = load_keypoint_file(path)
     else:
         obj, name = source, name or "keypoints"
     _, people = parse_people(obj, fmt, image_size, name)
-    _, kp = select_person(people, person_index, name)
-    return check_keypoints(kp, name)
+    index, kp = select_person(people, person_index, name)
+    return index, check_keypoints(kp, name)
 
 
 def read_keypoints_sequence(source, *, fmt: str = "auto", person_index: int | None = None,
@@ -530,8 +542,10 @@ __all__ = [
     "detect_format",
     "keypoint_bbox",
     "keypoints_in_image",
+    "load_keypoint_file",
     "parse_people",
     "read_keypoints",
     "read_keypoints_sequence",
+    "read_person",
     "select_person",
 ]

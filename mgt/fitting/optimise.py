@@ -174,9 +174,8 @@ def _fit_one(keypoints: np.ndarray, camera: Camera, body: BodyModel, mask, init,
             stages.append({"stage": "shape", "loss": float(per[0]), "evaluations": n})
         # stage 4: the pose again with the final phenotype (cheap without a mask)
         if cfg.refine_iters > 0:
-            with_mask = cfg.refine_silhouette
             per, n = _optimise(problem, state, ("rot_delta", "ab", "log_z", "theta"), int(cfg.refine_iters),
-                               lambda s: _sum_terms(problem.losses(s, cfg.sigma_m, use_mask=with_mask)))
+                               lambda s: _sum_terms(problem.losses(s, cfg.sigma_m, use_mask=cfg.refine_silhouette)))
             stages.append({"stage": "refine", "loss": float(per[0]), "evaluations": n})
         best = 0
 
@@ -229,7 +228,8 @@ def fit_body(keypoints, camera: Camera, body_model: BodyModel, mask=None, init=N
         name: how errors refer to the input (e.g. the file name).
         world: optional (17, 3) COCO-17 3D keypoints in metres, camera axes (x right, y down, z forward), relative
             to the mid-hip (``mgt.detect.formats.coco17_world``: BlazePose's world landmarks); a robust 3D term
-            (``cfg.w_world``) then resolves which limbs point toward the camera and the body's size.
+            (``cfg.w_world``) then resolves which limbs point toward the camera (not the body's size: the
+            landmarks are about average-adult sized, docs/experiments.md).
     Returns:
         (``BodyParams`` of batch 1, float64; info dict: ``reprojection_px`` (confidence-weighted mean pixel error
         of the confident keypoints), ``per_keypoint_px``, ``projected_keypoints`` (17, 2), ``loss_terms``,

@@ -194,6 +194,11 @@ class _State:
                         ("rot_delta", "R0", "ab", "log_z", "theta", "z_ph", "base_rot")))
 
 
+def geman_mcclure(d2: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Geman-McClure of squared residuals ``d2`` at scale ``sigma``: d2 / (d2 + sigma^2), in [0, 1)."""
+    return d2 / (d2 + sigma * sigma)
+
+
 class _Problem:
     """One fit: the keypoints, camera, mask distance and priors; poses states and evaluates the loss terms."""
 
@@ -271,8 +276,7 @@ class _Problem:
         kp_w = self.to_world(s, model_kp)
         uv, z = self.project(kp_w)
         res = (uv - self.kp) / self.ppm
-        e2 = (res * res).sum(-1)
-        rho = e2 / (e2 + sigma * sigma)
+        rho = geman_mcclure((res * res).sum(-1), sigma)
         out = {"keypoints": cfg.w_keypoints * (self.conf * rho).sum(-1) / N_KEYPOINTS}
         out["behind"] = 1e3 * torch.relu(0.1 - z).pow(2).sum(-1)
         if use_pose:
@@ -290,8 +294,7 @@ class _Problem:
             kp_c = kp_w @ self.R.T + self.t
             rel = kp_c - kp_c[:, 11:13].mean(1, keepdim=True)
             d2 = ((rel - self.world) ** 2).sum(-1)
-            ws = cfg.world_sigma_m ** 2
-            out["world"] = cfg.w_world * (self.conf * d2 / (d2 + ws)).sum(-1) / N_KEYPOINTS
+            out["world"] = cfg.w_world * (self.conf * geman_mcclure(d2, cfg.world_sigma_m)).sum(-1) / N_KEYPOINTS
         if self.temporal is not None:
             vel = kp_w - self.temporal.keypoints3d
             out["temporal"] = cfg.w_temporal * (vel * vel).sum(-1).mean(-1) / (cfg.sigma_m ** 2)

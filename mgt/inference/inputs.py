@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from mesh_ops.checks import check_array
-from mgt.io import decode_image, decode_mask, read_bytes
+from mgt.io import as_rgb_image, decode_image, decode_mask, read_bytes
 from mgt.render.camera import Camera, centered_K, focal_from_fov
 from mgt.schemas import MAX_JSON_BYTES, parse_json_object, validate_body, validate_camera
 
@@ -46,8 +46,6 @@ def read_image(image, name: str = "image") -> np.ndarray:
     """An RGB image as (H, W, 3) uint8 from a path or an array ((H, W), (H, W, 3|4), uint8 or float in [0, 1])."""
     if isinstance(image, (str, Path)):
         return imread(image)
-    from mgt.io import as_rgb_image
-
     return as_rgb_image(image, name)
 
 

@@ -2,8 +2,7 @@
 
 ``reconstruct_photo`` runs ``mgt.detect`` (people, keypoints, mask), picks one person (``person_index``, default the
 largest), fits the body model to the detected COCO-17 keypoints, mask and world landmarks (``mgt.fitting.fit_body``),
-reconstructs
-with the network and fits the result to the mask and keypoints (``mgt.fitting.image_fit``). The returned
+reconstructs with the network and fits the result to the mask and keypoints (``mgt.fitting.image_fit``). The returned
 ``Reconstruction`` carries a ``photo`` report: every stage with its time, the people found, the chosen one, the
 parts cut off by the image border and the body fit's reprojection error; ``Reconstruction.save`` writes it into
 the report JSON.
@@ -58,13 +57,11 @@ def reconstruct_photo(recon, image, camera=None, person_index: int | None = None
     cam = read_camera(camera, w, h)
     if person_index is not None and (isinstance(person_index, bool) or int(person_index) < 0):
         raise ValueError(f"person_index: expected an integer >= 0, got {person_index!r}")
-    stages = {}
-
     t0 = time.perf_counter()
     detector = detector or PoseDetector()
     wanted = max(int(max_people), 1 if person_index is None else int(person_index) + 1)
     people = detect_people(img, detector, max_people=wanted, name=name)
-    stages["detect_s"] = time.perf_counter() - t0
+    t_detect = time.perf_counter() - t0
     if not people:
         raise ValueError(f"{name}: {NO_PERSON}; give --body to reconstruct from your own body estimate")
     k = 0 if person_index is None else int(person_index)
@@ -85,10 +82,11 @@ def reconstruct_photo(recon, image, camera=None, person_index: int | None = None
         # silhouette; same MPJPE on 40 val renders, docs/experiments.md)
         fit_body_cfg = FitConfig(refine_silhouette=False)
     params, info = fit_body(kp, cam, recon.body_model, mask=m, cfg=fit_body_cfg, name=name, world=world)
-    stages["fit_body_s"] = time.perf_counter() - t0
+    t_fit_body = time.perf_counter() - t0
 
     out = recon.reconstruct(img, params, camera=cam, mask=m, fit=fit, fit_cfg=fit_cfg, keypoints=kp,
                             refine=refine, normals=normals)
+    timings = {**out.timings, "detect": t_detect, "fit_body": t_fit_body, "total": time.perf_counter() - t_start}
     report = {
         "people_found": len(people), "person_index": k, "detection_score": person.score,
         "pose_presence": person.presence, "cut_off": cut, "mask_area_px": int(m.sum()),
@@ -96,11 +94,8 @@ def reconstruct_photo(recon, image, camera=None, person_index: int | None = None
         "keypoint_source": "given" if keypoints is not None else "detected",
         "body_fit": {"keypoints_used": info.get("keypoints_used"), "reprojection_px": info.get("reprojection_px"),
                      "depth_m": info.get("depth_m")},
-        "stages_s": {**stages, **{f"{s}_s": v for s, v in out.timings.items() if s != "total"}},
+        "stages_s": {f"{stage}_s": seconds for stage, seconds in timings.items()},
     }
-    timings = {**out.timings, "detect": stages["detect_s"], "fit_body": stages["fit_body_s"],
-               "total": time.perf_counter() - t_start}
-    report["stages_s"]["total_s"] = timings["total"]
     return replace(out, timings=timings, photo=report,
                    photo_inputs={"people": people, "params": params, "keypoints": kp, "mask": m})
 

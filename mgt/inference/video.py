@@ -29,7 +29,7 @@ import numpy as np
 
 from mgt.config import to_dict
 from mgt.inference.inputs import JsonlFile, read_camera, read_json, read_jsonl
-from mgt.io import atomic_write, opencv_path, remove_stale_temporaries, require_free_space
+from mgt.io import atomic_write, opencv_path, remove_stale_temporaries, require_free_space, sha256_file
 from mgt.schemas import validate_body
 
 PARTIAL = ".partial"
@@ -48,12 +48,8 @@ def _open_video(path: Path):
 
 
 def _digest(path: Path) -> str:
-    """Short SHA-256 of a file, read in chunks (a bodies file of vertex arrays can be large)."""
-    h = hashlib.sha256()
-    with path.open("rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()[:16]
+    """Short SHA-256 of a file (the job key of a resumable run)."""
+    return sha256_file(path)[:16]
 
 
 def _source_digest(recon) -> str:
