@@ -14,15 +14,18 @@ model:
   ratios: [4, 4]          # down-sampling ratios (paper: [4, 4])
   norm: batch             # batch (paper) | instance | none
   residual: true          # blocks predict a change of the input DR
-  image_channels: 3
+  image_channels: 3       # RGB
   afen_width: 8           # AFEN channels (paper: 3)
   feature_channels: 9     # AFEN output (paper: 9)
   out_init_scale: 0.01
+  afen_stride: 1          # AFEN stem stride (2: its blocks run at half resolution)
+  mask_input: false       # read the person mask (extra AFEN channel + per-vertex silhouette field)
 loss:
   dr_weight: 1.0          # paper eq. 3
   vertex_weight: 0.01     # vertex term (cm^2) for DR models
   coords_vertex_weight: 1.0
   center_vertices: true   # vertex term without each mesh's centroid (the rebuild keeps the estimate's)
+  laplacian_weight: 0.0   # uniform-Laplacian error (cm^2) of every block against the ground truth
 augment:                  # all off by default
   brightness: 0.0
   contrast: 0.0

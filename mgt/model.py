@@ -26,6 +26,7 @@ from mesh_ops.topology import faces_hash
 from mgt.nn.afen import AFEN
 from mgt.nn.feast import FeaStConv, neighbour_index
 from mgt.nn.projection import project_features
+from mgt.nn.silhouette import SILHOUETTE_CHANNELS, silhouette_field
 
 
 @dataclass
@@ -40,11 +41,12 @@ class ModelConfig:
     ratios: tuple[int, ...] = (4, 4)  # down-sampling ratios between hierarchy levels
     norm: str = "batch"  # "batch" (paper), "instance" (per sample over vertices) or "none"
     residual: bool = True  # each block predicts a change of its input (DR or positions)
-    image_channels: int = 3  # 3 for RGB, 4 for RGB + mask
+    image_channels: int = 3  # image channels (RGB); the mask is added by ``mask_input``
     afen_width: int = 8  # AFEN channels (the paper keeps 3; 8 trains 25% faster than 16 on 2 cores)
     feature_channels: int = 9  # AFEN output channels (3 taps x 3)
     afen_stride: int = 1  # AFEN stem stride: its blocks run at 1/s of the crop's resolution (throughput lever)
     out_init_scale: float = 0.01  # scale of the last convolution's initial weights (small: start near the input)
+    mask_input: bool = False  # read the person mask: an extra AFEN input channel + per-vertex silhouette features
 
     def __post_init__(self):
         self.ratios = tuple(int(r) for r in self.ratios)
@@ -56,10 +58,17 @@ class ModelConfig:
             raise ValueError("blocks, width, latent and heads must be positive")
         if not isinstance(self.afen_stride, int) or self.afen_stride < 1:
             raise ValueError(f"afen_stride must be a positive int, got {self.afen_stride!r}")
+        if not isinstance(self.mask_input, bool):
+            raise ValueError(f"mask_input must be true or false, got {self.mask_input!r}")
 
     @property
     def state_channels(self) -> int:
         return 9 if self.representation == "dr" else 3
+
+    @property
+    def vertex_feature_channels(self) -> int:
+        """Image evidence per vertex: the AFEN's channels, plus the silhouette field's with ``mask_input``."""
+        return self.feature_channels + (SILHOUETTE_CHANNELS if self.mask_input else 0)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -196,11 +205,11 @@ class MGTNet(nn.Module):
         self.samplers = nn.ModuleList(
             [Sampler(hierarchy.kept[lv], hierarchy.up[lv]) for lv in range(len(cfg.ratios))]
         )
-        self.afen = AFEN(in_channels=cfg.image_channels, width=cfg.afen_width,
+        self.afen = AFEN(in_channels=cfg.image_channels + int(cfg.mask_input), width=cfg.afen_width,
                          out_per_tap=cfg.feature_channels // 3, stride=cfg.afen_stride)
         c = cfg.state_channels
         self.blocks = nn.ModuleList(
-            [GraphTransformBlock(cfg, neighbours, self.samplers, c + cfg.feature_channels, c)
+            [GraphTransformBlock(cfg, neighbours, self.samplers, c + cfg.vertex_feature_channels, c)
              for _ in range(cfg.blocks)]
         )
         self.register_buffer("identity_dr", torch.tensor(IDENTITY_DR, dtype=torch.float32), persistent=False)
@@ -215,7 +224,7 @@ class MGTNet(nn.Module):
 
     def forward(self, image: torch.Tensor, body_dr: torch.Tensor, K: torch.Tensor,
                 cam_R: torch.Tensor | None = None, cam_t: torch.Tensor | None = None,
-                centroid: torch.Tensor | None = None) -> dict:
+                centroid: torch.Tensor | None = None, mask: torch.Tensor | None = None) -> dict:
         """Reconstruct clothed meshes.
 
         Args:
@@ -224,6 +233,9 @@ class MGTNet(nn.Module):
             K: (B, 3, 3) camera intrinsics (pixels).
             cam_R, cam_t: (B, 3, 3), (B, 3) world -> camera transform ``x_cam = R x + t`` (default identity).
             centroid: (B, 3) world vertex centroid of the body estimate (default: the template's).
+            mask: (B, 1, H, W) person mask of the image in [0, 1]; required when ``cfg.mask_input`` (it is an
+                extra image channel and each vertex reads the silhouette field where it projects), ignored
+                otherwise.
         Returns:
             dict with ``vertices``: list over blocks of (B, n, 3) world vertices; ``dr``: list over blocks
             of (B, n, 9) (the DR representation; empty for ``coords``); ``valid``: (B, n) bool, which body
@@ -231,6 +243,11 @@ class MGTNet(nn.Module):
         """
         b, n = self._check(image, body_dr, K)
         dtype = image.dtype
+        field = None
+        if self.cfg.mask_input:
+            mask = self._check_mask(mask, image)
+            field = silhouette_field(mask).to(dtype)
+            image = torch.cat([image, mask.to(dtype)], dim=1)
         feats = self.afen(image)
         s = self.cfg.afen_stride
         K_feat = K if s == 1 else K * torch.tensor([[1.0 / s], [1.0 / s], [1.0]], dtype=K.dtype)  # rows u, v / s
@@ -245,6 +262,8 @@ class MGTNet(nn.Module):
         for k, block in enumerate(self.blocks):
             cam_verts = verts @ cam_R.transpose(1, 2).to(dtype) + cam_t.to(dtype)[:, None]
             sampled, valid = project_features(feats, cam_verts, K_feat.to(dtype))
+            if field is not None:
+                sampled = torch.cat([sampled, project_features(field, cam_verts, K.to(dtype))[0]], dim=-1)
             if k == 0:
                 out["valid"] = valid
             if self.cfg.representation == "dr":
@@ -278,6 +297,17 @@ class MGTNet(nn.Module):
                 raise ValueError(f"{name}: contains NaN or inf")
         return b, self.n_vertices
 
+    @staticmethod
+    def _check_mask(mask, image) -> torch.Tensor:
+        want = (image.shape[0], 1, *image.shape[2:])
+        if mask is None:
+            raise ValueError("mask: this model reads the person mask (model.mask_input); pass mask=(B, 1, H, W)")
+        if not isinstance(mask, torch.Tensor) or tuple(mask.shape) != want:
+            raise ValueError(f"mask: expected {want}, got {tuple(getattr(mask, 'shape', ()))}")
+        if not torch.isfinite(mask).all():
+            raise ValueError("mask: contains NaN or inf")
+        return mask
+
 
 def count_parameters(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())
@@ -292,4 +322,5 @@ def model_inputs(batch: dict) -> dict:
         "cam_R": batch["R"].float(),
         "cam_t": batch["t"].float(),
         "centroid": batch["est_body_vertices"].double().mean(1).float(),
+        "mask": batch.get("mask"),
     }

@@ -193,3 +193,48 @@ def test_refine_uses_the_configs_fixed_vertex_groups(body, sample):
     assert not moved(("head",))[head].any()
     with pytest.raises(ValueError, match="unknown vertex group 'nope'"):
         moved(("nope",))
+
+
+def test_mask_reading_network_gets_the_cropped_mask(body, sample):
+    """A ``mask_input`` network needs a mask; the API crops it like the image, so a changed mask changes the output."""
+    torch.manual_seed(0)
+    model = MGTNet(ModelConfig(**SMALL, out_init_scale=1.0, mask_input=True), body.template_vertices, body.faces)
+    recon = Reconstructor(model, body)
+    assert recon.needs_mask and not _recon(body).needs_mask
+    est = sample["est_body_vertices"].astype(np.float64)
+    mask = sample["mask"] > 0
+    prepared = recon.prepare(sample["image"], est, camera=_camera(sample), mask=mask)
+    crop_mask = prepared["mask_crop"]
+    assert crop_mask.shape == (recon.input_size, recon.input_size)
+    # the cropped mask lies where the cropped image's person lies: the body's projection into the crop is inside it
+    c = Camera(K=prepared["K"], R=sample["R"], t=sample["t"], width=recon.input_size, height=recon.input_size)
+    uv, _ = c.project(sample["gt_body_vertices"].astype(np.float64))
+    ij = np.clip(np.round(uv).astype(int), 0, recon.input_size - 1)
+    assert crop_mask[ij[:, 1], ij[:, 0]].mean() > 0.9
+    a = recon.reconstruct(sample["image"], est, camera=_camera(sample), mask=mask, fit=False)
+    b = recon.reconstruct(sample["image"], est, camera=_camera(sample), mask=np.ones_like(mask), fit=False)
+    assert np.isfinite(a.vertices).all() and np.abs(a.vertices - b.vertices).max() > 1e-5
+
+
+def test_mask_for_body_picks_the_person_the_body_lies_on(monkeypatch, body, sample):
+    """Without a mask a mask-reading network uses the detected person covering the body (fakes for the detector)."""
+    from types import SimpleNamespace
+
+    import mgt.detect.detector as det
+    from mgt.inference.photo import mask_for_body
+
+    cam = read_camera(_camera(sample), 64, 64)
+    verts = sample["gt_body_vertices"].astype(np.float64)
+    right = sample["mask"] > 0
+    other = np.zeros_like(right)
+    other[:4, :4] = True
+    people = [SimpleNamespace(binary_mask=lambda m=m: m) for m in (other, right)]
+    monkeypatch.setattr(det, "PoseDetector", lambda: None)
+    monkeypatch.setattr(det, "detect_people", lambda *a, **k: people)
+    assert mask_for_body(sample["image"], cam, verts) is right
+    monkeypatch.setattr(det, "detect_people", lambda *a, **k: people[:1])
+    with pytest.raises(ValueError, match="no detected person covers the body"):
+        mask_for_body(sample["image"], cam, verts)
+    monkeypatch.setattr(det, "detect_people", lambda *a, **k: [])
+    with pytest.raises(ValueError, match="no person found"):
+        mask_for_body(sample["image"], cam, verts, name="photo.jpg")

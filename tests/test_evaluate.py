@@ -22,16 +22,24 @@ def run(tmp_path_factory, tiny_data):
 def test_evaluate_table_json_and_heatmaps(run, tmp_path):
     root, ckpt = run
     res = evaluate(root, "val", {"tiny": str(ckpt)}, count=2, heatmaps=(1,), out_dir=tmp_path, progress=False)
-    assert set(res["summary"]) == {"body estimate", "tiny", "tiny (GT body)"}
+    assert set(res["summary"]) == {"body estimate", "tiny", "GT body (unclothed)", "tiny (GT body)"}
     for name, s in res["summary"].items():
-        for key in ("p2s_cm", "chamfer_cm", "normal_deg", "p2s_cm_icp"):
+        for key in ("p2s_cm", "s2p_cm", "chamfer_cm", "normal_deg", "p2s_cm_icp", "s2p_cm_icp"):
             assert s[key]["mean"] >= 0, (name, key)
         assert s["p2s_cm_icp"]["mean"] <= 1.05 * s["p2s_cm"]["mean"] + 0.05  # alignment does not make it worse
+    # per garment: the means of the samples that wear it; every sample wears something
+    assert res["per_garment"] and all(r["garments"] for r in res["per_sample"]["tiny"])
+    for g, row in res["per_garment"].items():
+        sel = [r for r in res["per_sample"]["tiny"] if g in r["garments"]]
+        assert row["count"] == len(sel)
+        assert row["tiny"]["s2p_cm_icp"] == pytest.approx(sum(r["s2p_cm_icp"] for r in sel) / len(sel))
+    for r in res["per_sample"]["tiny"]:  # Chamfer is the mean of both directions
+        assert (r["p2s_cm"] + r["s2p_cm"]) / 2 == pytest.approx(r["chamfer_cm"])
     table = markdown_table(res)
-    assert table.count("\n|") >= 4 and "body estimate" in table
+    assert table.count("\n|") >= 4 and "body estimate" in table and "Per garment" in table
     saved = json.loads((tmp_path / "results.json").read_text())
     assert len(saved["per_sample"]["tiny"]) == 2
-    assert len(list((tmp_path / "heatmaps").glob("sample0001_*.png"))) == 3
+    assert len(list((tmp_path / "heatmaps").glob("sample0001_*.png"))) == 4
 
 
 def test_model_from_checkpoint_restores_weights_and_checks_topology(run, body):

@@ -21,7 +21,8 @@ import torch
 from mgt.checkpoints import model_from_checkpoint
 from mgt.io import atomic_write, write_image
 
-METRICS = ("p2s_cm", "chamfer_cm", "normal_deg")
+METRICS = ("p2s_cm", "s2p_cm", "chamfer_cm", "normal_deg")  # s2p: prediction -> GT (p2s: GT -> prediction)
+GT_BODY = "GT body (unclothed)"  # the ground-truth body itself as a predictor: what clothing adds
 
 
 def _predict(model, batch: dict, body_dr: torch.Tensor, body_vertices: torch.Tensor) -> np.ndarray:
@@ -57,13 +58,18 @@ def evaluate(data: str | Path, split: str, models: dict[str, str], count: int | 
     bad = [i for i in heatmaps if not 0 <= i < n]
     if bad:
         raise ValueError(f"heatmaps: sample indices {bad} outside the {n} evaluated samples")
-    names = ["body estimate"] + list(loaded) + [f"{k} (GT body)" for k in loaded if gt_body_upper_bound]
+    names = (["body estimate"] + list(loaded) + ([GT_BODY] if gt_body_upper_bound else [])
+             + [f"{k} (GT body)" for k in loaded if gt_body_upper_bound])
+    garments = []
     per_sample: dict[str, list[dict]] = {k: [] for k in names}
     heat = {}
     for start in tqdm(range(0, n, batch_size), desc=f"evaluate {split}", disable=not progress, unit="batch"):
         idx = list(range(start, min(n, start + batch_size)))
         batch = torch.utils.data.default_collate([ds[i] for i in idx])
         preds = {"body estimate": batch["est_body_vertices"].double().numpy()}
+        garments += [list(ds.raw(i)["meta"].get("outfit", {}).get("garments", [])) for i in idx]
+        if gt_body_upper_bound:
+            preds[GT_BODY] = batch["gt_body_vertices"].double().numpy()
         if gt_body_upper_bound and loaded:
             gt_body = batch["gt_body_vertices"]
             dr_gt_body = torch.from_numpy(encode(body.template_vertices, faces, gt_body.double().numpy()))
@@ -74,8 +80,8 @@ def evaluate(data: str | Path, split: str, models: dict[str, str], count: int | 
         gt = batch["gt_vertices"].double().numpy()
         for k, i in enumerate(idx):
             for name in names:
-                raw = evaluate_mesh(preds[name][k], gt[k], faces, align=False)
-                icp = evaluate_mesh(preds[name][k], gt[k], faces, align=True)
+                raw = _with_s2p(evaluate_mesh(preds[name][k], gt[k], faces, align=False))
+                icp = _with_s2p(evaluate_mesh(preds[name][k], gt[k], faces, align=True))
                 per_sample[name].append({"index": i, **{m: raw[m] for m in METRICS},
                                          **{f"{m}_icp": icp[m] for m in METRICS}})
             if i in heatmaps and out_dir is not None:
@@ -90,16 +96,31 @@ def evaluate(data: str | Path, split: str, models: dict[str, str], count: int | 
             key: {"mean": float(np.mean([r[key] for r in rows])), "std": float(np.std([r[key] for r in rows]))}
             for key in rows[0] if key != "index"
         }
+    per_garment = {}
+    for g in sorted({g for gs in garments for g in gs}):
+        sel = [k for k, gs in enumerate(garments) if g in gs]
+        per_garment[g] = {"count": len(sel), **{
+            name: {key: float(np.mean([per_sample[name][k][key] for k in sel])) for key in summary[name]}
+            for name in names}}
+    for name in names:
+        for row, gs in zip(per_sample[name], garments, strict=True):
+            row["garments"] = gs
     results = {"data": str(data), "split": split, "count": n, "models": models, "summary": summary,
-               "per_sample": per_sample}
+               "per_garment": per_garment, "per_sample": per_sample}
     if out_dir is not None:
         write_outputs(results, heat, Path(out_dir))
     return results
 
 
+def _with_s2p(m: dict) -> dict:
+    """``evaluate_mesh``'s metrics plus prediction -> GT (Chamfer is the mean of the two directions)."""
+    return {**m, "s2p_cm": 2.0 * m["chamfer_cm"] - m["p2s_cm"]}
+
+
 def markdown_table(results: dict) -> str:
-    """Mean +- std per predictor, without and with ICP alignment."""
-    head = ["predictor"] + [f"{m} {a}" for a in ("", "(ICP)") for m in ("P2S cm", "Chamfer cm", "normal deg")]
+    """Mean +- std per predictor, without and with ICP alignment; then per garment (means after ICP)."""
+    labels = ("P2S cm", "pred->GT cm", "Chamfer cm", "normal deg")
+    head = ["predictor"] + [f"{m} {a}" for a in ("", "(ICP)") for m in labels]
     lines = ["| " + " | ".join(h.strip() for h in head) + " |", "|" + " --- |" * len(head)]
     for name, s in results["summary"].items():
         cells = [name]
@@ -108,7 +129,18 @@ def markdown_table(results: dict) -> str:
                 v = s[m + suffix]
                 cells.append(f"{v['mean']:.3f} +- {v['std']:.3f}")
         lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines) + f"\n\n{results['count']} samples of split `{results['split']}` in `{results['data']}`.\n"
+    text = "\n".join(lines) + f"\n\n{results['count']} samples of split `{results['split']}` in `{results['data']}`.\n"
+    per_garment = results.get("per_garment") or {}
+    if per_garment:
+        names = list(results["summary"])
+        lines = ["", "Per garment, after ICP (P2S / pred->GT / normal deg):", "",
+                 "| garment | samples | " + " | ".join(names) + " |", "|" + " --- |" * (len(names) + 2)]
+        for g, row in per_garment.items():
+            cells = [f"{row[n]['p2s_cm_icp']:.3f} / {row[n]['s2p_cm_icp']:.3f} / {row[n]['normal_deg_icp']:.2f}"
+                     for n in names]
+            lines.append(f"| {g} | {row['count']} | " + " | ".join(cells) + " |")
+        text += "\n".join(lines) + "\n"
+    return text
 
 
 def write_outputs(results: dict, heat: dict, out_dir: Path) -> None:

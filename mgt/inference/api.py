@@ -166,6 +166,7 @@ class Reconstructor:
         self._normal_model = normal_model
         self._fixed: dict[tuple[str, ...], np.ndarray] = {}  # fixed-vertex masks per ``RefineConfig.exclude``
         self._fit_ops: dict[tuple, object] = {}  # fit-to-image operators per (exclude, levels)
+        self._detector = None  # the person detector, loaded when a mask-reading network gets no mask
 
     @property
     def normal_model(self):
@@ -301,12 +302,31 @@ class Reconstructor:
         img = read_image(image)
         h, w = img.shape[:2]
         cam = read_camera(camera, w, h)
-        if mask is not None:
-            read_mask(mask, (h, w))  # validated here; colours use it later
+        m = read_mask(mask, (h, w))  # validated here; colours use it later
         verts = body_vertices(body, self.body_model, name=name)
         check_body_in_view(verts, cam, name=name)
+        t_detect = None
+        if m is None and self.needs_mask:  # the network reads the mask: detect the person the body lies on
+            from mgt.inference.photo import mask_for_body
+
+            t1 = time.perf_counter()
+            if self._detector is None:
+                from mgt.detect.detector import PoseDetector
+
+                self._detector = PoseDetector()
+            m = mask_for_body(img, cam, verts, self._detector, name=name)
+            t_detect = time.perf_counter() - t1
         crop, K = crop_to_body(img, cam, verts, self.input_size)
-        return {"crop": crop, "K": K, "camera": cam, "body": verts, "t_body": time.perf_counter() - t0}
+        crop_mask = None
+        if m is not None and self.needs_mask:
+            crop_mask = warp_crop(m.astype(np.uint8), (K @ np.linalg.inv(cam.K))[:2], self.input_size, nearest=True)
+        return {"crop": crop, "K": K, "camera": cam, "body": verts, "mask_crop": crop_mask, "t_detect": t_detect,
+                "t_body": time.perf_counter() - t0}
+
+    @property
+    def needs_mask(self) -> bool:
+        """Whether the network reads the person mask (``ModelConfig.mask_input``)."""
+        return bool(getattr(self.model.cfg, "mask_input", False))
 
     def reconstruct_batch(self, items) -> list[Reconstruction]:
         """Reconstruct several inputs in one network pass; ``items``: (image, body, camera, mask) tuples
@@ -329,6 +349,10 @@ class Reconstructor:
             "cam_t": torch.from_numpy(np.stack([p["camera"].t for p in prepared])).float(),
             "centroid": torch.from_numpy(bodies.mean(1)).float(),
         }
+        if self.needs_mask:
+            if any(p.get("mask_crop") is None for p in prepared):
+                raise ValueError("this model reads the person mask (model.mask_input): every input needs a mask")
+            inputs["mask"] = torch.from_numpy(np.stack([p["mask_crop"] for p in prepared])).float()[:, None]
         t0 = time.perf_counter()
         with torch.no_grad():
             out = self.model(**inputs)
@@ -341,7 +365,8 @@ class Reconstructor:
         return [Reconstruction(
             vertices=blocks[-1][k], faces=self.faces, blocks=[b[k] for b in blocks], body_vertices=p["body"],
             camera=p["camera"], crop_K=p["K"], visible=out["valid"][k].numpy().astype(bool),
-            timings={"body": p["t_body"], "encode": t_encode / n, "network": t_net / n, "total": total / n},
+            timings={"body": p["t_body"], "encode": t_encode / n, "network": t_net / n, "total": total / n,
+                     **({"detect_mask": p["t_detect"]} if p.get("t_detect") is not None else {})},
         ) for k, p in enumerate(prepared)]
 
 

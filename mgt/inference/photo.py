@@ -23,6 +23,30 @@ from mgt.inference.inputs import read_camera, read_image, read_mask
 NO_PERSON = "no person found (the detector needs a person at least ~1/8 of the image height, mostly in view)"
 
 
+def mask_for_body(image: np.ndarray, camera, vertices: np.ndarray, detector=None, name: str = "image") -> np.ndarray:
+    """The detected person mask (H, W) bool that covers the most of a body's projected vertices (n, 3).
+
+    For networks that read the mask (``ModelConfig.mask_input``) when the user gave a body but no mask.
+    Raises ValueError when nobody is detected or no detected person covers the body.
+    """
+    from mgt.detect.detector import PoseDetector, detect_people
+
+    people = detect_people(image, detector or PoseDetector(), name=name)
+    if not people:
+        raise ValueError(f"{name}: the model reads the person mask and none was given; {NO_PERSON}; pass --mask")
+    h, w = image.shape[:2]
+    uv, _ = camera.project(vertices)
+    u = np.clip(np.round(uv[:, 0]).astype(int), 0, w - 1)
+    v = np.clip(np.round(uv[:, 1]).astype(int), 0, h - 1)
+    masks = [p.binary_mask() for p in people]
+    cover = [float(m[v, u].mean()) for m in masks]
+    best = int(np.argmax(cover))
+    if cover[best] < 0.5:
+        raise ValueError(f"{name}: the model reads the person mask and none was given; no detected person covers "
+                         f"the body (best {cover[best]:.0%} of its vertices); pass --mask")
+    return masks[best]
+
+
 def reconstruct_photo(recon, image, camera=None, person_index: int | None = None, mask=None, keypoints=None,
                       fit: bool = True, refine: bool = False, normals=None, detector=None, fit_body_cfg=None,
                       fit_cfg=None, max_people: int = 4, name: str | None = None):

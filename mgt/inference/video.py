@@ -259,13 +259,15 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
         timing = {"network": 0.0, "prepare": 0.0, "fit": 0.0}
         while k < n_frames:
             t0 = time.perf_counter()
-            items = []
+            items, masks = [], []
             for j in range(k, min(n_frames, k + batch)):
                 ok, frame = cap.read()
                 if not ok:
                     raise ValueError(f"{video}: ended after {j} frames but {bodies} has {n_frames} bodies")
                 rgb = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
-                items.append(recon.prepare(rgb, body_rows[j], cams[j], name=f"{bodies}: frame {j}"))
+                masks.append(mask_src.read(j) if mask_src is not None else None)
+                items.append(recon.prepare(rgb, body_rows[j], cams[j], mask=masks[-1] if recon.needs_mask else None,
+                                           name=f"{bodies}: frame {j}"))
             t1 = time.perf_counter()
             results = recon.reconstruct_batch(items)
             timing["prepare"] += t1 - t0
@@ -273,7 +275,7 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
             if mask_src is not None:
                 t2 = time.perf_counter()
                 for j, r in enumerate(results):
-                    r = recon.fit(r, mask_src.read(k + j), cfg=fit_cfg, warm=warm)
+                    r = recon.fit(r, masks[j], cfg=fit_cfg, warm=warm)
                     results[j] = r
                     info = r.fit_info
                     warm = info.get("state") if info.get("accepted") else None

@@ -31,6 +31,7 @@ class LossConfig:
     vertex_weight: float = 0.01  # weight of the per-block vertex error in cm^2 (DR models)
     coords_vertex_weight: float = 1.0  # vertex error weight for the coords (w/o DR) variant
     center_vertices: bool = True  # vertex term after removing each mesh's centroid (translation-free)
+    laplacian_weight: float = 0.0  # weight of the per-block uniform-Laplacian error in cm^2 (surface detail)
 
 
 @dataclass
@@ -44,10 +45,40 @@ class TrainConfig(RunConfig):
 
 
 # ---------------------------------------------------------------------------------------------------
-def compute_loss(out: dict, batch: dict, cfg: TrainConfig, representation: str) -> tuple[torch.Tensor, dict]:
-    """Total loss and its parts (floats) for one batch."""
+def uniform_laplacian(n: int, faces) -> torch.Tensor:
+    """(n, n) sparse float32 ``I - D^-1 A`` of a triangle mesh: each vertex minus the mean of its neighbours."""
+    import numpy as np
+    import scipy.sparse as sp
+
+    from mesh_ops.topology import adjacency, unique_edges
+
+    a = adjacency(n, unique_edges(np.asarray(faces, dtype=np.int64)))
+    deg = np.asarray(a.sum(1)).ravel()
+    lap = (sp.identity(n, format="csr") - sp.diags(1.0 / np.maximum(deg, 1.0)) @ a).tocoo()
+    idx = torch.from_numpy(np.vstack([lap.row, lap.col]).astype(np.int64))
+    return torch.sparse_coo_tensor(idx, torch.from_numpy(lap.data.astype(np.float32)), (n, n),
+                                   check_invariants=False).coalesce()
+
+
+def apply_laplacian(lap: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """(n, n) sparse Laplacian applied to (B, n, 3) vertices -> (B, n, 3)."""
+    b, n, c = v.shape
+    return torch.sparse.mm(lap, v.permute(1, 0, 2).reshape(n, b * c)).reshape(n, b, c).permute(1, 0, 2)
+
+
+def compute_loss(out: dict, batch: dict, cfg: TrainConfig, representation: str,
+                 laplacian: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
+    """Total loss and its parts (floats) for one batch.
+
+    ``laplacian``: the template's (n, n) ``uniform_laplacian``, needed when ``cfg.loss.laplacian_weight`` > 0
+    (the term compares each block's Laplacian coordinates with the ground truth's, in cm^2).
+    """
     parts = {}
     total = torch.zeros((), dtype=torch.float32)
+    lap_w = cfg.loss.laplacian_weight
+    if lap_w and laplacian is None:
+        raise ValueError("compute_loss: loss.laplacian_weight > 0 needs the template's laplacian")
+    lap_gt = apply_laplacian(laplacian, batch["gt_vertices"].float()) if lap_w else None
     gt_v = batch["gt_vertices"].float()
     if cfg.loss.center_vertices:
         gt_v = gt_v - gt_v.mean(1, keepdim=True)
@@ -64,12 +95,16 @@ def compute_loss(out: dict, batch: dict, cfg: TrainConfig, representation: str) 
         parts[f"v_{k}"] = float(v_err.detach())
         if weight:
             total = total + weight * v_err
+        if lap_w:
+            lap_err = ((apply_laplacian(laplacian, v) - lap_gt) * 100.0).square().sum(-1).mean()  # cm^2
+            parts[f"lap_{k}"] = float(lap_err.detach())
+            total = total + lap_w * lap_err
     parts["loss"] = float(total.detach())
     return total, parts
 
 
 @torch.no_grad()
-def validate(model: MGTNet, ds, cfg: TrainConfig) -> dict:
+def validate(model: MGTNet, ds, cfg: TrainConfig, laplacian: torch.Tensor | None = None) -> dict:
     """Mean loss parts and final-block vertex error (cm) over the first ``val_samples`` items."""
     was_training = model.training
     model.eval()
@@ -79,7 +114,7 @@ def validate(model: MGTNet, ds, cfg: TrainConfig) -> dict:
     for start in range(0, n, cfg.batch_size):
         batch = torch.utils.data.default_collate([ds[i] for i in range(start, min(n, start + cfg.batch_size))])
         out = model(**model_inputs(batch))
-        _, parts = compute_loss(out, batch, cfg, cfg.model.representation)
+        _, parts = compute_loss(out, batch, cfg, cfg.model.representation, laplacian)
         b = batch["image"].shape[0]
         for k, v in parts.items():
             sums[k] = sums.get(k, 0.0) + v * b
@@ -105,6 +140,14 @@ class MGTTask(Task):
             body = get_body_model(cfg.body_model)
             template = (body.template_vertices, body.faces)
         self.template = template
+        self._laplacian = None
+
+    @property
+    def laplacian(self) -> torch.Tensor | None:
+        """The template's uniform Laplacian when the loss uses it (built once)."""
+        if self.cfg.loss.laplacian_weight and self._laplacian is None:
+            self._laplacian = uniform_laplacian(len(self.template[0]), self.template[1])
+        return self._laplacian
 
     def datasets(self):
         from mgt.data.dataset import ShardDataset
@@ -124,10 +167,10 @@ class MGTTask(Task):
 
     def loss(self, net, batch):
         out = net(**model_inputs(batch))
-        return compute_loss(out, batch, self.cfg, self.cfg.model.representation)
+        return compute_loss(out, batch, self.cfg, self.cfg.model.representation, self.laplacian)
 
     def validate(self, model, val_ds) -> dict:
-        return validate(model, val_ds, self.cfg)
+        return validate(model, val_ds, self.cfg, self.laplacian)
 
     def checkpoint_meta(self, model) -> dict:
         return {"template": model.topology, "hierarchy": model.hierarchy_hash, "body_model": self.cfg.body_model}
