@@ -95,6 +95,25 @@ def test_config_values_are_checked():
         ImageFitConfig(levels=(2, 1), shape_iters=(10,))
     with pytest.raises(ValueError, match="robust_px must be > 0"):
         ImageFitConfig(robust_px=0)
+    with pytest.raises(ValueError, match="one scale > 0 per level"):
+        ImageFitConfig(shape_robust_px=(20,))
+    with pytest.raises(ValueError, match="pose_robust_px"):
+        ImageFitConfig(pose_robust_px=-1)
+
+
+def test_a_coarse_robust_scale_reaches_a_garment_far_outside_the_body(setup, body):
+    """A mask ~12 px wider than the mesh all round (a long coat): at 6 px the cover term saturates (Geman-McClure)
+    and the fit stalls; a 20 px scale on the coarse level, balanced against the priors, reaches much farther."""
+    import cv2
+    from dataclasses import replace
+
+    ops, _, v, cam = setup
+    sil, _ = silhouette(v, body.faces, cam)
+    coat = cv2.dilate(sil.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (25, 25))) > 0
+    fits = {scales: fit_to_image(v, body.faces, cam, coat, ops, cfg=replace(FAST, shape_robust_px=scales))[1]
+            for scales in ((), (20.0, 6.0))}
+    before = fits[()]["iou_before"]
+    assert fits[(20.0, 6.0)]["iou_after"] - before > 1.3 * (fits[()]["iou_after"] - before)  # measured 1.7x
 
 
 def test_iou_of_masks():

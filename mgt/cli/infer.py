@@ -121,7 +121,8 @@ def add_parsers(sub) -> None:
                     "with the body in camera coordinates")
     rc.add_argument("--mask", default=None,
                     help="person mask image (non-zero = person): the result is fitted to it (see --no-fit) and colours "
-                    "are sampled inside it")
+                    "are sampled inside it; weights trained with model.mask_input also read it (without --mask they "
+                    "use the detected person under the body)")
     rc.add_argument("--no-fit", action="store_true",
                     help="keep the network's output as it is (no silhouette / keypoint fit to the mask)")
     rc.add_argument("--keypoints", default=None,

@@ -15,7 +15,11 @@ Unknowns, coarse to fine (each stage L-BFGS, ``torch.optim.LBFGS``):
    the edges of the face and hands the offsets must (nearly) agree, so those parts move but keep their shape.
 
 Terms (pixel distances at the fit resolution, robust Geman-McClure ``rho(d) = d^2 / (d^2 + s^2)`` so a bad
-mask, a hole or a second person cannot drag the mesh far):
+mask, a hole or a second person cannot drag the mesh far; the scale s is ``translation_robust_px`` for the
+translation, ``pose_robust_px`` for the articulation and ``shape_robust_px`` per offset level: 20 px on the coarse
+level lets a skirt or coat far outside the body pull the mesh out, 10 px on the finer one; where s is larger than
+``robust_px`` the image terms are multiplied by ``(s / robust_px)^2`` so that small residuals keep their weight
+against the priors):
 
 * ``outside``: every vertex's projection should lie inside the mask: the distance transform of the mask's
   complement, sampled bilinearly at the projected vertices (pulls the mesh in);
@@ -61,6 +65,9 @@ class ImageFitConfig:
     refresh_every: int = 10  # re-rasterize the silhouette (contour, coverage) after this many iterations
     robust_px: float = 6.0  # Geman-McClure scale of the silhouette and keypoint distances, pixels
     translation_robust_px: float = 40.0  # the same for the translation stage (large initial misalignment)
+    pose_robust_px: float = 0.0  # the same for the articulation stage (0: ``robust_px``)
+    # per offset level (coarse first; empty: ``robust_px`` for all): the coarse level reaches garments ~20 px out
+    shape_robust_px: tuple[float, ...] = (20.0, 10.0)
     outside_weight: float = 1.0
     outline_weight: float = 3.0  # the mesh's outline vertices onto the mask's outline (signed distance)
     cover_weight: float = 1.0
@@ -79,12 +86,18 @@ class ImageFitConfig:
     def __post_init__(self):
         if self.max_side < 32 or self.refresh_every < 1 or self.history < 1:
             raise ValueError("max_side must be >= 32, refresh_every and history >= 1")
+        self.shape_robust_px = tuple(float(x) for x in self.shape_robust_px)
+        if self.shape_robust_px and (len(self.shape_robust_px) != len(self.levels)
+                                     or not all(x > 0 for x in self.shape_robust_px)):
+            raise ValueError(f"shape_robust_px {self.shape_robust_px}: one scale > 0 per level {self.levels}, or ()")
         if len(self.shape_iters) != len(self.levels) or len(self.warm_shape_iters) != len(self.levels):
             raise ValueError(f"shape_iters {self.shape_iters}, warm_shape_iters {self.warm_shape_iters} and levels "
                              f"{self.levels} must have the same length")
         for name in ("robust_px", "translation_robust_px", "offset_scale_m", "max_translation_m"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
+        if not self.pose_robust_px >= 0:
+            raise ValueError("pose_robust_px must be >= 0 (0: robust_px)")
         if self.pose_iters < 0:
             raise ValueError("pose_iters must be >= 0")
         for name in ("rigid_weight", "outside_weight", "outline_weight", "cover_weight", "keypoint_weight",
@@ -386,8 +399,17 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
                "smooth": cfg.smooth_weight, "offset": cfg.offset_weight, "rigid": cfg.rigid_weight,
                "pose": cfg.pose_weight}
 
+    image_terms = ("outside", "outline", "cover", "keypoints")
+
     def total(parts: dict) -> torch.Tensor:
-        return sum(weights[k] * v for k, v in parts.items())
+        gain = robust.get("gain", 1.0)
+        return sum(weights[k] * (gain if k in image_terms else 1.0) * v for k, v in parts.items())
+
+    def set_scale(scale: float, balance: bool = True) -> None:
+        # a larger robust scale s flattens rho near 0 by 1 / s^2: against the priors, the image terms are scaled
+        # so small residuals weigh the same at every scale (the translation stage, without priors, needs none)
+        robust["s"] = scale
+        robust["gain"] = (scale / cfg.robust_px) ** 2 if balance else 1.0
 
     def refresh() -> float:
         with torch.no_grad():
@@ -430,15 +452,18 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
     t_iters = cfg.translation_iters if warm is None else cfg.warm_translation_iters
     try:
         if t_iters > 0:
-            robust["s"] = cfg.translation_robust_px
+            set_scale(cfg.translation_robust_px, balance=False)
             run([trans], t_iters, False, "translation")
-            robust["s"] = cfg.robust_px
+            set_scale(cfg.robust_px)
         joints = [] if rot is None else [rot]
         if rot is not None and warm is None:
+            set_scale(cfg.pose_robust_px or cfg.robust_px)
             run([trans, rot], cfg.pose_iters, False, "pose")
-        for lv, c, iters in zip(cfg.levels, coarse, cfg.shape_iters if warm is None else cfg.warm_shape_iters,
-                                strict=True):
+        scales = cfg.shape_robust_px or (cfg.robust_px,) * len(cfg.levels)
+        for lv, c, iters, scale in zip(cfg.levels, coarse, cfg.shape_iters if warm is None else cfg.warm_shape_iters,
+                                       scales, strict=True):
             if iters > 0:
+                set_scale(scale)
                 run([trans, c, *joints], iters, True, f"offsets level {lv}")
     except _Diverged:
         return v0.copy(), {"accepted": False, "iou_before": iou_before, "iou_after": iou_before, "stages": stages,
