@@ -104,8 +104,9 @@ def test_config_values_are_checked():
 def test_a_coarse_robust_scale_reaches_a_garment_far_outside_the_body(setup, body):
     """A mask ~12 px wider than the mesh all round (a long coat): at 6 px the cover term saturates (Geman-McClure)
     and the fit stalls; a 20 px scale on the coarse level, balanced against the priors, reaches much farther."""
-    import cv2
     from dataclasses import replace
+
+    import cv2
 
     ops, _, v, cam = setup
     sil, _ = silhouette(v, body.faces, cam)
