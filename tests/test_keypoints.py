@@ -207,3 +207,19 @@ def test_sequence_jsonl(tmp_path, rng):
     bad.write_text(json.dumps({"people": []}) + "\n")
     with pytest.raises(ValueError, match="no frame has a person"):
         read_keypoints_sequence(bad, allow_missing=True)
+
+
+def test_cli_keypoint_formats_agree_with_the_reader():
+    from mgt.cli.fit import KEYPOINT_FORMATS
+    from mgt.fitting.keypoints import FORMATS
+
+    assert KEYPOINT_FORMATS == FORMATS
+
+
+def test_building_the_cli_parser_does_not_import_torch():
+    import subprocess
+    import sys
+
+    code = "import sys; from mgt.cli.main import build_parser; build_parser(); print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "False"

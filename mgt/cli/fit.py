@@ -153,10 +153,13 @@ def run_fit_body(args: argparse.Namespace) -> int:
     return 0
 
 
+# ``mgt.fitting.keypoints.FORMATS``, spelled here so that building the parser does not import torch
+# (tests/test_keypoints.py checks that the two agree)
+KEYPOINT_FORMATS = ("openpose", "coco", "mediapipe")
+
+
 def add_parser(sub) -> argparse.ArgumentParser:
     """Register ``fit-body`` on an argparse sub-parsers object; ``func`` is set to ``run_fit_body``."""
-    from mgt.fitting.keypoints import FORMATS
-
     p = sub.add_parser(
         "fit-body", help="fit the body model to 2D keypoints (OpenPose / COCO / MediaPipe) for reconstruct / video",
         description="Fit the body model (pose, orientation, translation, phenotype) to one person's 2D keypoints and "
@@ -172,7 +175,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
                    "degree horizontal field of view with the body in camera coordinates (as mgt reconstruct)")
     p.add_argument("--person-index", type=int, default=None,
                    help="which person of the keypoint file (default: the largest; in videos, then the best overlap)")
-    p.add_argument("--format", default="auto", choices=("auto", *FORMATS), help="keypoint format (default: auto)")
+    p.add_argument("--format", default="auto", choices=("auto", *KEYPOINT_FORMATS),
+                   help="keypoint format (default: auto)")
     p.add_argument("--init", default=None, help="body JSON to start from (parameters, as written by fit-body)")
     p.add_argument("--body-model", default="anny", help="body model (default: %(default)s)")
     p.add_argument("--iterations", type=int, default=None,
