@@ -80,3 +80,17 @@ def test_export_weights_and_reconstruction_demo(run, tmp_path):
     for name in ("reconstruction.obj", "reconstruction.glb", "demo.png", "report.json"):
         assert (tmp_path / "demo" / name).is_file(), name
     assert main(["demo", "--weights", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "d2")]) == 2
+
+
+def test_a_start_offset_evaluates_the_same_samples_as_a_full_run(run):
+    root, ckpt = run
+    full = evaluate(root, "val", {"tiny": str(ckpt)}, count=2, gt_body_upper_bound=False, progress=False)
+    part = evaluate(root, "val", {"tiny": str(ckpt)}, start=1, count=5, gt_body_upper_bound=False, progress=False)
+    assert part["start"] == 1 and part["count"] == len(full["per_sample"]["tiny"]) - 1
+    got, want = part["per_sample"]["tiny"][0], full["per_sample"]["tiny"][1]  # (another batch: float32 rounding)
+    assert got["index"] == want["index"] == 1 and got["garments"] == want["garments"]
+    assert all(got[k] == pytest.approx(want[k], rel=1e-5) for k in want if k not in ("index", "garments"))
+    with pytest.raises(ValueError, match="start 99"):
+        evaluate(root, "val", {"tiny": str(ckpt)}, start=99, progress=False)
+    with pytest.raises(ValueError, match="outside the evaluated samples"):
+        evaluate(root, "val", {"tiny": str(ckpt)}, start=1, heatmaps=(0,), progress=False)

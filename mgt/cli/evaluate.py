@@ -17,7 +17,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             name, path = item.rsplit("/", 1)[-1].removesuffix(".pt"), item
         models[name] = path
     res = evaluate(args.data, args.split, models, count=args.count, gt_body_upper_bound=not args.no_upper_bound,
-                   heatmaps=tuple(args.heatmaps), out_dir=args.out, progress=not args.no_progress)
+                   heatmaps=tuple(args.heatmaps), out_dir=args.out, progress=not args.no_progress, start=args.start)
     print(markdown_table(res))
     print(f"wrote {args.out}/results.json and results.md")
     return 0
@@ -31,7 +31,9 @@ def add_parsers(sub) -> None:
     ev.add_argument("--split", default="test")
     ev.add_argument("--model", action="append", default=[], metavar="[NAME=]CHECKPOINT",
                     help="a checkpoint to evaluate (repeatable)")
-    ev.add_argument("--count", type=positive_int, default=None, help="first COUNT samples (default: all)")
+    ev.add_argument("--count", type=positive_int, default=None, help="COUNT samples (default: all)")
+    ev.add_argument("--start", type=nonnegative_int, default=0,
+                    help="first sample index (default 0); disjoint ranges in several processes split the work")
     ev.add_argument("--heatmaps", type=nonnegative_int, nargs="*", default=[], metavar="INDEX",
                     help="samples to draw heat maps of")
     ev.add_argument("--no-upper-bound", action="store_true", help="skip the ground-truth-body runs")

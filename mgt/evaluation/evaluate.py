@@ -39,8 +39,9 @@ def _predict(model, batch: dict, body_dr: torch.Tensor, body_vertices: torch.Ten
 
 def evaluate(data: str | Path, split: str, models: dict[str, str], count: int | None = None,
              gt_body_upper_bound: bool = True, heatmaps: tuple[int, ...] = (), out_dir: str | Path | None = None,
-             progress: bool = True, batch_size: int = 4) -> dict:
-    """Evaluate predictors on the first ``count`` samples of a split; returns the results dict."""
+             progress: bool = True, batch_size: int = 4, start: int = 0) -> dict:
+    """Evaluate predictors on ``count`` samples of a split from index ``start`` (default: all from the first);
+    returns the results dict. Disjoint ``start`` ranges in several processes split the work."""
     from tqdm import tqdm
 
     from mesh_ops import encode
@@ -50,21 +51,26 @@ def evaluate(data: str | Path, split: str, models: dict[str, str], count: int | 
 
     if count is not None and (isinstance(count, bool) or not isinstance(count, int) or count < 1):
         raise ValueError(f"count: expected an integer >= 1, got {count!r}")
+    if isinstance(start, bool) or not isinstance(start, int) or start < 0:
+        raise ValueError(f"start: expected an integer >= 0, got {start!r}")
     loaded = {name: model_from_checkpoint(path) for name, path in models.items()}  # bad files fail before any work
     ds = ShardDataset(data, split)
     body = get_body_model(ds.body_model)
     faces = body.faces
-    n = len(ds) if count is None else min(count, len(ds))
-    bad = [i for i in heatmaps if not 0 <= i < n]
+    if start >= len(ds):
+        raise ValueError(f"start {start}: the split {split!r} has {len(ds)} samples")
+    stop = len(ds) if count is None else min(start + count, len(ds))
+    n = stop - start
+    bad = [i for i in heatmaps if not start <= i < stop]
     if bad:
-        raise ValueError(f"heatmaps: sample indices {bad} outside the {n} evaluated samples")
+        raise ValueError(f"heatmaps: sample indices {bad} outside the evaluated samples [{start}, {stop})")
     names = (["body estimate"] + list(loaded) + ([GT_BODY] if gt_body_upper_bound else [])
              + [f"{k} (GT body)" for k in loaded if gt_body_upper_bound])
     garments = []
     per_sample: dict[str, list[dict]] = {k: [] for k in names}
     heat = {}
-    for start in tqdm(range(0, n, batch_size), desc=f"evaluate {split}", disable=not progress, unit="batch"):
-        idx = list(range(start, min(n, start + batch_size)))
+    for first in tqdm(range(start, stop, batch_size), desc=f"evaluate {split}", disable=not progress, unit="batch"):
+        idx = list(range(first, min(stop, first + batch_size)))
         batch = torch.utils.data.default_collate([ds[i] for i in idx])
         preds = {"body estimate": batch["est_body_vertices"].double().numpy()}
         garments += [list(ds.raw(i)["meta"].get("outfit", {}).get("garments", [])) for i in idx]
@@ -105,7 +111,7 @@ def evaluate(data: str | Path, split: str, models: dict[str, str], count: int | 
     for name in names:
         for row, gs in zip(per_sample[name], garments, strict=True):
             row["garments"] = gs
-    results = {"data": str(data), "split": split, "count": n, "models": models, "summary": summary,
+    results = {"data": str(data), "split": split, "start": start, "count": n, "models": models, "summary": summary,
                "per_garment": per_garment, "per_sample": per_sample}
     if out_dir is not None:
         write_outputs(results, heat, Path(out_dir))
