@@ -238,3 +238,19 @@ def test_mask_for_body_picks_the_person_the_body_lies_on(monkeypatch, body, samp
     monkeypatch.setattr(det, "detect_people", lambda *a, **k: [])
     with pytest.raises(ValueError, match="no person found"):
         mask_for_body(sample["image"], cam, verts, name="photo.jpg")
+
+
+def test_mask_reading_network_without_a_mask_falls_back_to_the_body_outline(monkeypatch, caplog, body, sample):
+    """Nobody detected under the body: the network reads the body's own silhouette, with a warning, not an error."""
+    import mgt.detect.detector as det
+
+    monkeypatch.setattr(det, "PoseDetector", lambda: None)
+    monkeypatch.setattr(det, "detect_people", lambda *a, **k: [])
+    torch.manual_seed(0)
+    model = MGTNet(ModelConfig(**SMALL, mask_input=True), body.template_vertices, body.faces)
+    recon = Reconstructor(model, body)
+    est = sample["est_body_vertices"].astype(np.float64)
+    with caplog.at_level("WARNING"):
+        out = recon.reconstruct(sample["image"], est, camera=_camera(sample))
+    assert "silhouette instead" in caplog.text and np.isfinite(out.vertices).all()
+    assert "detect_mask" in out.timings and out.fit_info is None  # no user mask: no fit

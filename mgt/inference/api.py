@@ -15,6 +15,7 @@ output lives in the coordinates of the given body and camera. Input formats: ``m
 from __future__ import annotations
 
 import json
+import logging
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -314,7 +315,14 @@ class Reconstructor:
                 from mgt.detect.detector import PoseDetector
 
                 self._detector = PoseDetector()
-            m = mask_for_body(img, cam, verts, self._detector, name=name)
+            try:
+                m = mask_for_body(img, cam, verts, self._detector, name=name)
+            except ValueError as exc:  # nobody detected on the body: the body's own outline (no evidence either way)
+                from mgt.fitting.image_fit import silhouette
+
+                logging.getLogger(__name__).warning("%s; the network reads the body estimate's own silhouette "
+                                                    "instead (pass --mask for better results)", exc)
+                m = silhouette(verts, self.faces, cam)[0]
             t_detect = time.perf_counter() - t1
         crop, K = crop_to_body(img, cam, verts, self.input_size)
         crop_mask = None
