@@ -18,6 +18,7 @@ def main() -> None:
     p.add_argument("--split", default="test")
     p.add_argument("--count", type=int, default=10)
     p.add_argument("--weights", default=None)
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="ImageFitConfig overrides")
     args = p.parse_args()
 
     from mgt.checkpoints import DEFAULT_WEIGHTS, model_from_checkpoint
@@ -31,7 +32,9 @@ def main() -> None:
     rec = Reconstructor(model, get_body_model("anny"), source="bench")
     from mgt.fitting.image_fit import ImageFitConfig
 
-    cfg = ImageFitConfig()
+    from mgt.config import apply_overrides, from_dict, to_dict
+
+    cfg = from_dict(ImageFitConfig, apply_overrides(to_dict(ImageFitConfig()), args.set))
     t0 = time.perf_counter()
     rec.fit_operators(cfg)
     print(f"operators (once per template): {time.perf_counter() - t0:.2f} s")

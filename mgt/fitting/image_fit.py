@@ -58,7 +58,7 @@ class ImageFitConfig:
     translation_iters: int = 20
     pose_iters: int = 20  # articulation stage: rotations of the limb segments about their joints (0: off)
     pose_weight: float = 1.0  # its prior: squared rotation angles (radians^2), summed over the segments
-    shape_iters: tuple[int, ...] = (30, 30)  # L-BFGS iterations per offset level, coarse first
+    shape_iters: tuple[int, ...] = (30, 20)  # L-BFGS iterations per offset level, coarse first
     levels: tuple[int, ...] = (2, 1)  # hierarchy levels that carry the offsets, coarse first
     warm_translation_iters: int = 0  # with a warm start (the previous video frame's fit): fewer iterations
     warm_shape_iters: tuple[int, ...] = (10, 10)
