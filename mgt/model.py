@@ -2,8 +2,8 @@
 
 Data flow of ``MGTNet.forward`` (paper Sec. III-B, Fig. 2):
 
-    image --AFEN--> 9-channel feature map I
-    body DR G_0 --decode--> vertices --camera--> project into I --> per-vertex features U_0
+    image (+ mask with ``mask_input``) --AFEN--> 9-channel feature map I
+    body DR G_0 --decode--> vertices --camera--> project into I (+ the mask's silhouette field) --> features U_0
     block k: [G_{k-1}, U_{k-1}] (n, 18) --encoder/decoder over n -> n/4 -> n/16 -> 128--> G_k (n, 9)
              G_k --decode (differentiable sparse solve)--> vertices --camera--> U_k for block k + 1
 
