@@ -30,9 +30,8 @@ def main() -> None:
     from mgt.body import get_body_model
 
     rec = Reconstructor(model, get_body_model("anny"), source="bench")
-    from mgt.fitting.image_fit import ImageFitConfig
-
     from mgt.config import apply_overrides, from_dict, to_dict
+    from mgt.fitting.image_fit import ImageFitConfig
 
     cfg = from_dict(ImageFitConfig, apply_overrides(to_dict(ImageFitConfig()), args.set))
     t0 = time.perf_counter()
