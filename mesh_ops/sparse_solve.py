@@ -10,6 +10,13 @@ import torch
 from torch.autograd.function import once_differentiable
 
 
+def torch_sparse_coo(m: sp.spmatrix, dtype: torch.dtype = torch.float64) -> torch.Tensor:
+    """A scipy sparse matrix as a coalesced torch sparse COO tensor of ``dtype`` (for ``torch.sparse.mm``)."""
+    m = m.tocoo()
+    idx = torch.from_numpy(np.vstack([m.row, m.col]).astype(np.int64))
+    return torch.sparse_coo_tensor(idx, torch.from_numpy(m.data).to(dtype), m.shape, check_invariants=False).coalesce()
+
+
 class SparseCholesky:
     """Sparse Cholesky factorization of a symmetric positive-definite matrix, factored once.
 

@@ -54,6 +54,14 @@ def adjacency(n: int, edges: np.ndarray) -> sp.csr_matrix:
     return (a + a.T).tocsr()
 
 
+def uniform_laplacian(n: int, edges: np.ndarray) -> sp.csr_matrix:
+    """(n, n) uniform Laplacian ``I - D^-1 A`` from undirected edges (E, 2): each vertex minus the mean of its
+    neighbours (an isolated vertex keeps itself)."""
+    a = adjacency(n, edges)
+    deg = np.asarray(a.sum(1)).ravel()
+    return (sp.identity(n, format="csr") - sp.diags(1.0 / np.maximum(deg, 1.0)) @ a).tocsr()
+
+
 def connected_components(n: int, faces: np.ndarray) -> tuple[int, np.ndarray]:
     """Connected components of the vertex graph.
 

@@ -186,10 +186,16 @@ def chamfer(pred_v, gt_v, faces=None, count: int = 10000, seed=0, *, pred_faces=
         the Chamfer distance, in the input units.
     """
     pv, pf, gv, gf = _pair(pred_v, gt_v, faces, pred_faces, gt_faces)
+    gt_to_pred, pred_to_gt = _both_directions(pv, pf, gv, gf, count, seed)
+    return float(0.5 * (gt_to_pred + pred_to_gt))
+
+
+def _both_directions(pv, pf, gv, gf, count, seed) -> tuple[float, float]:
+    """Mean GT-samples -> prediction (``p2s``) and prediction-samples -> GT distances, the samples of ``chamfer``."""
     count = _count(count)
     gt_to_pred = np.mean(point_to_surface(sample_surface(gv, gf, count, seed), pv, pf))
     pred_to_gt = np.mean(point_to_surface(sample_surface(pv, pf, count, _pred_seed(seed)), gv, gf))
-    return float(0.5 * (gt_to_pred + pred_to_gt))
+    return float(gt_to_pred), float(pred_to_gt)
 
 
 # ---------------------------------------------------------------------------- rigid alignment
@@ -435,8 +441,8 @@ def evaluate_mesh(pred_v, gt_v, faces=None, align: bool = False, count: int = 10
                              count=icp_samples, seed=seed, init="centroid")
         out.update(icp_rotation_deg=_rotation_angle_deg(R), icp_translation_cm=100.0 * float(np.linalg.norm(t)))
     ne = normal_error(pv, gv, views=views, size=size, fov_deg=fov_deg, pred_faces=pf, gt_faces=gf)
-    res = {"p2s_cm": 100.0 * p2s(pv, gv, count=count, seed=seed, pred_faces=pf, gt_faces=gf),
-           "chamfer_cm": 100.0 * chamfer(pv, gv, count=count, seed=seed, pred_faces=pf, gt_faces=gf),
+    gt_to_pred, pred_to_gt = _both_directions(pv, pf, gv, gf, count, seed)  # p2s is chamfer's first half
+    res = {"p2s_cm": 100.0 * gt_to_pred, "chamfer_cm": 100.0 * float(0.5 * (gt_to_pred + pred_to_gt)),
            "normal_deg": ne["normal_deg"], "normal_l2": ne["normal_l2"], "mask_iou": ne["mask_iou"]}
     res.update(out)
     return res

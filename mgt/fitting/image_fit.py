@@ -46,6 +46,8 @@ import torch
 from mesh_ops.checks import check_mesh
 from mesh_ops.projection import project
 from mesh_ops.rotations import exp_so3
+from mesh_ops.sparse_solve import torch_sparse_coo
+from mesh_ops.topology import uniform_laplacian
 from mgt.fitting.problem import geman_mcclure
 from mgt.render.camera import Camera
 
@@ -118,13 +120,6 @@ class FitOperators:
     segment_parents: tuple = ()  # (S + 1,) parent column per segment (-1 for the torso), parents first
 
 
-def _torch_sparse(m: sp.spmatrix) -> torch.Tensor:
-    m = m.tocoo()
-    idx = torch.from_numpy(np.vstack([m.row, m.col]).astype(np.int64))
-    return torch.sparse_coo_tensor(idx, torch.from_numpy(m.data.astype(np.float64)), m.shape,
-                                   check_invariants=False).coalesce()
-
-
 def fit_operators(hierarchy, fixed: np.ndarray | None, levels=(2, 1), segments=None) -> FitOperators:
     """Up-sampling chains, Laplacian and free-vertex mask for a template's hierarchy (``mesh_ops.sampling``);
     ``segments``: optional ``(weights (n, S + 1), parents)`` of ``mgt.body.groups.limb_segments`` for the
@@ -137,11 +132,9 @@ def fit_operators(hierarchy, fixed: np.ndarray | None, levels=(2, 1), segments=N
         chain = sp.identity(n, format="csr")
         for k in range(lv):
             chain = chain @ hierarchy.up[k]
-        ups.append(_torch_sparse(chain))
-    adj = hierarchy.adjacency[0].astype(np.float64)
-    deg = np.asarray(adj.sum(1)).ravel()
-    lap = sp.identity(n) - sp.diags(1.0 / np.maximum(deg, 1.0)) @ adj
+        ups.append(torch_sparse_coo(chain))
     e = hierarchy.edges[0]
+    lap = uniform_laplacian(n, e)
     v = hierarchy.vertices[0]
     mean_edge = float(np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1).mean())
     fixed = np.zeros(n, bool) if fixed is None else np.asarray(fixed, dtype=bool)
@@ -154,7 +147,7 @@ def fit_operators(hierarchy, fixed: np.ndarray | None, levels=(2, 1), segments=N
         seg_p = tuple(int(x) for x in segments[1])
         if seg_w.shape != (n, len(seg_p)) or any(not -1 <= q < k for k, q in enumerate(seg_p)):
             raise ValueError(f"segments: expected ({n}, S) weights and S parent columns (parents first)")
-    return FitOperators(up=ups, laplacian=_torch_sparse(lap), rigid_edges=rigid, mean_edge=mean_edge,
+    return FitOperators(up=ups, laplacian=torch_sparse_coo(lap), rigid_edges=rigid, mean_edge=mean_edge,
                         segment_weights=seg_w, segment_parents=seg_p)
 
 

@@ -48,16 +48,12 @@ class TrainConfig(RunConfig):
 def uniform_laplacian(n: int, faces) -> torch.Tensor:
     """(n, n) sparse float32 ``I - D^-1 A`` of a triangle mesh: each vertex minus the mean of its neighbours."""
     import numpy as np
-    import scipy.sparse as sp
 
-    from mesh_ops.topology import adjacency, unique_edges
+    from mesh_ops.sparse_solve import torch_sparse_coo
+    from mesh_ops.topology import uniform_laplacian as laplacian_matrix
+    from mesh_ops.topology import unique_edges
 
-    a = adjacency(n, unique_edges(np.asarray(faces, dtype=np.int64)))
-    deg = np.asarray(a.sum(1)).ravel()
-    lap = (sp.identity(n, format="csr") - sp.diags(1.0 / np.maximum(deg, 1.0)) @ a).tocoo()
-    idx = torch.from_numpy(np.vstack([lap.row, lap.col]).astype(np.int64))
-    return torch.sparse_coo_tensor(idx, torch.from_numpy(lap.data.astype(np.float32)), (n, n),
-                                   check_invariants=False).coalesce()
+    return torch_sparse_coo(laplacian_matrix(n, unique_edges(np.asarray(faces, dtype=np.int64))), torch.float32)
 
 
 def apply_laplacian(lap: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
