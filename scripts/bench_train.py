@@ -2,6 +2,7 @@
 
 Uses a generated split if given (--data), else random inputs on the body template.
 Usage: python scripts/bench_train.py [--data data/synth] [--batch 4] [--steps 5] [KEY=VALUE model overrides]
+       [loss.KEY=VALUE loss overrides, e.g. loss.normal_weight=2]
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import torch
 
 from mgt.config import from_dict, to_dict
 from mgt.model import MGTNet, ModelConfig, count_parameters
-from mgt.training.train import TrainConfig, compute_loss, model_inputs
+from mgt.training.train import LossConfig, TrainConfig, compute_loss, model_inputs, uniform_laplacian
 
 
 def main() -> None:
@@ -30,8 +31,13 @@ def main() -> None:
     from mgt.data.dataset import ShardDataset
 
     body = get_body_model("anny")
-    mcfg = from_dict(ModelConfig, apply_overrides(to_dict(ModelConfig()), args.overrides))
-    cfg = TrainConfig(model=mcfg, batch_size=args.batch)
+    model_over = [o for o in args.overrides if not o.startswith("loss.")]
+    loss_over = [o[len("loss."):] for o in args.overrides if o.startswith("loss.")]
+    mcfg = from_dict(ModelConfig, apply_overrides(to_dict(ModelConfig()), model_over))
+    lcfg = from_dict(LossConfig, apply_overrides(to_dict(LossConfig()), loss_over))
+    cfg = TrainConfig(model=mcfg, loss=lcfg, batch_size=args.batch)
+    faces = torch.as_tensor(body.faces, dtype=torch.int64)
+    laplacian = uniform_laplacian(len(body.template_vertices), body.faces) if lcfg.laplacian_weight else None
     torch.manual_seed(0)
     model = MGTNet(mcfg, body.template_vertices, body.faces)
     opt = torch.optim.Adam(model.parameters(), lr=1e-4)
@@ -43,13 +49,14 @@ def main() -> None:
     for _ in range(args.steps + 1):
         t0 = time.perf_counter()
         out = model(**model_inputs(batch))
-        loss, _ = compute_loss(out, batch, cfg, mcfg.representation)
+        loss, _ = compute_loss(out, batch, cfg, mcfg.representation, laplacian, faces)
         opt.zero_grad()
         loss.backward()
         opt.step()
         times.append(time.perf_counter() - t0)
     step = statistics.median(times[1:])
     print(f"model {to_dict(mcfg)}")
+    print(f"loss {to_dict(lcfg)}")
     print(f"parameters {count_parameters(model):,}; image {tuple(batch['image'].shape[2:])}; "
           f"torch threads {torch.get_num_threads()}")
     print(f"batch {args.batch}: {step * 1e3:.0f} ms per step, {args.batch / step:.2f} samples/s")

@@ -51,6 +51,8 @@ def main() -> None:
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="RefineConfig fields")
     ap.add_argument("--fit", action="store_true",
                     help="fit the network's output to the mask first (mgt.fitting.image_fit), then refine")
+    ap.add_argument("--cache", default=None, metavar="DIR",
+                    help="keep each sample's network (+ fit) mesh here and reuse it (for sweeps of --set)")
     args = ap.parse_args()
     cfg = load_config(RefineConfig, None, args.set)
     body = get_body_model("anny")
@@ -64,11 +66,24 @@ def main() -> None:
     fixed = fixed_vertices(body, cfg.exclude)
     ds = ShardDataset(args.data, args.split)
     rows = []
+    ops = None
+    cache = None
+    if args.cache:
+        from pathlib import Path
+
+        from mgt.io import sha256_file
+
+        cache = Path(args.cache) / f"{sha256_file(args.weights)[:12]}_{args.split}_{'fit' if args.fit else 'net'}"
+        cache.mkdir(parents=True, exist_ok=True)
     for i in range(min(args.count, len(ds))):
         s = ds[i]
-        batch = torch.utils.data.default_collate([s])
-        with torch.no_grad():
-            pred = model(**model_inputs(batch))["vertices"][-1][0].double().numpy()
+        cached = None if cache is None else cache / f"{i:05d}.npy"
+        if cached is not None and cached.exists():
+            pred = np.load(cached)
+        else:
+            batch = torch.utils.data.default_collate([s])
+            with torch.no_grad():
+                pred = model(**model_inputs(batch))["vertices"][-1][0].double().numpy()
         gt = s["gt_vertices"].double().numpy()
         h, w = s["image"].shape[1:]
         cam = Camera(K=s["K"].numpy(), R=s["R"].numpy(), t=s["t"].numpy(), width=w, height=h)
@@ -79,13 +94,16 @@ def main() -> None:
         else:
             image = (s["image"].permute(1, 2, 0).numpy() * 255 + 0.5).astype(np.uint8)
             target = estimate_normals(normal_model, image)
-        if args.fit:
+        if args.fit and not (cached is not None and cached.exists()):
             from mgt.fitting.image_fit import ImageFitConfig, fit_to_image, template_fit_operators
 
-            if i == 0:
+            if ops is None:
                 fit_cfg = ImageFitConfig()
                 ops = template_fit_operators(body, model.cfg.ratios, fit_cfg)
             pred, _ = fit_to_image(pred, body.faces, cam, mask, ops, cfg=fit_cfg)
+        if cached is not None and not cached.exists():
+            np.save(cached.with_suffix(".tmp.npy"), pred)
+            cached.with_suffix(".tmp.npy").replace(cached)
         out, info = refine(pred, body.faces, cam, target, mask, fixed, cfg)
         before, after = evaluate_mesh(pred, gt, body.faces, align=True), evaluate_mesh(out, gt, body.faces, align=True)
         rows.append({

@@ -8,7 +8,14 @@ import trimesh
 from mesh_ops import encode
 from mgt.model import MGTNet, ModelConfig
 from mgt.nn.silhouette import SILHOUETTE_CHANNELS, signed_distance, silhouette_field
-from mgt.training.train import LossConfig, TrainConfig, apply_laplacian, compute_loss, uniform_laplacian
+from mgt.training.train import (
+    LossConfig,
+    TrainConfig,
+    apply_laplacian,
+    compute_loss,
+    uniform_laplacian,
+    unit_face_normals,
+)
 
 
 def test_signed_distance_of_a_square_by_hand():
@@ -115,3 +122,29 @@ def test_laplacian_term_is_zero_at_the_target_and_grows_with_roughness():
     assert parts["lap_0"] > 0.01  # cm^2
     with pytest.raises(ValueError, match="laplacian"):
         compute_loss(shifted, batch, cfg, "dr")
+
+
+def test_unit_face_normals_by_hand():
+    v = torch.tensor([[[0.0, 0, 0], [2, 0, 0], [0, 3, 0], [0, 0, 1]]])
+    f = torch.tensor([[0, 1, 2], [0, 3, 1], [0, 1, 1]])  # +z, +y (right-handed order), degenerate
+    n = unit_face_normals(v, f)[0]
+    np.testing.assert_allclose(n.numpy(), [[0, 0, 1], [0, 1, 0], [0, 0, 0]], atol=1e-6)
+
+
+def test_normal_term_ignores_rigid_shifts_and_penalises_roughness():
+    m = trimesh.creation.icosphere(2)
+    v, f = torch.from_numpy(m.vertices).float()[None], torch.from_numpy(m.faces).long()
+    cfg = TrainConfig(loss=LossConfig(dr_weight=0.0, vertex_weight=0.0, normal_weight=1.0))
+    batch = {"gt_vertices": v, "dr_gt": torch.zeros(1, len(m.vertices), 9)}
+    dr = [torch.zeros(1, len(m.vertices), 9)]
+    _, parts = compute_loss({"vertices": [v + 0.05, 1.5 * v], "dr": dr * 2}, batch, cfg, "dr", faces=f)
+    assert parts["normal_0"] == pytest.approx(0.0, abs=1e-6) and parts["normal_1"] == pytest.approx(0.0, abs=1e-6)
+    rough = v + 0.01 * torch.randn(v.shape, generator=torch.Generator().manual_seed(0))
+    _, parts = compute_loss({"vertices": [rough], "dr": dr}, batch, cfg, "dr", faces=f)
+    angle = np.degrees(np.arccos(1 - parts["normal_0"]))  # noise 1 cm on 19 cm edges: several degrees
+    assert 2 < angle < 30
+    turned = {"vertices": [v * torch.tensor([-1.0, -1.0, 1.0])], "dr": dr}  # 180 deg about z
+    _, parts = compute_loss(turned, batch, cfg, "dr", faces=f)
+    assert parts["normal_0"] == pytest.approx(4 / 3, abs=0.03)  # 1 - cos = 2 (nx^2 + ny^2), mean 2/3 on a sphere
+    with pytest.raises(ValueError, match="faces"):
+        compute_loss(turned, batch, cfg, "dr")

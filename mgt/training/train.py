@@ -32,6 +32,7 @@ class LossConfig:
     coords_vertex_weight: float = 1.0  # vertex error weight for the coords (w/o DR) variant
     center_vertices: bool = True  # vertex term after removing each mesh's centroid (translation-free)
     laplacian_weight: float = 0.0  # weight of the per-block uniform-Laplacian error in cm^2 (surface detail)
+    normal_weight: float = 0.0  # weight of the per-block face-normal error, mean 1 - cos against the GT's
 
 
 @dataclass
@@ -62,19 +63,31 @@ def apply_laplacian(lap: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     return torch.sparse.mm(lap, v.permute(1, 0, 2).reshape(n, b * c)).reshape(n, b, c).permute(1, 0, 2)
 
 
+def unit_face_normals(v: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
+    """(B, n, 3) vertices, (F, 3) int64 faces -> (B, F, 3) unit face normals (zero-area faces give 0)."""
+    a, b, c = v[:, faces[:, 0]], v[:, faces[:, 1]], v[:, faces[:, 2]]
+    return torch.nn.functional.normalize(torch.linalg.cross(b - a, c - a, dim=-1), dim=-1, eps=1e-12)
+
+
 def compute_loss(out: dict, batch: dict, cfg: TrainConfig, representation: str,
-                 laplacian: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
+                 laplacian: torch.Tensor | None = None, faces: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
     """Total loss and its parts (floats) for one batch.
 
     ``laplacian``: the template's (n, n) ``uniform_laplacian``, needed when ``cfg.loss.laplacian_weight`` > 0
     (the term compares each block's Laplacian coordinates with the ground truth's, in cm^2).
+    ``faces``: the template's (F, 3) int64 faces, needed when ``cfg.loss.normal_weight`` > 0 (the term is the mean
+    of 1 - cos between each block's face normals and the ground truth's: it penalises roughness and wrong
+    orientation, which the vertex and DR terms see only weakly).
     """
     parts = {}
     total = torch.zeros((), dtype=torch.float32)
-    lap_w = cfg.loss.laplacian_weight
+    lap_w, nrm_w = cfg.loss.laplacian_weight, cfg.loss.normal_weight
     if lap_w and laplacian is None:
         raise ValueError("compute_loss: loss.laplacian_weight > 0 needs the template's laplacian")
+    if nrm_w and faces is None:
+        raise ValueError("compute_loss: loss.normal_weight > 0 needs the template's faces")
     lap_gt = apply_laplacian(laplacian, batch["gt_vertices"].float()) if lap_w else None
+    nrm_gt = unit_face_normals(batch["gt_vertices"].float(), faces) if nrm_w else None
     gt_v = batch["gt_vertices"].float()
     if cfg.loss.center_vertices:
         gt_v = gt_v - gt_v.mean(1, keepdim=True)
@@ -95,12 +108,17 @@ def compute_loss(out: dict, batch: dict, cfg: TrainConfig, representation: str,
             lap_err = ((apply_laplacian(laplacian, v) - lap_gt) * 100.0).square().sum(-1).mean()  # cm^2
             parts[f"lap_{k}"] = float(lap_err.detach())
             total = total + lap_w * lap_err
+        if nrm_w:
+            nrm_err = (1.0 - (unit_face_normals(v, faces) * nrm_gt).sum(-1)).mean()
+            parts[f"normal_{k}"] = float(nrm_err.detach())
+            total = total + nrm_w * nrm_err
     parts["loss"] = float(total.detach())
     return total, parts
 
 
 @torch.no_grad()
-def validate(model: MGTNet, ds, cfg: TrainConfig, laplacian: torch.Tensor | None = None) -> dict:
+def validate(model: MGTNet, ds, cfg: TrainConfig, laplacian: torch.Tensor | None = None,
+             faces: torch.Tensor | None = None) -> dict:
     """Mean loss parts and final-block vertex error (cm) over the first ``val_samples`` items."""
     was_training = model.training
     model.eval()
@@ -110,7 +128,7 @@ def validate(model: MGTNet, ds, cfg: TrainConfig, laplacian: torch.Tensor | None
     for start in range(0, n, cfg.batch_size):
         batch = torch.utils.data.default_collate([ds[i] for i in range(start, min(n, start + cfg.batch_size))])
         out = model(**model_inputs(batch))
-        _, parts = compute_loss(out, batch, cfg, cfg.model.representation, laplacian)
+        _, parts = compute_loss(out, batch, cfg, cfg.model.representation, laplacian, faces)
         b = batch["image"].shape[0]
         for k, v in parts.items():
             sums[k] = sums.get(k, 0.0) + v * b
@@ -145,6 +163,11 @@ class MGTTask(Task):
             self._laplacian = uniform_laplacian(len(self.template[0]), self.template[1])
         return self._laplacian
 
+    @property
+    def faces(self) -> torch.Tensor:
+        """The template's (F, 3) int64 faces as a tensor (for the normal term)."""
+        return torch.as_tensor(self.template[1], dtype=torch.int64)
+
     def datasets(self):
         from mgt.data.dataset import ShardDataset
 
@@ -163,10 +186,10 @@ class MGTTask(Task):
 
     def loss(self, net, batch):
         out = net(**model_inputs(batch))
-        return compute_loss(out, batch, self.cfg, self.cfg.model.representation, self.laplacian)
+        return compute_loss(out, batch, self.cfg, self.cfg.model.representation, self.laplacian, self.faces)
 
     def validate(self, model, val_ds) -> dict:
-        return validate(model, val_ds, self.cfg, self.laplacian)
+        return validate(model, val_ds, self.cfg, self.laplacian, self.faces)
 
     def checkpoint_meta(self, model) -> dict:
         return {"template": model.topology, "hierarchy": model.hierarchy_hash, "body_model": self.cfg.body_model}
