@@ -193,6 +193,8 @@ def test_refine_uses_the_configs_fixed_vertex_groups(body, sample):
     assert not moved(("head",))[head].any()
     with pytest.raises(ValueError, match="unknown vertex group 'nope'"):
         moved(("nope",))
+    given = recon.refine(out, sample["image"], mask=sample["mask"], normals=normals).refine_info
+    assert given["smooth_weight"] == RefineConfig.for_given_map().smooth_weight  # the caller's map: weaker priors
 
 
 def test_mask_reading_network_gets_the_cropped_mask(body, sample):

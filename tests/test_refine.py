@@ -42,6 +42,23 @@ def test_refinement_recovers_detail_from_the_true_normal_map():
     assert dist(out) < dist(u)  # closer to the true surface, not only in the normal map
 
 
+def test_given_map_settings_recover_more_detail_from_a_sharp_map():
+    """``for_given_map`` (weaker priors) gets closer to a sharp, correct normal map than the defaults."""
+    m = trimesh.creation.icosphere(4)
+    u = m.vertices
+    bumpy = u * (1 + 0.03 * np.sin(6 * u[:, [0]]) * np.sin(6 * u[:, [2]]))
+    cam = _camera(96)
+    shot = render(bumpy, m.faces, cam, supersample=1)
+    fixed = u[:, 1] > 0.3
+    given = RefineConfig.for_given_map(iterations=20)
+    assert given.smooth_weight < RefineConfig().smooth_weight and given.position_weight < RefineConfig().position_weight
+    assert given.iterations == 20 and RefineConfig.for_given_map(smooth_weight=3.0).smooth_weight == 3.0
+    _, default = refine(u.copy(), m.faces, cam, shot.normal, shot.mask, fixed, RefineConfig(iterations=20))
+    _, sharp = refine(u.copy(), m.faces, cam, shot.normal, shot.mask, fixed, given)
+    assert sharp["after"]["normal"] < default["after"]["normal"]
+    assert sharp["smooth_weight"] == given.smooth_weight and default["smooth_weight"] == RefineConfig().smooth_weight
+
+
 def test_fixed_groups_and_bad_inputs(body):
     face, hand = fixed_vertices(body, ("face",)), fixed_vertices(body, ("hand",))
     assert 0 < face.sum() < body.regions()["head"].sum() and hand.sum() == body.regions()["hand"].sum()

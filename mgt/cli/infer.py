@@ -136,7 +136,9 @@ def add_parsers(sub) -> None:
                     "--normals is given)")
     rc.add_argument("--normals", default=None,
                     help="your own camera-space normal map for --refine, same size as IMAGE, RGB = (n + 1) / 2 * 255 "
-                    "(OpenCV axes: x right, y down, z forward; black = unknown); implies --refine")
+                    "(OpenCV axes: x right, y down, z forward; black = unknown); implies --refine. Your map is "
+                    "trusted more than the shipped estimator's: weaker smoothness and position priors "
+                    "(RefineConfig.for_given_map)")
     rc.add_argument("--normal-weights", default=None, help="normal-estimator weights (default: the shipped ones)")
     rc.set_defaults(func=_cmd_reconstruct)
 

@@ -60,7 +60,7 @@ class ImageFitConfig:
     translation_iters: int = 20
     pose_iters: int = 20  # articulation stage: rotations of the limb segments about their joints (0: off)
     pose_weight: float = 1.0  # its prior: squared rotation angles (radians^2), summed over the segments
-    shape_iters: tuple[int, ...] = (30, 20)  # L-BFGS iterations per offset level, coarse first
+    shape_iters: tuple[int, ...] = (30, 30)  # L-BFGS iterations per offset level, coarse first
     levels: tuple[int, ...] = (2, 1)  # hierarchy levels that carry the offsets, coarse first
     warm_translation_iters: int = 0  # with a warm start (the previous video frame's fit): fewer iterations
     warm_shape_iters: tuple[int, ...] = (10, 10)
@@ -354,12 +354,16 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
     def offsets() -> torch.Tensor:
         return sum(torch.sparse.mm(u, c) for u, c in zip(operators.up, coarse, strict=True))
 
-    def current() -> torch.Tensor:
-        posed = base if rot is None else articulate(base, rot, operators.segment_weights, pivots,
-                                                    operators.segment_parents)
-        return posed + trans + offsets()
+    def current_posed() -> torch.Tensor:
+        return base if rot is None else articulate(base, rot, operators.segment_weights, pivots,
+                                                   operators.segment_parents)
 
-    def terms(v: torch.Tensor, with_shape: bool) -> dict:
+    def current() -> torch.Tensor:
+        return current_posed() + trans + offsets()
+
+    def terms(v: torch.Tensor, with_shape: bool, d: torch.Tensor | None = None,
+              lap_d: torch.Tensor | None = None) -> dict:
+        """The energy's parts at vertices ``v``; ``d`` / ``lap_d``: the offsets and their Laplacian when known."""
         s2 = robust["s"]
         uv, _ = project(v, K, R, tc, min_depth=1e-3)
         out = {"outside": geman_mcclure(_sample_map(sil_state.dist_out, uv) ** 2, s2).mean()}
@@ -377,8 +381,11 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
             rho = geman_mcclure(((juv - kp) ** 2).sum(1), s2)
             out["keypoints"] = (conf * rho).sum() / conf.sum().clamp_min(1e-9)
         if with_shape:
-            d = offsets()
-            out["smooth"] = (torch.sparse.mm(operators.laplacian, d) ** 2).sum(1).mean() / h2
+            if d is None:
+                d = offsets()
+            if lap_d is None:
+                lap_d = torch.sparse.mm(operators.laplacian, d)
+            out["smooth"] = (lap_d ** 2).sum(1).mean() / h2
             re = operators.rigid_edges
             if len(re):  # face and hands: offsets (nearly) equal along their edges = moved, not deformed
                 out["rigid"] = ((d[re[:, 0]] - d[re[:, 1]]) ** 2).sum(1).mean() / h2
@@ -419,16 +426,44 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
                                      "output", "seconds": time.perf_counter() - t0}
     stages = []
 
+    def stage_state(params: list, with_shape: bool):
+        """A function of the stage's free ``params`` giving (vertices, offsets, their Laplacian or None).
+
+        What the stage does not optimise (the rotations in the translation stage, the offset levels not free) is
+        computed once, without gradient, so each L-BFGS evaluation does only the free part's sparse products.
+        """
+        free = [any(c is p for p in params) for c in coarse]
+        rot_free = rot is not None and any(rot is p for p in params)
+        with torch.no_grad():
+            posed_fixed = None if rot_free else current_posed()
+            d_fixed = sum((torch.sparse.mm(u, c) for u, c, fr in zip(operators.up, coarse, free, strict=True)
+                           if not fr), torch.zeros_like(base))
+            lap_fixed = torch.sparse.mm(operators.laplacian, d_fixed) if with_shape else None
+
+        def state():
+            posed = current_posed() if rot_free else posed_fixed
+            d_free = [torch.sparse.mm(u, c) for u, c, fr in zip(operators.up, coarse, free, strict=True) if fr]
+            if not d_free:
+                return posed + trans + d_fixed, d_fixed, lap_fixed
+            d_new = d_free[0] if len(d_free) == 1 else sum(d_free[1:], d_free[0])
+            d = d_fixed + d_new
+            lap_d = None if lap_fixed is None else lap_fixed + torch.sparse.mm(operators.laplacian, d_new)
+            return posed + trans + d, d, lap_d
+
+        return state
+
     def run(params: list, iters: int, with_shape: bool, name: str) -> None:
         done = 0
         opt = torch.optim.LBFGS(params, lr=1.0, max_iter=cfg.refresh_every, history_size=cfg.history,
                                 line_search_fn="strong_wolfe", tolerance_grad=1e-10, tolerance_change=1e-12)
+        state = stage_state(params, with_shape)
         while done < iters:
             opt.param_groups[0]["max_iter"] = min(cfg.refresh_every, iters - done)
 
             def closure():
                 opt.zero_grad()
-                loss = total(terms(current(), with_shape))
+                v, d, lap_d = state()
+                loss = total(terms(v, with_shape, d, lap_d))
                 loss.backward()
                 return loss
 

@@ -217,7 +217,8 @@ class Reconstructor:
             (path or (H, W) array), used where colours are sampled and (with ``refine``) where normals count.
             refine: add detail with the normal-map stage (``mgt.inference.refine``); normals: the target normal map
             for it (path or (H, W, 3) array of the image's size, encoding in ``mgt.inference.refine``); default: the
-            shipped normal estimator on the network's crop. refine_cfg: ``mgt.inference.refine.RefineConfig``.
+            shipped normal estimator on the network's crop. refine_cfg: ``mgt.inference.refine.RefineConfig`` (default:
+            ``RefineConfig()`` for the estimated map, ``RefineConfig.for_given_map()`` for a given one).
             fit: fit the result to the mask (and ``keypoints``) with ``mgt.fitting.image_fit`` (default: whenever a
             mask is given); fit_cfg: its ``ImageFitConfig``; keypoints: optional (17, 3) COCO-17 pixels +
             confidence (or a keypoint file, ``mgt.fitting.keypoints``) for the fit.
@@ -273,7 +274,8 @@ class Reconstructor:
         from mgt.inference.refine import RefineConfig, fixed_vertices, read_normal_map
         from mgt.inference.refine import refine as refine_mesh
 
-        cfg = cfg if cfg is not None else RefineConfig()
+        if cfg is None:  # a map of the caller's own is trusted more than the shipped estimator's
+            cfg = RefineConfig.for_given_map() if normals is not None else RefineConfig()
         t0 = time.perf_counter()
         img = read_image(image)
         m = read_mask(mask, img.shape[:2])

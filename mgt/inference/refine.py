@@ -46,6 +46,17 @@ class RefineConfig:
     min_facing: float = 0.2  # ignore pixels whose target normal faces the camera less (-n_z below this)
     along_normals: bool = False  # move each free vertex only along its initial normal (no tangential sliding)
 
+    @classmethod
+    def for_given_map(cls, **overrides) -> RefineConfig:
+        """Settings for a normal map the caller supplies (``--normals``): weaker smoothness and position priors.
+
+        The defaults suit the shipped estimator's blurry, partly wrong map; a sharper map (a better estimator, a
+        capture) carries detail those priors would smooth away. Chosen on 20 validation samples after the fit to
+        the mask (docs/experiments.md): with the ground-truth map the 4-view normal error falls 2.1 deg instead of
+        1.4, with the shipped estimator's map it rises 1.0 deg instead of falling 0.4 - so not the default there.
+        """
+        return cls(**{"smooth_weight": 0.2, "position_weight": 0.1, **overrides})
+
     def __post_init__(self):
         if self.iterations < 0 or self.refresh_every < 1 or self.history < 1:
             raise ValueError("iterations must be >= 0, refresh_every and history >= 1")
@@ -198,4 +209,5 @@ def refine(vertices: np.ndarray, faces: np.ndarray, camera: Camera, target_norma
         out = assemble(x).double().numpy().copy()
         after = {k: float(val) for k, val in terms(assemble(x), fid, bary, tgt).items()}
     return out, {"before": before, "after": after, "pixels": pixels, "free_vertices": int((~fixed).sum()),
-                 "iterations": min(done, cfg.iterations), "seconds": time.perf_counter() - t0}
+                 "iterations": min(done, cfg.iterations), "smooth_weight": cfg.smooth_weight,
+                 "position_weight": cfg.position_weight, "seconds": time.perf_counter() - t0}
