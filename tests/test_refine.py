@@ -26,14 +26,19 @@ def test_pixel_normal_gradient_matches_finite_differences():
     assert torch.autograd.gradcheck(lambda x: (pixel_normals(x, faces, fid, bary, R) * w).sum(), (v,))
 
 
-def test_refinement_recovers_detail_from_the_true_normal_map():
-    """A bumpy sphere smoothed flat: refining against the bumpy sphere's normal map brings the normals back."""
+def _bumpy_sphere():
+    """A smooth sphere, its bumpy version's rendered normal map and camera, and the fixed (back) vertices."""
     m = trimesh.creation.icosphere(4)
     u = m.vertices
     bumpy = u * (1 + 0.03 * np.sin(6 * u[:, [0]]) * np.sin(6 * u[:, [2]]))
     cam = _camera(96)
     shot = render(bumpy, m.faces, cam, supersample=1)
-    fixed = u[:, 1] > 0.3  # the back: not visible anyway, kept fixed
+    return m, u, bumpy, cam, shot, u[:, 1] > 0.3  # the back: not visible anyway, kept fixed
+
+
+def test_refinement_recovers_detail_from_the_true_normal_map():
+    """A bumpy sphere smoothed flat: refining against the bumpy sphere's normal map brings the normals back."""
+    m, u, bumpy, cam, shot, fixed = _bumpy_sphere()
     out, info = refine(u.copy(), m.faces, cam, shot.normal, shot.mask, fixed, RefineConfig(iterations=30))
     assert info["after"]["normal"] < 0.5 * info["before"]["normal"]
     assert np.array_equal(out[fixed], u[fixed])
@@ -44,12 +49,7 @@ def test_refinement_recovers_detail_from_the_true_normal_map():
 
 def test_given_map_settings_recover_more_detail_from_a_sharp_map():
     """``for_given_map`` (weaker priors) gets closer to a sharp, correct normal map than the defaults."""
-    m = trimesh.creation.icosphere(4)
-    u = m.vertices
-    bumpy = u * (1 + 0.03 * np.sin(6 * u[:, [0]]) * np.sin(6 * u[:, [2]]))
-    cam = _camera(96)
-    shot = render(bumpy, m.faces, cam, supersample=1)
-    fixed = u[:, 1] > 0.3
+    m, u, _, cam, shot, fixed = _bumpy_sphere()
     given = RefineConfig.for_given_map(iterations=20)
     assert given.smooth_weight < RefineConfig().smooth_weight and given.position_weight < RefineConfig().position_weight
     assert given.iterations == 20 and RefineConfig.for_given_map(smooth_weight=3.0).smooth_weight == 3.0
