@@ -26,7 +26,7 @@ loss:
   coords_vertex_weight: 1.0
   center_vertices: true   # vertex term without each mesh's centroid (the rebuild keeps the estimate's)
   laplacian_weight: 0.0   # uniform-Laplacian error (cm^2) of every block against the ground truth
-  normal_weight: 0.0      # face-normal error (mean 1 - cos) of every block against the ground truth
+  normal_weight: 2.0      # face-normal error (mean 1 - cos) of every block against the ground truth (0: off)
 augment:                  # all off by default
   brightness: 0.0
   contrast: 0.0

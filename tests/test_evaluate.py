@@ -89,7 +89,11 @@ def test_a_start_offset_evaluates_the_same_samples_as_a_full_run(run):
     assert part["start"] == 1 and part["count"] == len(full["per_sample"]["tiny"]) - 1
     got, want = part["per_sample"]["tiny"][0], full["per_sample"]["tiny"][1]  # (another batch: float32 rounding)
     assert got["index"] == want["index"] == 1 and got["garments"] == want["garments"]
-    assert all(got[k] == pytest.approx(want[k], rel=1e-5) for k in want if k not in ("index", "garments"))
+    # ICP iterates to a tolerance, so it can turn the float32 rounding of another batch into ~1e-4 relative
+    tol = {k: 1e-3 if k.endswith("_icp") else 1e-5 for k in want}
+    bad = {k: (got[k], want[k]) for k in want
+           if k not in ("index", "garments") and got[k] != pytest.approx(want[k], rel=tol[k])}
+    assert not bad, bad
     with pytest.raises(ValueError, match="start 99"):
         evaluate(root, "val", {"tiny": str(ckpt)}, start=99, progress=False)
     with pytest.raises(ValueError, match="outside the evaluated samples"):

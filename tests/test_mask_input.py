@@ -112,7 +112,7 @@ def test_laplacian_term_is_zero_at_the_target_and_grows_with_roughness():
     m = trimesh.creation.icosphere(2)
     v, f = torch.from_numpy(m.vertices).float()[None], m.faces
     lap = uniform_laplacian(len(m.vertices), f)
-    cfg = TrainConfig(loss=LossConfig(dr_weight=0.0, vertex_weight=0.0, laplacian_weight=1.0))
+    cfg = TrainConfig(loss=LossConfig(dr_weight=0.0, vertex_weight=0.0, laplacian_weight=1.0, normal_weight=0.0))
     batch = {"gt_vertices": v, "dr_gt": torch.zeros(1, len(m.vertices), 9)}
     shifted = {"vertices": [v + 0.05], "dr": [torch.zeros(1, len(m.vertices), 9)]}  # a translation: no detail lost
     loss, parts = compute_loss(shifted, batch, cfg, "dr", lap)

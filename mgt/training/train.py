@@ -32,7 +32,7 @@ class LossConfig:
     coords_vertex_weight: float = 1.0  # vertex error weight for the coords (w/o DR) variant
     center_vertices: bool = True  # vertex term after removing each mesh's centroid (translation-free)
     laplacian_weight: float = 0.0  # weight of the per-block uniform-Laplacian error in cm^2 (surface detail)
-    normal_weight: float = 0.0  # weight of the per-block face-normal error, mean 1 - cos against the GT's
+    normal_weight: float = 2.0  # weight of the per-block face-normal error, mean 1 - cos against the GT's (0: off)
 
 
 @dataclass
