@@ -205,3 +205,25 @@ def test_rng_state_round_trips_through_a_safe_load(tmp_path):
     torch.testing.assert_close(got[0], expected[0])
     np.testing.assert_array_equal(got[1], expected[1])
     assert got[2] == expected[2]
+
+
+def test_resuming_a_run_older_than_the_normal_term_keeps_its_loss(tmp_path):
+    """A run folder whose config predates ``loss.normal_weight`` resumes with 0 (what it trained with)."""
+    import argparse
+
+    import yaml
+
+    from mgt.cli.train import _run_config
+    from mgt.config import to_dict
+    from mgt.training.train import TrainConfig
+
+    saved = to_dict(TrainConfig())
+    del saved["loss"]["normal_weight"]
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(saved))
+    args = argparse.Namespace(resume=str(tmp_path), overrides=[])
+    assert _run_config(args, TrainConfig)[0].loss.normal_weight == 0.0
+    args.overrides = ["loss.normal_weight=1.5"]  # the user's override still wins
+    assert _run_config(args, TrainConfig)[0].loss.normal_weight == 1.5
+    (tmp_path / "config.yaml").write_text(yaml.safe_dump(to_dict(TrainConfig())))  # a new run: its own value
+    args.overrides = []
+    assert _run_config(args, TrainConfig)[0].loss.normal_weight == 2.0

@@ -3,8 +3,10 @@
 Loss (paper eq. 3): the sum over blocks of the mean squared DR error against the ground-truth DR, plus an
 vertex term (mean squared vertex error in cm^2 of every block's rebuilt mesh, by default with each mesh's
 centroid removed: the rebuild keeps the body estimate's centroid, so its depth error is not the network's to
-fix and would otherwise dominate the term). The ``coords`` variant (w/o DR) has no DR, so it trains on the
-vertex term only (weight ``loss.coords_vertex_weight``).
+fix and would otherwise dominate the term), plus a face-normal term (``loss.normal_weight``: mean 1 - cos between
+every block's face normals and the GT's, against roughness) and an optional uniform-Laplacian term. The
+``coords`` variant (w/o DR) has no DR, so it trains on the vertex (and normal) terms only (weight
+``loss.coords_vertex_weight``).
 
 Exact resume: the batch of step s is a pure function of (seed, s) (epoch-wise permutations of the
 training set, split over ranks), augmentations are seeded by (seed, index, epoch), and the checkpoint
