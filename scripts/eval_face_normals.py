@@ -28,7 +28,7 @@ def main() -> None:
     from mgt.body import get_body_model
     from mgt.checkpoints import model_from_checkpoint
     from mgt.data.dataset import ShardDataset
-    from mgt.model import model_inputs
+    from mgt.evaluation.evaluate import _predict
     from mgt.training.train import unit_face_normals
 
     body = get_body_model("anny")
@@ -47,13 +47,12 @@ def main() -> None:
         for source in ("estimate", "GT body"):
             rows = []
             for batch in batches:
-                inp = model_inputs(batch)
                 if source == "GT body":  # the network fed the unclothed GT body instead of the estimate
-                    gtb = batch["gt_body_vertices"].double()
-                    inp["body_dr"] = torch.from_numpy(encode(body.template_vertices, body.faces, gtb.numpy())).float()
-                    inp["centroid"] = gtb.mean(1).float()
-                with torch.no_grad():
-                    v = net(**inp)["vertices"][-1].float()
+                    body_v = batch["gt_body_vertices"]
+                    dr = torch.from_numpy(encode(body.template_vertices, body.faces, body_v.double().numpy()))
+                else:
+                    dr, body_v = batch["dr_est"], batch["est_body_vertices"]
+                v = torch.from_numpy(_predict(net, batch, dr, body_v)).float()
                 gt = batch["gt_vertices"].float()
                 centred = ((v - v.mean(1, keepdim=True)) - (gt - gt.mean(1, keepdim=True))).norm(dim=-1) * 100
                 rows.append((*errors(v, gt), centred.mean(1)))
