@@ -47,3 +47,4 @@ log_every: 10
 seed: 0
 num_workers: 0
 threads: 0
+init: ""                  # weights to start from (checkpoint or exported file, same model config): a fine-tune

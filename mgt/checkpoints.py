@@ -115,7 +115,7 @@ def config_differences(saved: dict, current: dict, prefix: str = "") -> list[str
     return out
 
 
-def _load_state(model: torch.nn.Module, state: dict, path) -> None:
+def load_state(model: torch.nn.Module, state: dict, path) -> None:
     """Load a (possibly half-precision) state dict; a mismatch names the differing parameters."""
     own = model.state_dict()
     missing = sorted(set(own) - set(state))
@@ -171,7 +171,7 @@ def model_from_checkpoint(path: str | Path, template=None, ckpt: dict | None = N
             f"{path}: trained with another sampling hierarchy ({str(ckpt['hierarchy'])[:12]}...) than this machine "
             f"builds for the template ({model.hierarchy_hash[:12]}...): a different pymeshlab version? Install "
             "the pinned versions (see pyproject.toml) or retrain")
-    _load_state(model, ckpt[MGT_KEY], path)
+    load_state(model, ckpt[MGT_KEY], path)
     return model.eval()
 
 
@@ -195,7 +195,7 @@ def normal_model_from_checkpoint(path: str | Path, ckpt: dict | None = None):
     except (TypeError, ValueError) as exc:
         raise CheckpointError(f"{path}: invalid model_config ({exc})") from None
     model = NormalNet(cfg)
-    _load_state(model, ckpt[NORMAL_KEY], path)
+    load_state(model, ckpt[NORMAL_KEY], path)
     return model.eval()
 
 

@@ -227,3 +227,21 @@ def test_resuming_a_run_older_than_the_normal_term_keeps_its_loss(tmp_path):
     (tmp_path / "config.yaml").write_text(yaml.safe_dump(to_dict(TrainConfig())))  # a new run: its own value
     args.overrides = []
     assert _run_config(args, TrainConfig)[0].loss.normal_weight == 2.0
+
+
+def test_init_starts_from_given_weights_with_a_fresh_schedule(data, tmp_path):
+    from mgt.checkpoints import export_weights
+    from mgt.errors import CheckpointError
+
+    base = train(_cfg(data, steps=4), tmp_path / "base", progress=False)
+    weights = export_weights(tmp_path / "base" / "checkpoints" / "last.pt", tmp_path / "w.pt")
+    fresh = train(_cfg(data, steps=2), tmp_path / "fresh", progress=False)["train_losses"]
+    tuned = train(_cfg(data, steps=2, init=str(weights)), tmp_path / "tuned", progress=False)
+    # the first step's loss is that of the trained weights (lower than a random start's), and the run is new
+    assert tuned["train_losses"][0] < fresh[0] and tuned["train_losses"][0] < base["train_losses"][0]
+    assert load_checkpoint(tmp_path / "tuned" / "checkpoints" / "last.pt")["step"] == 2
+    with pytest.raises(CheckpointError, match=r"another model config; differing fields: model\.width: 4 -> 8"):
+        train(_cfg(data, model=ModelConfig(**{**SMALL, "width": 8}), init=str(weights)), tmp_path / "x",
+              progress=False)
+    with pytest.raises(CheckpointError, match="does not exist"):
+        train(_cfg(data, init=str(tmp_path / "nope.pt")), tmp_path / "y", progress=False)

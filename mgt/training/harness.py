@@ -62,6 +62,7 @@ class RunConfig:
     seed: int = 0
     num_workers: int = 0  # DataLoader worker processes
     threads: int = 0  # torch threads per process (0 = torch's default)
+    init: str = ""  # weights to start from (a checkpoint or exported weights of the same model config; "" = random)
 
     def __post_init__(self):
         ints = ("batch_size", "steps", "val_every", "val_samples", "log_every", "warmup_steps", "seed", "num_workers",
@@ -89,6 +90,8 @@ class RunConfig:
         for name in ("data", "train_split", "val_split"):
             if not isinstance(getattr(self, name), str) or not getattr(self, name):
                 raise ValueError(f"{name} must be a non-empty string")
+        if not isinstance(self.init, str):
+            raise ValueError(f"init must be a file path or empty, got {self.init!r}")
 
 
 class Task:
@@ -242,6 +245,30 @@ def _finite_parts(parts: dict) -> bool:
     return all(math.isfinite(v) for v in parts.values())
 
 
+def load_init(task: Task, model: torch.nn.Module, path: Path) -> None:
+    """Start ``model`` from the weights in ``path`` (``cfg.init``): a checkpoint or an exported (float16) file.
+
+    Only the weights are taken: the optimizer, schedule and step start afresh (a fine-tune), unlike ``--resume``.
+
+    Raises:
+        CheckpointError: the file is unreadable, has another model config or template, or its weights do not fit.
+    """
+    from mgt.checkpoints import load_state
+
+    if not path.is_file():
+        raise CheckpointError(f"init: {path} does not exist (a checkpoint or weights file to start from)")
+    ckpt = load_checkpoint(path, model_key=task.model_key, what=f"weights for `mgt {task.name}` (init)")
+    saved = ckpt.get("model_config") if isinstance(ckpt.get("model_config"), dict) else {}
+    saved = {k: v for k, v in saved.items() if not (k == "extra" and v in ({}, None))}  # early files' unused field
+    own = to_dict(task.cfg.model) if hasattr(task.cfg, "model") else saved
+    diff = config_differences(saved, own)
+    if diff:
+        raise CheckpointError(f"init: {path} holds another model config; differing fields: "
+                              + "; ".join(f"model.{d}" for d in diff) + " (set them to the file's values)")
+    task.check_resume(ckpt, model, path)
+    load_state(model, ckpt[task.model_key], path)
+
+
 def run(task: Task, run_dir: str | Path, resume: bool = False, progress: bool = True,
         stop_after: int | None = None) -> dict:
     """Train (or resume) ``task`` into ``run_dir``.
@@ -329,6 +356,8 @@ def _run(task: Task, run_dir, resume: bool, progress: bool, stop_after, world: i
         set_rng_state(ckpt["rng"])
     elif main and last_path.exists():
         raise ValueError(f"{run_dir} already holds a run; pass --resume to continue it or choose another folder")
+    elif cfg.init:
+        load_init(task, model, Path(cfg.init))
     if main:
         run_dir.mkdir(parents=True, exist_ok=True)
         import yaml
