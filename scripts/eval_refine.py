@@ -45,6 +45,7 @@ def main() -> None:
     ap.add_argument("--weights", required=True)
     ap.add_argument("--split", default="test")
     ap.add_argument("--count", type=int, default=50)
+    ap.add_argument("--start", type=int, default=0, help="first sample of the split (disjoint ranges in several runs)")
     ap.add_argument("--source", choices=("gt", "estimated"), default="gt")
     ap.add_argument("--normal-weights", default=None)
     ap.add_argument("--json", default=None, help="also write the summary here")
@@ -75,7 +76,7 @@ def main() -> None:
 
         cache = Path(args.cache) / f"{sha256_file(args.weights)[:12]}_{args.split}_{'fit' if args.fit else 'net'}"
         cache.mkdir(parents=True, exist_ok=True)
-    for i in range(min(args.count, len(ds))):
+    for i in range(args.start, min(args.start + args.count, len(ds))):
         s = ds[i]
         cached = None if cache is None else cache / f"{i:05d}.npy"
         if cached is not None and cached.exists():
@@ -111,7 +112,7 @@ def main() -> None:
             "normal3d": (before["normal_deg"], after["normal_deg"]),
             "normal_img": (image_normal_error(pred, body.faces, cam, gt_normals, mask),
                            image_normal_error(out, body.faces, cam, gt_normals, mask)),
-            "seconds": info["seconds"],
+            "seconds": info["seconds"], "index": i,
         })
         print(f"{i}: P2S {rows[-1]['p2s'][0]:.3f} -> {rows[-1]['p2s'][1]:.3f} cm, image normal error "
               f"{rows[-1]['normal_img'][0]:.2f} -> {rows[-1]['normal_img'][1]:.2f} deg, {info['seconds']:.1f} s",
@@ -119,8 +120,9 @@ def main() -> None:
     summary = {k: [float(np.mean([r[k][j] for r in rows])) for j in (0, 1)]
                for k in ("p2s", "chamfer", "normal3d", "normal_img")}
     summary["seconds_per_image"] = float(np.mean([r["seconds"] for r in rows]))
-    summary.update({"samples": len(rows), "source": args.source, "config": vars(cfg)})
-    print(f"{args.split}, {len(rows)} samples, {args.source} normals ({cfg}):")
+    summary.update({"samples": len(rows), "start": args.start, "source": args.source, "config": vars(cfg),
+                    "rows": rows})
+    print(f"{args.split}, {len(rows)} samples from {args.start}, {args.source} normals ({cfg}):")
     for k, name in (("p2s", "P2S cm (ICP)"), ("chamfer", "Chamfer cm (ICP)"), ("normal3d", "normal error 3D deg"),
                     ("normal_img", "normal error in the image deg")):
         print(f"  {name:32s} {summary[k][0]:.3f} -> {summary[k][1]:.3f}")

@@ -24,7 +24,8 @@ def test_evaluate_table_json_and_heatmaps(run, tmp_path):
     res = evaluate(root, "val", {"tiny": str(ckpt)}, count=2, heatmaps=(1,), out_dir=tmp_path, progress=False)
     assert set(res["summary"]) == {"body estimate", "tiny", "GT body (unclothed)", "tiny (GT body)"}
     for name, s in res["summary"].items():
-        for key in ("p2s_cm", "s2p_cm", "chamfer_cm", "normal_deg", "p2s_cm_icp", "s2p_cm_icp"):
+        for key in ("p2s_cm", "s2p_cm", "chamfer_cm", "normal_deg", "face_deg", "p2s_cm_icp", "s2p_cm_icp",
+                    "face_deg_icp"):
             assert s[key]["mean"] >= 0, (name, key)
         assert s["p2s_cm_icp"]["mean"] <= 1.05 * s["p2s_cm"]["mean"] + 0.05  # alignment does not make it worse
     # per garment: the means of the samples that wear it; every sample wears something

@@ -195,11 +195,29 @@ def test_evaluate_mesh(tmpl):
     P, _, _ = _rigid(V, 5.0, [0, 0, 1], [0.02, 0.01, -0.03])
     raw = M.evaluate_mesh(P, V, F, count=5000, size=128)
     al = M.evaluate_mesh(P, V, F, align=True, count=5000, size=128)
-    assert set(raw) == {"p2s_cm", "chamfer_cm", "normal_deg", "normal_l2", "mask_iou"}
+    assert set(raw) == {"p2s_cm", "chamfer_cm", "normal_deg", "normal_l2", "mask_iou", "face_deg"}
+    assert 1.0 < raw["face_deg"] <= 5.0 + 1e-9 and al["face_deg"] < 1e-3  # a 5 deg turn turns no face more
     assert raw["p2s_cm"] == pytest.approx(100 * M.p2s(P, V, F, count=5000))
     assert raw["p2s_cm"] > 1.0 and raw["normal_deg"] > 5.0 and raw["mask_iou"] < 0.9
     assert al["p2s_cm"] < 1e-3 and al["chamfer_cm"] < 1e-3 and al["normal_deg"] < 0.5 and al["mask_iou"] > 0.99
     assert al["icp_rotation_deg"] == pytest.approx(5.0, abs=1e-3)
+
+
+def test_face_normal_deg_by_hand_and_properties(tmpl):
+    tri = np.array([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]])
+    f = np.array([[0, 1, 2]])
+    tilted = tri.copy()
+    tilted[2] = [0, np.cos(np.radians(30)), np.sin(np.radians(30))]  # the face turned 30 deg about the x axis
+    assert M.face_normal_deg(tilted, tri, f) == pytest.approx(30.0)
+    assert M.face_normal_deg(tri[[0, 2, 1]], tri, f) == pytest.approx(180.0)  # flipped winding
+    V, F = tmpl
+    assert M.face_normal_deg(V, V, F) == 0.0
+    assert M.face_normal_deg(2.0 * V + 0.3, V, F) == pytest.approx(0.0, abs=1e-6)  # scale and shift do not count
+    rough = V + 0.002 * np.random.default_rng(0).normal(size=V.shape)
+    rougher = V + 0.004 * np.random.default_rng(0).normal(size=V.shape)
+    assert 0.0 < M.face_normal_deg(rough, V, F) < M.face_normal_deg(rougher, V, F)
+    with pytest.raises(ValueError, match="not one topology"):
+        M.face_normal_deg(V[:-1], V, F[F.max(1) < len(V) - 1])
 
 
 # ---------------------------------------------------------------------------- visualisation

@@ -5,7 +5,8 @@ Predictors:
     <name>              a checkpoint (``--model name=path.pt``), e.g. two blocks, one block, w/o DR
     <name> (GT body)    the same checkpoint fed the ground-truth body instead of the estimate (upper bound)
 
-For each predictor and sample: P2S and Chamfer (cm) and normal error, without and with rigid ICP
+For each predictor and sample: P2S and Chamfer (cm), the 4-view normal error and the face-normal error (every
+face against its GT counterpart: roughness the renders may miss), without and with rigid ICP
 alignment (``mgt.evaluation.metrics.evaluate_mesh``). Outputs ``results.json`` (per sample and summary),
 ``results.md`` (mean +- std table) and optional error heat maps (per-vertex distance to the GT surface after ICP).
 """
@@ -21,7 +22,8 @@ import torch
 from mgt.checkpoints import model_from_checkpoint
 from mgt.io import atomic_write, write_image
 
-METRICS = ("p2s_cm", "s2p_cm", "chamfer_cm", "normal_deg")  # s2p: prediction -> GT (p2s: GT -> prediction)
+# s2p: prediction -> GT (p2s: GT -> prediction); face_deg: mean angle between corresponding face normals
+METRICS = ("p2s_cm", "s2p_cm", "chamfer_cm", "normal_deg", "face_deg")
 GT_BODY = "GT body (unclothed)"  # the ground-truth body itself as a predictor: what clothing adds
 
 
@@ -125,7 +127,7 @@ def _with_s2p(m: dict) -> dict:
 
 def markdown_table(results: dict) -> str:
     """Mean +- std per predictor, without and with ICP alignment; then per garment (means after ICP)."""
-    labels = ("P2S cm", "pred->GT cm", "Chamfer cm", "normal deg")
+    labels = ("P2S cm", "pred->GT cm", "Chamfer cm", "normal deg", "face-normal deg")
     head = ["predictor"] + [f"{m} {a}" for a in ("", "(ICP)") for m in labels]
     lines = ["| " + " | ".join(h.strip() for h in head) + " |", "|" + " --- |" * len(head)]
     for name, s in results["summary"].items():

@@ -359,6 +359,27 @@ def _unit_rows(n: np.ndarray) -> np.ndarray:
     return np.divide(n, length, out=np.zeros_like(n), where=length > 0)
 
 
+def face_normal_deg(pred_v, gt_v, faces) -> float:
+    """Mean angle (degrees) between corresponding face normals of two meshes of one topology.
+
+    A direct measure of roughness and local orientation (rendering-free, every face counts, hidden ones too);
+    it depends on the meshes' relative rotation, so compare aligned meshes. Degenerate faces count as 90 degrees.
+
+    Args:
+        pred_v, gt_v: (n, 3) vertices; faces: (m, 3) the shared topology.
+    """
+    from mesh_ops.normals import face_normals
+
+    pv, f = check_mesh(pred_v, faces, "pred_v", allow_degenerate=True)
+    gv, _ = check_mesh(gt_v, f, "gt_v", allow_degenerate=True)
+    if len(pv) != len(gv):
+        raise ValueError(f"pred_v has {len(pv)} vertices, gt_v {len(gv)}: not one topology")
+    a, b = face_normals(pv, f), face_normals(gv, f)
+    angle = np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.einsum("ij,ij->i", a, b))  # stable near 0
+    degenerate = (np.linalg.norm(a, axis=1) == 0) | (np.linalg.norm(b, axis=1) == 0)
+    return float(np.degrees(np.where(degenerate, np.pi / 2, angle)).mean())
+
+
 def normal_error(pred_v, gt_v, faces=None, views=(0, 90, 180, 270), size: int = 256, fov_deg: float = 30.0, *,
                  fill: float = 0.85, pred_faces=None, gt_faces=None, return_maps: bool = False) -> dict:
     """Normal-map error of the prediction against the GT, rendered from cameras orbiting the GT.
@@ -432,7 +453,8 @@ def evaluate_mesh(pred_v, gt_v, faces=None, align: bool = False, count: int = 10
         views, size, fov_deg: the normal maps (``normal_error``).
     Returns:
         dict with ``p2s_cm``, ``chamfer_cm`` (x100 of the metre values), ``normal_deg``, ``normal_l2``,
-        ``mask_iou``, and with ``align``: ``icp_rotation_deg`` (angle of R) and ``icp_translation_cm`` (|t|).
+        ``mask_iou``, ``face_deg`` when both meshes share the topology (``face_normal_deg``), and with ``align``:
+        ``icp_rotation_deg`` (angle of R) and ``icp_translation_cm`` (|t|).
     """
     pv, pf, gv, gf = _pair(pred_v, gt_v, faces, pred_faces, gt_faces)
     out = {}
@@ -444,6 +466,8 @@ def evaluate_mesh(pred_v, gt_v, faces=None, align: bool = False, count: int = 10
     gt_to_pred, pred_to_gt = _both_directions(pv, pf, gv, gf, count, seed)  # p2s is chamfer's first half
     res = {"p2s_cm": 100.0 * gt_to_pred, "chamfer_cm": 100.0 * float(0.5 * (gt_to_pred + pred_to_gt)),
            "normal_deg": ne["normal_deg"], "normal_l2": ne["normal_l2"], "mask_iou": ne["mask_iou"]}
+    if len(pv) == len(gv) and pf.shape == gf.shape and np.array_equal(pf, gf):
+        res["face_deg"] = face_normal_deg(pv, gv, pf)
     res.update(out)
     return res
 
