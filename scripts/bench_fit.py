@@ -106,7 +106,8 @@ def compare(args) -> None:
             args.against: from_dict(old.ImageFitConfig,
                                     apply_overrides(to_dict(old.ImageFitConfig()), args.against_set))}
     mods = {"current": cur, args.against: old}
-    ops = cur.template_fit_operators(body, rec.model.cfg.ratios, cfgs["current"])
+    # each revision builds its own operators (their types may differ between revisions)
+    ops = {name: m.template_fit_operators(body, rec.model.cfg.ratios, cfgs[name]) for name, m in mods.items()}
     ds = ShardDataset(args.data, args.split)
     times = {k: [] for k in mods}
     for i in range(min(args.count, len(ds))):
@@ -117,7 +118,8 @@ def compare(args) -> None:
         ious = {}
         for name in [*mods, *mods]:
             t0 = time.perf_counter()
-            _, info = mods[name].fit_to_image(out.vertices, body.faces, cam, s["mask"] > 0, ops, cfg=cfgs[name])
+            _, info = mods[name].fit_to_image(out.vertices, body.faces, cam, s["mask"] > 0, ops[name],
+                                              cfg=cfgs[name])
             times[name].append(time.perf_counter() - t0)
             ious[name] = info["iou_after"]
         print(f"{i}: IoU " + ", ".join(f"{k} {v:.4f}" for k, v in ious.items()), flush=True)

@@ -46,7 +46,7 @@ import torch
 from mesh_ops.checks import check_mesh
 from mesh_ops.projection import project
 from mesh_ops.rotations import exp_so3
-from mesh_ops.sparse_solve import torch_sparse_coo
+from mesh_ops.sparse_solve import SparseMatrix
 from mesh_ops.topology import uniform_laplacian
 from mgt.fitting.problem import geman_mcclure
 from mgt.render.camera import Camera
@@ -112,8 +112,8 @@ class ImageFitConfig:
 class FitOperators:
     """Topology-derived operators of ``fit_to_image``, built once per template (``fit_operators``)."""
 
-    up: list  # per level in ``cfg.levels``: (n, n_l) torch sparse interpolation to the full mesh
-    laplacian: torch.Tensor  # (n, n) torch sparse uniform Laplacian I - D^-1 A
+    up: list  # per level in ``cfg.levels``: (n, n_l) ``SparseMatrix`` interpolation to the full mesh
+    laplacian: SparseMatrix  # (n, n) uniform Laplacian I - D^-1 A
     rigid_edges: torch.Tensor  # (E, 2) int64: edges between two vertices that keep their shape (face, hands)
     mean_edge: float
     segment_weights: torch.Tensor | None = None  # (n, S + 1) limb-segment weights, column 0 the torso
@@ -132,7 +132,7 @@ def fit_operators(hierarchy, fixed: np.ndarray | None, levels=(2, 1), segments=N
         chain = sp.identity(n, format="csr")
         for k in range(lv):
             chain = chain @ hierarchy.up[k]
-        ups.append(torch_sparse_coo(chain))
+        ups.append(SparseMatrix(chain))
     e = hierarchy.edges[0]
     lap = uniform_laplacian(n, e)
     v = hierarchy.vertices[0]
@@ -147,7 +147,7 @@ def fit_operators(hierarchy, fixed: np.ndarray | None, levels=(2, 1), segments=N
         seg_p = tuple(int(x) for x in segments[1])
         if seg_w.shape != (n, len(seg_p)) or any(not -1 <= q < k for k, q in enumerate(seg_p)):
             raise ValueError(f"segments: expected ({n}, S) weights and S parent columns (parents first)")
-    return FitOperators(up=ups, laplacian=torch_sparse_coo(lap), rigid_edges=rigid, mean_edge=mean_edge,
+    return FitOperators(up=ups, laplacian=SparseMatrix(lap), rigid_edges=rigid, mean_edge=mean_edge,
                         segment_weights=seg_w, segment_parents=seg_p)
 
 
@@ -352,7 +352,7 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
                 rot.copy_(warm["rotations"])
 
     def offsets() -> torch.Tensor:
-        return sum(torch.sparse.mm(u, c) for u, c in zip(operators.up, coarse, strict=True))
+        return sum((u @ c) for u, c in zip(operators.up, coarse, strict=True))
 
     def current_posed() -> torch.Tensor:
         return base if rot is None else articulate(base, rot, operators.segment_weights, pivots,
@@ -384,7 +384,7 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
             if d is None:
                 d = offsets()
             if lap_d is None:
-                lap_d = torch.sparse.mm(operators.laplacian, d)
+                lap_d = (operators.laplacian @ d)
             out["smooth"] = (lap_d ** 2).sum(1).mean() / h2
             re = operators.rigid_edges
             if len(re):  # face and hands: offsets (nearly) equal along their edges = moved, not deformed
@@ -436,18 +436,18 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
         rot_free = rot is not None and any(rot is p for p in params)
         with torch.no_grad():
             posed_fixed = None if rot_free else current_posed()
-            d_fixed = sum((torch.sparse.mm(u, c) for u, c, fr in zip(operators.up, coarse, free, strict=True)
+            d_fixed = sum(((u @ c) for u, c, fr in zip(operators.up, coarse, free, strict=True)
                            if not fr), torch.zeros_like(base))
-            lap_fixed = torch.sparse.mm(operators.laplacian, d_fixed) if with_shape else None
+            lap_fixed = (operators.laplacian @ d_fixed) if with_shape else None
 
         def state():
             posed = current_posed() if rot_free else posed_fixed
-            d_free = [torch.sparse.mm(u, c) for u, c, fr in zip(operators.up, coarse, free, strict=True) if fr]
+            d_free = [(u @ c) for u, c, fr in zip(operators.up, coarse, free, strict=True) if fr]
             if not d_free:
                 return posed + trans + d_fixed, d_fixed, lap_fixed
             d_new = d_free[0] if len(d_free) == 1 else sum(d_free[1:], d_free[0])
             d = d_fixed + d_new
-            lap_d = None if lap_fixed is None else lap_fixed + torch.sparse.mm(operators.laplacian, d_new)
+            lap_d = None if lap_fixed is None else lap_fixed + (operators.laplacian @ d_new)
             return posed + trans + d, d, lap_d
 
         return state
