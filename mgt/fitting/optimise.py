@@ -133,6 +133,9 @@ def _fit_one(keypoints: np.ndarray, camera: Camera, body: BodyModel, mask, init,
         _check_mask_overlap(problem, name)
     stages = []
     state = None
+    # a sequence frame keeps its predecessor's phenotype exactly (one person, one shape), also when its warm start
+    # fails and it is fitted afresh; the fit's logit parametrisation would otherwise round it off
+    kept_phenotype = None if warm is None else warm.phenotype.detach().clone()
     if warm is not None:
         state = problem.state_from_params(warm)
         if state is None:  # the extrapolated body went behind the camera: a full fit instead
@@ -167,8 +170,9 @@ def _fit_one(keypoints: np.ndarray, camera: Camera, body: BodyModel, mask, init,
         state = state.select([best])
         extra["yaw_deg"] = yaw[best]
         # stage 3: + phenotype, + silhouette
-        names = ("rot_delta", "ab", "log_z", "theta") + (("z_ph",) if cfg.fit_phenotype else ())
-        if cfg.shape_iters > 0 and (cfg.fit_phenotype or problem.dist is not None):
+        fit_ph = cfg.fit_phenotype and kept_phenotype is None
+        names = ("rot_delta", "ab", "log_z", "theta") + (("z_ph",) if fit_ph else ())
+        if cfg.shape_iters > 0 and (fit_ph or problem.dist is not None):
             per, n = _optimise(problem, state, names, int(cfg.shape_iters),
                                lambda s: _sum_terms(problem.losses(s, cfg.sigma_m, use_mask=True)))
             stages.append({"stage": "shape", "loss": float(per[0]), "evaluations": n})
@@ -180,6 +184,8 @@ def _fit_one(keypoints: np.ndarray, camera: Camera, body: BodyModel, mask, init,
         best = 0
 
     params = problem.to_params(state, best)
+    if kept_phenotype is not None:
+        params.phenotype = kept_phenotype.to(params.phenotype.dtype)
     for key in ("phenotype", "bone_rotations", "global_orient", "translation"):
         if not torch.isfinite(getattr(params, key)).all():  # pragma: no cover - guarded by _optimise
             raise ValueError(f"{name}: the fit diverged ({key} is not finite)")
