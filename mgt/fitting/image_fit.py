@@ -352,7 +352,7 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
                 rot.copy_(warm["rotations"])
 
     def offsets() -> torch.Tensor:
-        return sum((u @ c) for u, c in zip(operators.up, coarse, strict=True))
+        return sum(u @ c for u, c in zip(operators.up, coarse, strict=True))
 
     def current_posed() -> torch.Tensor:
         return base if rot is None else articulate(base, rot, operators.segment_weights, pivots,
@@ -384,7 +384,7 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
             if d is None:
                 d = offsets()
             if lap_d is None:
-                lap_d = (operators.laplacian @ d)
+                lap_d = operators.laplacian @ d
             out["smooth"] = (lap_d ** 2).sum(1).mean() / h2
             re = operators.rigid_edges
             if len(re):  # face and hands: offsets (nearly) equal along their edges = moved, not deformed
@@ -436,18 +436,18 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
         rot_free = rot is not None and any(rot is p for p in params)
         with torch.no_grad():
             posed_fixed = None if rot_free else current_posed()
-            d_fixed = sum(((u @ c) for u, c, fr in zip(operators.up, coarse, free, strict=True)
+            d_fixed = sum((u @ c for u, c, fr in zip(operators.up, coarse, free, strict=True)
                            if not fr), torch.zeros_like(base))
-            lap_fixed = (operators.laplacian @ d_fixed) if with_shape else None
+            lap_fixed = operators.laplacian @ d_fixed if with_shape else None
 
         def state():
             posed = current_posed() if rot_free else posed_fixed
-            d_free = [(u @ c) for u, c, fr in zip(operators.up, coarse, free, strict=True) if fr]
+            d_free = [u @ c for u, c, fr in zip(operators.up, coarse, free, strict=True) if fr]
             if not d_free:
                 return posed + trans + d_fixed, d_fixed, lap_fixed
             d_new = d_free[0] if len(d_free) == 1 else sum(d_free[1:], d_free[0])
             d = d_fixed + d_new
-            lap_d = None if lap_fixed is None else lap_fixed + (operators.laplacian @ d_new)
+            lap_d = None if lap_fixed is None else lap_fixed + operators.laplacian @ d_new
             return posed + trans + d, d, lap_d
 
         return state
