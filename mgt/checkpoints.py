@@ -134,6 +134,14 @@ def load_state(model: torch.nn.Module, state: dict, path) -> None:
     model.load_state_dict({k: v.to(own[k].dtype) if v.is_floating_point() else v for k, v in state.items()})
 
 
+def stored_model_config(ckpt: dict) -> dict:
+    """``load_checkpoint``'s ``model_config`` without the never-read ``extra`` field of early weights files."""
+    model_config = dict(ckpt["model_config"])
+    if model_config.get("extra", None) in ({}, None):  # early weights files (shipped ones too) store it empty
+        model_config.pop("extra", None)
+    return model_config
+
+
 def model_from_checkpoint(path: str | Path, template=None, ckpt: dict | None = None):
     """MGTNet (eval mode, float32) from a training checkpoint or shipped half-precision weights.
 
@@ -149,9 +157,7 @@ def model_from_checkpoint(path: str | Path, template=None, ckpt: dict | None = N
     from mgt.model import MGTNet, ModelConfig
 
     ckpt = load_checkpoint(path) if ckpt is None else ckpt
-    model_config = dict(ckpt["model_config"])
-    if model_config.get("extra", None) in ({}, None):  # a never-read field of early weights files (shipped ones too)
-        model_config.pop("extra", None)
+    model_config = stored_model_config(ckpt)
     try:
         cfg = from_dict(ModelConfig, model_config)
     except (TypeError, ValueError) as exc:

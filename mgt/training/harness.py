@@ -253,13 +253,12 @@ def load_init(task: Task, model: torch.nn.Module, path: Path) -> None:
     Raises:
         CheckpointError: the file is unreadable, has another model config or template, or its weights do not fit.
     """
-    from mgt.checkpoints import load_state
+    from mgt.checkpoints import load_state, stored_model_config
 
     if not path.is_file():
         raise CheckpointError(f"init: {path} does not exist (a checkpoint or weights file to start from)")
     ckpt = load_checkpoint(path, model_key=task.model_key, what=f"weights for `mgt {task.name}` (init)")
-    saved = ckpt.get("model_config") if isinstance(ckpt.get("model_config"), dict) else {}
-    saved = {k: v for k, v in saved.items() if not (k == "extra" and v in ({}, None))}  # early files' unused field
+    saved = stored_model_config(ckpt)
     own = to_dict(task.cfg.model) if hasattr(task.cfg, "model") else saved
     diff = config_differences(saved, own)
     if diff:
