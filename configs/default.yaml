@@ -34,6 +34,10 @@ augment:                  # all off by default
   hue: 0.0
   crop_scale: 0.0
   shift: 0.0
+  blur: 0.0               # Gaussian blur sigma px (max)
+  noise: 0.0              # pixel noise std in [0, 1] units (max)
+  jpeg: 0                 # lowest JPEG quality (0: off)
+  mask_jitter: 0.0        # erode / dilate the mask by up to this many px
 batch_size: 4             # per process
 steps: 3000
 lr: 0.001

@@ -1,6 +1,7 @@
 import numpy as np
+import pytest
 
-from mgt.data.dataset import Augment, colour_jitter, crop_and_scale, to_tensors
+from mgt.data.dataset import Augment, colour_jitter, crop_and_scale, degrade, jitter_mask, to_tensors
 
 
 def _sample(h=64, w=80):
@@ -51,3 +52,52 @@ def test_to_tensors_layout():
     t = to_tensors(s, index=5)
     assert t["image"].shape == (3, 64, 80) and float(t["image"].max()) <= 1.0
     assert t["mask"].shape == (1, 64, 80) and t["normal"].max() == 1.0 and int(t["index"]) == 5
+
+
+def test_degrade_blur_noise_jpeg_change_only_the_image_and_are_seeded():
+    s = _sample()
+    a = degrade(s, np.random.default_rng(2), blur=2.0, noise=0.05, jpeg=30)
+    b = degrade(s, np.random.default_rng(2), blur=2.0, noise=0.05, jpeg=30)
+    np.testing.assert_array_equal(a["image"], b["image"])
+    assert a["image"].dtype == np.uint8 and a["image"].shape == s["image"].shape
+    assert a["mask"] is s["mask"] and a["K"] is s["K"]
+    assert np.abs(a["image"].astype(int) - s["image"]).mean() > 1.0
+    # all off: the image is untouched
+    np.testing.assert_array_equal(degrade(s, np.random.default_rng(2), 0.0, 0.0, 0)["image"], s["image"])
+
+
+def test_blur_alone_matches_a_gaussian_of_a_hand_computed_step():
+    # a vertical step edge blurred with sigma s has the value 255 * Phi(x / s) across it
+    from math import erf, sqrt
+
+    img = np.zeros((40, 40, 3), np.uint8)
+    img[:, 20:] = 255
+    rng = np.random.default_rng(0)
+    sigma = rng.uniform(0.0, 3.0)  # the draw degrade() will make first with the same seed
+    out = degrade({"image": img}, np.random.default_rng(0), blur=3.0, noise=0.0, jpeg=0)["image"]
+    for col in (18, 19, 20, 21):
+        x = col - 19.5  # the edge lies between pixel centres 19 and 20
+        assert abs(float(out[20, col, 0]) - 255 * 0.5 * (1 + erf(x / (sigma * sqrt(2))))) < 4.0
+
+
+def test_mask_jitter_erodes_or_dilates_within_the_bound():
+    s = _sample()
+    area = int(s["mask"].sum())
+    seen = set()
+    for seed in range(20):
+        out = jitter_mask(s, np.random.default_rng(seed), 2.0)
+        m = out["mask"]
+        assert m.dtype == s["mask"].dtype and set(np.unique(m)) <= {0, 1}
+        # a 20 x 20 square changed by a disc of radius <= 2 stays within the 16 x 16 .. 24 x 24 squares
+        assert 16 * 16 <= int(m.sum()) <= 24 * 24
+        if int(m.sum()) != area:
+            seen.add(np.sign(int(m.sum()) - area))
+        assert out["image"] is s["image"]
+    assert seen == {-1, 1}
+
+
+@pytest.mark.parametrize("bad", [{"blur": -1.0}, {"noise": float("nan")}, {"jpeg": 99}, {"jpeg": 2.5},
+                                 {"mask_jitter": True}])
+def test_augment_refuses_bad_settings(bad):
+    with pytest.raises(ValueError, match="augment"):
+        Augment(**bad)

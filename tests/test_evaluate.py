@@ -99,3 +99,29 @@ def test_a_start_offset_evaluates_the_same_samples_as_a_full_run(run):
         evaluate(root, "val", {"tiny": str(ckpt)}, start=99, progress=False)
     with pytest.raises(ValueError, match="outside the evaluated samples"):
         evaluate(root, "val", {"tiny": str(ckpt)}, start=1, heatmaps=(0,), progress=False)
+
+
+def test_degraded_inputs_change_only_what_reads_the_image(run):
+    from mgt.data.dataset import Augment
+
+    root, ckpt = run
+    kw = dict(count=2, gt_body_upper_bound=False, progress=False)
+    clean = evaluate(root, "val", {"tiny": str(ckpt)}, **kw)
+    aug = Augment(blur=2.0, noise=0.1, jpeg=20, brightness=0.5)
+    bad = evaluate(root, "val", {"tiny": str(ckpt)}, degrade=aug, degrade_seed=3, **kw)
+    again = evaluate(root, "val", {"tiny": str(ckpt)}, degrade=aug, degrade_seed=3, **kw)
+    assert bad["degrade"]["jpeg"] == 20 and bad["degrade_seed"] == 3 and "degrade" not in clean
+    # the body estimate does not read the image; the network does; a seed gives the same inputs again
+    assert bad["summary"]["body estimate"] == clean["summary"]["body estimate"]
+    assert bad["summary"]["tiny"]["p2s_cm"]["mean"] != clean["summary"]["tiny"]["p2s_cm"]["mean"]
+    assert again["summary"] == bad["summary"]
+
+
+def test_the_cli_names_a_bad_degrade_setting(run, capsys):
+    from mgt.cli.evaluate import _degrade
+
+    with pytest.raises(ValueError, match="--degrade blurr=1"):
+        _degrade(["blurr=1"])
+    with pytest.raises(ValueError, match="augment.jpeg"):
+        _degrade(["jpeg=120"])
+    assert _degrade(["blur=1", "jpeg=40"]).jpeg == 40

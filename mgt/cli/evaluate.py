@@ -16,11 +16,24 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         if not sep:
             name, path = item.rsplit("/", 1)[-1].removesuffix(".pt"), item
         models[name] = path
+    degrade = _degrade(args.degrade) if args.degrade else None
     res = evaluate(args.data, args.split, models, count=args.count, gt_body_upper_bound=not args.no_upper_bound,
-                   heatmaps=tuple(args.heatmaps), out_dir=args.out, progress=not args.no_progress, start=args.start)
+                   heatmaps=tuple(args.heatmaps), out_dir=args.out, progress=not args.no_progress, start=args.start,
+                   degrade=degrade, degrade_seed=args.degrade_seed)
     print(markdown_table(res))
     print(f"wrote {args.out}/results.json and results.md")
     return 0
+
+
+def _degrade(items: list[str]):
+    """An ``Augment`` from ``KEY=VALUE`` items (its field names), with a message naming a bad one."""
+    from mgt.config import apply_overrides, from_dict, to_dict
+    from mgt.data.dataset import Augment
+
+    try:
+        return from_dict(Augment, apply_overrides(to_dict(Augment()), items))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"--degrade {' '.join(items)}: {exc}") from None
 
 
 def add_parsers(sub) -> None:
@@ -38,6 +51,11 @@ def add_parsers(sub) -> None:
                     help="samples to draw heat maps of")
     ev.add_argument("--no-upper-bound", action="store_true", help="skip the ground-truth-body runs")
     ev.add_argument("--out", type=output_folder, default="outputs/evaluate")
+    ev.add_argument("--degrade", nargs="+", default=[], metavar="KEY=VALUE",
+                    help="degrade every input as a photograph would arrive, with the training augmentation's "
+                    "settings (e.g. blur=1.2 noise=0.03 jpeg=50 mask_jitter=2 brightness=0.25); the same degraded "
+                    "inputs for every model, seeded by --degrade-seed")
+    ev.add_argument("--degrade-seed", type=nonnegative_int, default=0, help="seed of --degrade (default 0)")
     ev.add_argument("--no-progress", action="store_true")
     ev.set_defaults(func=_cmd_evaluate)
 

@@ -38,6 +38,13 @@ def _older_run_defaults(cls, cfg_path) -> list[str]:
             if section in own and isinstance(saved.get(section), dict) and key not in saved[section]]
 
 
+def _main_rank() -> bool:
+    """True unless this process is a non-zero rank of a ``torchrun`` group."""
+    import os
+
+    return os.environ.get("RANK", "0") == "0"
+
+
 def _read_metrics(path):
     from mgt.inference.inputs import read_json
 
@@ -50,8 +57,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
     cfg, run_dir = _run_config(args, TrainConfig)
     summary = train(cfg, run_dir, resume=bool(args.resume), progress=not args.no_progress,
                     stop_after=args.stop_after)
-    print(f"trained to step {summary['steps']}; best validation loss {summary['best_val_loss']:.5g}; "
-          f"run folder {summary['run_dir']}")
+    if _main_rank():  # under torchrun only rank 0 validates: the others' best value would read "inf"
+        print(f"trained to step {summary['steps']}; best validation loss {summary['best_val_loss']:.5g}; "
+              f"run folder {summary['run_dir']}")
     return 0
 
 
@@ -61,8 +69,9 @@ def _cmd_train_normals(args: argparse.Namespace) -> int:
     cfg, run_dir = _run_config(args, NormalTrainConfig)
     summary = train_normals(cfg, run_dir, resume=bool(args.resume), progress=not args.no_progress,
                             stop_after=args.stop_after)
-    print(f"{summary['steps']} steps; best validation angular error {summary['best_val_angular_error_deg']:.2f} deg; "
-          f"checkpoints in {summary['run_dir']}/checkpoints")
+    if _main_rank():
+        print(f"{summary['steps']} steps; best validation angular error "
+              f"{summary['best_val_angular_error_deg']:.2f} deg; checkpoints in {summary['run_dir']}/checkpoints")
     return 0
 
 

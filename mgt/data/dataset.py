@@ -27,6 +27,14 @@ class Augment:
         crop_scale: maximum zoom factor change (crop of size ``side / s`` for s in [1, 1 + crop_scale]),
             resized back; ``K`` is updated so that projections stay exact.
         shift: maximum crop-centre offset as a fraction of the image side.
+        blur: maximum Gaussian blur sigma in pixels (uniform in [0, blur]; a soft or out-of-focus photo).
+        noise: maximum standard deviation of additive Gaussian pixel noise, in [0, 1] image units (uniform in
+            [0, noise], per pixel and channel; sensor noise).
+        jpeg: lowest JPEG quality (uniform integer in [jpeg, 95]; 0: off): compression artefacts.
+        mask_jitter: maximum change of the mask's outline in pixels (erosion or dilation by a disc of radius
+            uniform in [-mask_jitter, mask_jitter]): a detected mask is never the render's exact outline.
+    Photometric changes apply in this order after the crop: colour, blur, noise, JPEG; only ``image`` and
+    ``mask`` change.
     """
 
     brightness: float = 0.0
@@ -35,11 +43,29 @@ class Augment:
     hue: float = 0.0
     crop_scale: float = 0.0
     shift: float = 0.0
+    blur: float = 0.0
+    noise: float = 0.0
+    jpeg: int = 0
+    mask_jitter: float = 0.0
+
+    def __post_init__(self):
+        for name in ("brightness", "contrast", "saturation", "hue", "crop_scale", "shift", "blur", "noise",
+                     "mask_jitter"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
+                raise ValueError(f"augment.{name} must be a finite number >= 0, got {v!r}")
+        j = self.jpeg
+        if isinstance(j, bool) or not isinstance(j, int) or not (j == 0 or 1 <= j <= 95):
+            raise ValueError(f"augment.jpeg must be 0 (off) or a JPEG quality in [1, 95], got {self.jpeg!r}")
 
     def __call__(self, sample: dict, rng: np.random.Generator) -> dict:
         sample = color_jitter(sample, rng, self)
         if self.crop_scale > 0 or self.shift > 0:
             sample = crop_and_scale(sample, rng, self.crop_scale, self.shift)
+        if self.blur or self.noise or self.jpeg:
+            sample = degrade(sample, rng, self.blur, self.noise, self.jpeg)
+        if self.mask_jitter and "mask" in sample:
+            sample = jitter_mask(sample, rng, self.mask_jitter)
         return sample
 
 
@@ -65,6 +91,49 @@ def color_jitter(sample: dict, rng: np.random.Generator, aug: Augment) -> dict:
 
 
 colour_jitter = color_jitter  # the earlier spelling, kept for existing callers
+
+
+def degrade(sample: dict, rng: np.random.Generator, blur: float, noise: float, jpeg: int) -> dict:
+    """A photograph's defects on ``sample["image"]`` (H, W, 3) uint8: Gaussian blur (sigma uniform in
+    [0, blur] px), additive Gaussian noise (std uniform in [0, noise], image units in [0, 1]) and JPEG
+    compression (quality uniform in [jpeg, 95]; 0: none). Each draw is made whether or not its effect is on,
+    so turning one on does not change the others' random numbers."""
+    import cv2
+
+    sigma = rng.uniform(0.0, blur)
+    std = rng.uniform(0.0, noise)
+    quality = int(rng.integers(jpeg, 96)) if jpeg else 0
+    img = sample["image"]
+    if sigma > 0.05:
+        img = cv2.GaussianBlur(img, (0, 0), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_REFLECT)
+    if std > 0:
+        noisy = img.astype(np.float32) + rng.normal(0.0, std * 255.0, size=img.shape).astype(np.float32)
+        img = np.clip(noisy + 0.5, 0, 255).astype(np.uint8)
+    if quality:
+        ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(img), [cv2.IMWRITE_JPEG_QUALITY, quality])
+        if ok:
+            img = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED).reshape(img.shape)
+    out = dict(sample)
+    out["image"] = img
+    return out
+
+
+def jitter_mask(sample: dict, rng: np.random.Generator, max_px: float) -> dict:
+    """Erode or dilate ``sample["mask"]`` (H, W) by a disc of radius r uniform in [-max_px, max_px] pixels
+    (r > 0 grows the mask; |r| < 0.5 leaves it as it is); the dtype is kept."""
+    import cv2
+
+    r = rng.uniform(-max_px, max_px)
+    k = int(round(abs(r)))
+    if k == 0:
+        return sample
+    src = sample["mask"]
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * k + 1, 2 * k + 1))
+    m = (np.asarray(src) > 0.5).astype(np.uint8)
+    m = cv2.dilate(m, kernel) if r > 0 else cv2.erode(m, kernel)
+    out = dict(sample)
+    out["mask"] = m.astype(src.dtype) if src.dtype != bool else m.astype(bool)
+    return out
 
 
 def crop_and_scale(sample: dict, rng: np.random.Generator, crop_scale: float, shift: float) -> dict:

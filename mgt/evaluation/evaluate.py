@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from mgt.checkpoints import model_from_checkpoint
+from mgt.config import to_dict
 from mgt.io import atomic_write, write_image
 
 # s2p: prediction -> GT (p2s: GT -> prediction); face_deg: mean angle between corresponding face normals
@@ -41,9 +42,15 @@ def _predict(model, batch: dict, body_dr: torch.Tensor, body_vertices: torch.Ten
 
 def evaluate(data: str | Path, split: str, models: dict[str, str], count: int | None = None,
              gt_body_upper_bound: bool = True, heatmaps: tuple[int, ...] = (), out_dir: str | Path | None = None,
-             progress: bool = True, batch_size: int = 4, start: int = 0) -> dict:
+             progress: bool = True, batch_size: int = 4, start: int = 0, degrade=None,
+             degrade_seed: int = 0) -> dict:
     """Evaluate predictors on ``count`` samples of a split from index ``start`` (default: all from the first);
-    returns the results dict. Disjoint ``start`` ranges in several processes split the work."""
+    returns the results dict. Disjoint ``start`` ranges in several processes split the work.
+
+    ``degrade``: an optional ``mgt.data.dataset.Augment`` applied to every input (image and mask) before the
+    predictors see it, seeded per sample by ``(degrade_seed, index)``: the same degraded inputs in every run and
+    for every predictor, e.g. photo-like blur / noise / JPEG and a mask that is not the render's exact outline.
+    The ground truth is never changed (a crop only changes the camera, not the geometry)."""
     from tqdm import tqdm
 
     from mesh_ops import encode
@@ -56,7 +63,7 @@ def evaluate(data: str | Path, split: str, models: dict[str, str], count: int | 
     if isinstance(start, bool) or not isinstance(start, int) or start < 0:
         raise ValueError(f"start: expected an integer >= 0, got {start!r}")
     loaded = {name: model_from_checkpoint(path) for name, path in models.items()}  # bad files fail before any work
-    ds = ShardDataset(data, split)
+    ds = ShardDataset(data, split, augment=degrade, seed=degrade_seed)
     body = get_body_model(ds.body_model)
     faces = body.faces
     if start >= len(ds):
@@ -113,7 +120,9 @@ def evaluate(data: str | Path, split: str, models: dict[str, str], count: int | 
     for name in names:
         for row, gs in zip(per_sample[name], garments, strict=True):
             row["garments"] = gs
-    results = {"data": str(data), "split": split, "start": start, "count": n, "models": models, "summary": summary,
+    results = {"data": str(data), "split": split, "start": start, "count": n, "models": models,
+               **({"degrade": to_dict(degrade), "degrade_seed": degrade_seed} if degrade is not None else {}),
+               "summary": summary,
                "per_garment": per_garment, "per_sample": per_sample}
     if out_dir is not None:
         write_outputs(results, heat, Path(out_dir))
