@@ -169,6 +169,14 @@ def model_from_checkpoint(path: str | Path, template=None, ckpt: dict | None = N
         body = get_body_model(name)
         template = (body.template_vertices, body.faces)
     model = MGTNet(cfg, template[0], template[1])
+    check_same_mesh(ckpt, model, path)
+    load_state(model, ckpt[MGT_KEY], path)
+    return model.eval()
+
+
+def check_same_mesh(ckpt: dict, model, path) -> None:
+    """Raise CheckpointError unless the file's template topology and sampling hierarchy (where it records them)
+    are those of ``model`` (an MGTNet): weights are only meaningful on the mesh they were trained on."""
     if ckpt.get("template") not in (None, model.topology):
         raise CheckpointError(f"{path}: trained on another template topology ({str(ckpt['template'])[:12]}...), "
                               f"this body model has {model.topology[:12]}...")
@@ -177,8 +185,6 @@ def model_from_checkpoint(path: str | Path, template=None, ckpt: dict | None = N
             f"{path}: trained with another sampling hierarchy ({str(ckpt['hierarchy'])[:12]}...) than this machine "
             f"builds for the template ({model.hierarchy_hash[:12]}...): a different pymeshlab version? Install "
             "the pinned versions (see pyproject.toml) or retrain")
-    load_state(model, ckpt[MGT_KEY], path)
-    return model.eval()
 
 
 def load_normal_checkpoint(path: str | Path) -> dict:

@@ -30,7 +30,7 @@ def _metrics(pred, gt, faces, quick: bool = False) -> dict:
     for suffix, align in (("", False), ("_icp", True)):
         m = evaluate_mesh(pred, gt, faces, align=align, count=5000)
         out["gt_to_pred_cm" + suffix] = m["p2s_cm"]
-        out["pred_to_gt_cm" + suffix] = 2 * m["chamfer_cm"] - m["p2s_cm"]  # chamfer = mean of both directions
+        out["pred_to_gt_cm" + suffix] = m["s2p_cm"]
         out["chamfer_cm" + suffix] = m["chamfer_cm"]
         out["normal_deg" + suffix] = m["normal_deg"]
     return out

@@ -195,7 +195,8 @@ def test_evaluate_mesh(tmpl):
     P, _, _ = _rigid(V, 5.0, [0, 0, 1], [0.02, 0.01, -0.03])
     raw = M.evaluate_mesh(P, V, F, count=5000, size=128)
     al = M.evaluate_mesh(P, V, F, align=True, count=5000, size=128)
-    assert set(raw) == {"p2s_cm", "chamfer_cm", "normal_deg", "normal_l2", "mask_iou", "face_deg"}
+    assert set(raw) == {"p2s_cm", "s2p_cm", "chamfer_cm", "normal_deg", "normal_l2", "mask_iou", "face_deg"}
+    assert raw["chamfer_cm"] == pytest.approx(0.5 * (raw["p2s_cm"] + raw["s2p_cm"]), rel=1e-12)
     assert 1.0 < raw["face_deg"] <= 5.0 + 1e-9 and al["face_deg"] < 1e-3  # a 5 deg turn turns no face more
     assert raw["p2s_cm"] == pytest.approx(100 * M.p2s(P, V, F, count=5000))
     assert raw["p2s_cm"] > 1.0 and raw["normal_deg"] > 5.0 and raw["mask_iou"] < 0.9

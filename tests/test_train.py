@@ -245,3 +245,11 @@ def test_init_starts_from_given_weights_with_a_fresh_schedule(data, tmp_path):
               progress=False)
     with pytest.raises(CheckpointError, match="does not exist"):
         train(_cfg(data, init=str(tmp_path / "nope.pt")), tmp_path / "y", progress=False)
+    # weights trained on another sampling hierarchy (another pymeshlab's decimation) are refused, as when loaded
+    import torch
+
+    ckpt = torch.load(weights, weights_only=True)
+    ckpt["hierarchy"] = "0" * 64
+    torch.save(ckpt, tmp_path / "other_hierarchy.pt")
+    with pytest.raises(CheckpointError, match="another sampling hierarchy"):
+        train(_cfg(data, init=str(tmp_path / "other_hierarchy.pt")), tmp_path / "z", progress=False)

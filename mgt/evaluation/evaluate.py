@@ -95,8 +95,8 @@ def evaluate(data: str | Path, split: str, models: dict[str, str], count: int | 
         gt = batch["gt_vertices"].double().numpy()
         for k, i in enumerate(idx):
             for name in names:
-                raw = _with_s2p(evaluate_mesh(preds[name][k], gt[k], faces, align=False))
-                icp = _with_s2p(evaluate_mesh(preds[name][k], gt[k], faces, align=True))
+                raw = evaluate_mesh(preds[name][k], gt[k], faces, align=False)
+                icp = evaluate_mesh(preds[name][k], gt[k], faces, align=True)
                 per_sample[name].append({"index": i, **{m: raw[m] for m in METRICS},
                                          **{f"{m}_icp": icp[m] for m in METRICS}})
             if i in heatmaps and out_dir is not None:
@@ -127,11 +127,6 @@ def evaluate(data: str | Path, split: str, models: dict[str, str], count: int | 
     if out_dir is not None:
         write_outputs(results, heat, Path(out_dir))
     return results
-
-
-def _with_s2p(m: dict) -> dict:
-    """``evaluate_mesh``'s metrics plus prediction -> GT (Chamfer is the mean of the two directions)."""
-    return {**m, "s2p_cm": 2.0 * m["chamfer_cm"] - m["p2s_cm"]}
 
 
 def markdown_table(results: dict) -> str:

@@ -452,7 +452,8 @@ def evaluate_mesh(pred_v, gt_v, faces=None, align: bool = False, count: int = 10
         count, seed: surface samples of ``p2s`` / ``chamfer`` (seed also of the ICP).
         views, size, fov_deg: the normal maps (``normal_error``).
     Returns:
-        dict with ``p2s_cm``, ``chamfer_cm`` (x100 of the metre values), ``normal_deg``, ``normal_l2``,
+        dict with ``p2s_cm`` (GT -> prediction), ``s2p_cm`` (prediction -> GT), ``chamfer_cm`` (their mean; all
+        x100 of the metre values), ``normal_deg``, ``normal_l2``,
         ``mask_iou``, ``face_deg`` when both meshes share the topology (``face_normal_deg``), and with ``align``:
         ``icp_rotation_deg`` (angle of R) and ``icp_translation_cm`` (|t|).
     """
@@ -464,7 +465,8 @@ def evaluate_mesh(pred_v, gt_v, faces=None, align: bool = False, count: int = 10
         out.update(icp_rotation_deg=_rotation_angle_deg(R), icp_translation_cm=100.0 * float(np.linalg.norm(t)))
     ne = normal_error(pv, gv, views=views, size=size, fov_deg=fov_deg, pred_faces=pf, gt_faces=gf)
     gt_to_pred, pred_to_gt = _both_directions(pv, pf, gv, gf, count, seed)  # p2s is chamfer's first half
-    res = {"p2s_cm": 100.0 * gt_to_pred, "chamfer_cm": 100.0 * float(0.5 * (gt_to_pred + pred_to_gt)),
+    res = {"p2s_cm": 100.0 * gt_to_pred, "s2p_cm": 100.0 * pred_to_gt,
+           "chamfer_cm": 100.0 * float(0.5 * (gt_to_pred + pred_to_gt)),
            "normal_deg": ne["normal_deg"], "normal_l2": ne["normal_l2"], "mask_iou": ne["mask_iou"]}
     if len(pv) == len(gv) and pf.shape == gf.shape and np.array_equal(pf, gf):
         res["face_deg"] = face_normal_deg(pv, gv, pf)

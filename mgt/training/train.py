@@ -197,10 +197,11 @@ class MGTTask(Task):
         return {"template": model.topology, "hierarchy": model.hierarchy_hash, "body_model": self.cfg.body_model}
 
     def check_resume(self, ckpt, model, path: Path) -> None:
-        from mgt.checkpoints import CheckpointError
+        from mgt.checkpoints import CheckpointError, check_same_mesh
 
-        if ckpt.get("template") != model.topology:
-            raise CheckpointError(f"{path}: trained on another template topology")
+        if ckpt.get("template") is None:  # every checkpoint and weights file this project writes records it
+            raise CheckpointError(f"{path}: records no template topology")
+        check_same_mesh(ckpt, model, path)
 
 
 def train(cfg: TrainConfig, run_dir: str | Path, resume: bool = False, template=None, progress: bool = True,
