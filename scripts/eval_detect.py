@@ -44,7 +44,8 @@ def main() -> None:
     ap.add_argument("data")
     ap.add_argument("--split", default="test")
     ap.add_argument("--count", type=int, default=200)
-    ap.add_argument("--chain", type=int, default=0, help="also fit the body on the first N samples")
+    ap.add_argument("--start", type=int, default=0, help="first sample (disjoint ranges split the work)")
+    ap.add_argument("--chain", type=int, default=0, help="also fit the body on the first N samples (from --start)")
     ap.add_argument("--out", default=None)
     ap.add_argument("--refine", type=int, default=2, help="landmark passes per person")
     ap.add_argument("--threads", type=int, default=2)
@@ -77,7 +78,9 @@ def main() -> None:
     body = get_body_model(ds.body_model)
     det = PoseDetector(refine=args.refine)
     rows = []
-    for i in range(min(args.count, len(ds))):
+    if not 0 <= args.start < len(ds):
+        raise SystemExit(f"--start {args.start}: the split has {len(ds)} samples")
+    for i in range(args.start, min(args.start + args.count, len(ds))):
         a = ds.raw(i)
         meta = a["meta"]
         h, w = a["image"].shape[:2]
@@ -103,7 +106,7 @@ def main() -> None:
                        kp_err_px=float(np.median(err)), iou=float((m & gt_mask).sum() / max((m | gt_mask).sum(), 1)))
         else:
             row.update(pck5=0.0, pck10=0.0, kp_err_px=None, iou=0.0)
-        if i < args.chain:
+        if i < args.start + args.chain:
             gt_fwd = facing(body, gt)
             fits = {}
             if people:
