@@ -210,6 +210,77 @@ def test_detect_cli_on_a_real_photo(astronaut, tmp_path, capsys):
     assert (tmp_path / "overlay.png").stat().st_size > 1000
 
 
+def _person(landmarks, mask, vis=0.9):
+    from mgt.detect.detector import Person
+
+    lms = np.zeros((33, 5))
+    lms[:, :2] = landmarks
+    lms[:, 3] = vis
+    lms[:, 4] = 1.0
+    world = np.zeros((33, 3))
+    world[:, 0] = np.arange(33)  # x of landmark k is k: shows where each one went
+    return Person(landmarks=lms, world=world, mask=mask.astype(np.float32), score=0.9, presence=1.0,
+                  box=np.array([10.0, 5.0, 30.0, 60.0]), roi=(np.array([20.0, 30.0]), 50.0, 0.3),
+                  aux=np.zeros((6, 5)))
+
+
+def test_unmirror_maps_a_mirrored_read_back_by_hand():
+    from mgt.detect.detector import MIRROR_33, unmirror
+
+    # left <-> right: eyes, ears, mouth corners, then every body pair from the shoulders down; the nose stays
+    assert MIRROR_33[0] == 0 and MIRROR_33[1] == 4 and MIRROR_33[7] == 8 and MIRROR_33[11] == 12
+    assert MIRROR_33[31] == 32 and sorted(MIRROR_33) == list(range(33))
+    mask = np.zeros((64, 40), bool)
+    mask[10:50, 5:15] = True
+    pts = np.stack([np.arange(33, dtype=float), np.arange(33, dtype=float) + 1], 1)
+    p = unmirror(_person(pts, mask), 40)
+    # landmark 11 (left shoulder) of the original is the mirrored read's 12, at x = 39 - 12
+    assert p.landmarks[11, 0] == 39 - 12 and p.landmarks[11, 1] == 13 and p.landmarks[0, 0] == 39
+    assert p.world[11, 0] == -12 and p.world[0, 0] == 0
+    assert p.mask[10:50, 25:35].all() and not p.mask[:, :25].any()  # columns 5..14 -> 25..34
+    np.testing.assert_allclose(p.box, [9.0, 5.0, 29.0, 60.0])
+    np.testing.assert_allclose(p.roi[0], [19.0, 30.0])
+    assert p.roi[2] == -0.3
+    twice = unmirror(p, 40)
+    np.testing.assert_array_equal(twice.landmarks, _person(pts, mask).landmarks)
+
+
+def test_mirror_check_keeps_agreeing_reads_and_takes_a_surer_disagreeing_one():
+    from mgt.detect.detector import mirror_checked
+
+    mask = np.zeros((100, 60), bool)
+    mask[10:90, 20:40] = True
+    rng = np.random.default_rng(0)
+    pts = np.stack([rng.uniform(20, 40, 33), np.linspace(10, 90, 33)], 1)
+    direct = _person(pts, mask, vis=0.8)
+    close = _person(pts + 1.0, mask, vis=0.95)  # agrees (1 px of an 80 px person): the direct read stays
+    assert mirror_checked(direct, [close]) == (direct, False)
+    swapped = pts.copy()
+    swapped[:, 0] = 60 - swapped[:, 0]  # disagrees by ~10 px median
+    far = _person(swapped, mask, vis=0.95)
+    got, switched = mirror_checked(direct, [far])
+    assert switched and got.landmarks is far.landmarks and got.score == direct.score
+    assert mirror_checked(direct, [_person(swapped, mask, vis=0.7)]) == (direct, False)  # less sure: kept
+    other = np.zeros_like(mask)
+    other[10:90, 45:60] = True  # somebody else
+    assert mirror_checked(direct, [_person(swapped, other, vis=0.95)]) == (direct, False)
+    assert mirror_checked(direct, []) == (direct, False)
+
+
+def test_a_mirrored_photo_reads_the_same_person(astronaut, detector):
+    import cv2
+
+    from mgt.detect.detector import detect_people
+
+    im = np.ascontiguousarray(cv2.imread(str(astronaut))[..., ::-1])
+    a = detect_people(im, detector, max_people=1)[0]
+    b = detect_people(np.ascontiguousarray(im[:, ::-1]), detector, max_people=1)[0]
+    # the mirrored photo's left shoulder is the photo's right one, at the mirrored x
+    assert abs((im.shape[1] - 1 - b.landmarks[12, 0]) - a.landmarks[11, 0]) < 10
+    off = detect_people(im, detector, max_people=1, mirror_check=False)[0]
+    np.testing.assert_allclose(a.landmarks[:, :2], off.landmarks[:, :2], atol=1e-6)  # agreeing reads: unchanged
+
+
 def test_two_people_side_by_side(astronaut, detector):
     import cv2
 

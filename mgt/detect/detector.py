@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import os
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -25,6 +25,25 @@ MIN_DETECTION_SCORE = 0.5
 MIN_PRESENCE = 0.5  # the landmark model's "a pose is in this ROI" probability
 MASK_THRESHOLD = 0.5
 COVER_THRESHOLD = 0.3  # a pixel this likely a found person's is theirs when looking for the next person
+# The mirror check: the landmarks read from the mirrored image (mapped back) disagree with the direct ones when the
+# median landmark lies further apart than this fraction of the person's landmark-box height (agreeing reads differ
+# by 1-2 %, a left-right confusion by ~15 %, on the test renders).
+MIRROR_DISAGREE = 0.06
+# a mirrored read is the same person's when this much of the smaller of the two masks lies inside the other (a
+# failed read may hold only part of the person)
+MIRROR_SAME_PERSON = 0.5
+
+
+def _mirror_permutation() -> np.ndarray:
+    """(33,) index: landmark k of a mirrored image is landmark ``perm[k]`` of the original (left <-> right)."""
+    perm = np.arange(bp.N_LANDMARKS)
+    pairs = [(1, 4), (2, 5), (3, 6), (7, 8), (9, 10)] + [(k, k + 1) for k in range(11, 33, 2)]
+    for a, b in pairs:
+        perm[a], perm[b] = b, a
+    return perm
+
+
+MIRROR_33 = _mirror_permutation()
 
 
 @dataclass
@@ -206,9 +225,59 @@ def _is_known(hip: np.ndarray, people: list[Person]) -> bool:
     return False
 
 
+def unmirror(person: Person, width: int) -> Person:
+    """A person read from the horizontally mirrored image, in the original image's terms: x -> w - 1 - x, left
+    <-> right landmarks, world x negated, mask and ROI mirrored back."""
+    lms = person.landmarks[MIRROR_33].copy()
+    lms[:, 0] = (width - 1.0) - lms[:, 0]
+    world = person.world[MIRROR_33].copy()
+    world[:, 0] *= -1.0
+    aux = None
+    if person.aux is not None:
+        aux = person.aux.copy()
+        aux[:, 0] = (width - 1.0) - aux[:, 0]
+    centre, side, rotation = person.roi
+    box = np.asarray(person.box, np.float64)
+    return Person(landmarks=lms, world=world, mask=np.ascontiguousarray(person.mask[:, ::-1]), score=person.score,
+                  presence=person.presence, box=np.array([width - 1.0 - box[2], box[1], width - 1.0 - box[0], box[3]]),
+                  roi=(np.array([width - 1.0 - centre[0], centre[1]]), side, -rotation), aux=aux)
+
+
+def mirror_checked(person: Person, mirrored: list[Person]) -> tuple[Person, bool]:
+    """The person's landmarks checked against a read of the mirrored image.
+
+    The landmark model sometimes confuses left and right (a person seen from behind, crossed or raised arms): the
+    2D fit then lands but the body is turned round. ``mirrored`` holds the people found in the mirrored image,
+    already mapped back (``unmirror``); the one whose mask overlaps this person's most (at least
+    ``MIRROR_SAME_PERSON`` of the smaller mask) is this person's second read. When
+    the two reads agree (median landmark distance <= ``MIRROR_DISAGREE`` of the taller read's height) the direct
+    one is kept; when they disagree, the read with the higher mean landmark visibility wins.
+
+    Returns:
+        (the person, or its mirrored read (landmarks, world landmarks, mask, ROI; the detector score kept) when that
+        won; whether it did).
+    """
+    if not mirrored:
+        return person, False
+    own = person.binary_mask()
+
+    def overlap(m: Person) -> float:
+        other = m.binary_mask()
+        return float((own & other).sum()) / max(float(min(own.sum(), other.sum())), 1.0)
+
+    q = max(mirrored, key=overlap)
+    if overlap(q) < MIRROR_SAME_PERSON:
+        return person, False  # nobody there in the mirrored read
+    height = max(float(np.ptp(person.landmarks[:, 1])), float(np.ptp(q.landmarks[:, 1])), 1.0)
+    gap = float(np.median(np.linalg.norm(q.landmarks[:, :2] - person.landmarks[:, :2], axis=1)))
+    if gap <= MIRROR_DISAGREE * height or float(q.landmarks[:, 3].mean()) <= float(person.landmarks[:, 3].mean()):
+        return person, False
+    return replace(q, score=person.score), True
+
+
 def detect_people(image, detector: PoseDetector | None = None, max_people: int = 4,
                   min_score: float = MIN_DETECTION_SCORE, min_presence: float = MIN_PRESENCE,
-                  whole_image: bool = True, name: str = "image") -> list[Person]:
+                  whole_image: bool = True, name: str = "image", mirror_check: bool = True) -> list[Person]:
     """Every person in ``image``, largest first.
 
     Args:
@@ -218,6 +287,8 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
         min_score: detector score threshold; min_presence: landmark pose-presence threshold.
         whole_image: when the detector finds nobody, try the landmark model on the whole image (score 0).
         name: how errors refer to the image (e.g. its path).
+        mirror_check: detect again in the mirrored image and check every person against it
+            (``mirror_checked``; the detection work runs twice): fixes left-right confusions.
     Returns:
         list of ``Person`` (possibly empty).
     """
@@ -251,6 +322,12 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
         person = detector.person(image, bp.letterbox_roi(w, h), score=0.0, min_presence=min_presence)
         if person.presence >= min_presence and person.area() > 0:
             people.append(person)
+    if mirror_check and people:
+        w = image.shape[1]
+        mirrored = detect_people(np.ascontiguousarray(image[:, ::-1]), detector, max_people=max_people,
+                                 min_score=min_score, min_presence=min_presence, whole_image=whole_image, name=name,
+                                 mirror_check=False)
+        people = [mirror_checked(p, [unmirror(m, w) for m in mirrored])[0] for p in people]
     people.sort(key=lambda p: -p.area())
     return people
 
