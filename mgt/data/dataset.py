@@ -132,7 +132,7 @@ def jitter_mask(sample: dict, rng: np.random.Generator, max_px: float) -> dict:
     m = (np.asarray(src) > 0.5).astype(np.uint8)
     m = cv2.dilate(m, kernel) if r > 0 else cv2.erode(m, kernel)
     out = dict(sample)
-    out["mask"] = m.astype(src.dtype) if src.dtype != bool else m.astype(bool)
+    out["mask"] = m.astype(src.dtype)
     return out
 
 

@@ -249,9 +249,9 @@ def mirror_checked(person: Person, mirrored: list[Person]) -> tuple[Person, bool
     The landmark model sometimes confuses left and right (a person seen from behind, crossed or raised arms): the
     2D fit then lands but the body is turned round. ``mirrored`` holds the people found in the mirrored image,
     already mapped back (``unmirror``); the one whose mask overlaps this person's most (at least
-    ``MIRROR_SAME_PERSON`` of the smaller mask) is this person's second read. When
-    the two reads agree (median landmark distance <= ``MIRROR_DISAGREE`` of the taller read's height) the direct
-    one is kept; when they disagree, the read with the higher mean landmark visibility wins.
+    ``MIRROR_SAME_PERSON`` of the smaller mask) is this person's second read. When the two reads agree (median
+    landmark distance <= ``MIRROR_DISAGREE`` of the taller read's height) the direct one is kept; when they
+    disagree, the read with the higher mean landmark visibility wins.
 
     Returns:
         (the person, or its mirrored read (landmarks, world landmarks, mask, ROI; the detector score kept) when that
