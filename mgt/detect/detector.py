@@ -265,8 +265,8 @@ def mirror_checked(person: Person, mirrored: list[Person]) -> tuple[Person, bool
         other = m.binary_mask()
         return float((own & other).sum()) / max(float(min(own.sum(), other.sum())), 1.0)
 
-    q = max(mirrored, key=overlap)
-    if overlap(q) < MIRROR_SAME_PERSON:
+    best, q = max(((overlap(m), m) for m in mirrored), key=lambda pair: pair[0])
+    if best < MIRROR_SAME_PERSON:
         return person, False  # nobody there in the mirrored read
     height = max(float(np.ptp(person.landmarks[:, 1])), float(np.ptp(q.landmarks[:, 1])), 1.0)
     gap = float(np.median(np.linalg.norm(q.landmarks[:, :2] - person.landmarks[:, :2], axis=1)))
