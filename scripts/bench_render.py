@@ -2,7 +2,8 @@
 
 Usage: python scripts/bench_render.py [--repeats 7]
 Times one full ``render`` (BVH build, centre rays, s x s RGB rays, shading) of the template body with random
-materials, lighting and background, framed by ``sample_camera``; plus ``rasterize_ids`` and the inputs.
+materials, lighting and background, framed by ``sample_camera``; plus the face ids at the pixel centres
+(``rasterize_ids`` against the z-buffer ``mgt.render.raster.face_ids``) and the inputs.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from mgt.body.labels import SURFACE_LABELS
 from mgt.render.camera import sample_camera
 from mgt.render.lighting import random_sh
 from mgt.render.materials import random_background, surface_albedo
+from mgt.render.raster import face_ids
 from mgt.render.raycast import rasterize_ids, render
 
 
@@ -44,8 +46,12 @@ def main() -> None:
         ms = timed(lambda cam=cam, bg=bg, s=s: render(V, F, cam, albedo, sh, bg, supersample=s), args.repeats)
         hits = int(render(V, F, cam, albedo, sh, bg, supersample=1).mask.sum())
         print(f"render {size}x{size} supersample {s}: {ms:.1f} ms  ({hits} body pixels)")
-    cam = sample_camera(np.random.default_rng(1), V, 256, 256)
-    print(f"rasterize_ids 256x256: {timed(lambda: rasterize_ids(V, F, cam), args.repeats):.1f} ms")
+    for size in (256, 320, 512):  # face ids at the pixel centres: the ray caster against the z-buffer
+        cam = sample_camera(np.random.default_rng(1), V, size, size)
+        ray = timed(lambda cam=cam: rasterize_ids(V, F, cam), args.repeats)
+        zbuf = timed(lambda cam=cam: face_ids(V, F, cam), args.repeats)
+        print(f"face ids {size}x{size}: rasterize_ids (ray caster) {ray:.1f} ms, raster.face_ids (z-buffer) "
+              f"{zbuf:.1f} ms ({zbuf / ray:.2f}x)")
 
 
 if __name__ == "__main__":

@@ -206,10 +206,11 @@ def _resize_mask(mask: np.ndarray, camera: Camera, max_side: int) -> tuple[np.nd
 
 
 def silhouette(vertices: np.ndarray, faces: np.ndarray, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
-    """(H, W) bool silhouette and (H, W) int32 face ids of a mesh (ray cast at pixel centres)."""
-    from mgt.render.raycast import rasterize_ids
+    """(H, W) bool silhouette and (H, W) int32 face ids of a mesh at the pixel centres (z-buffer,
+    ``mgt.render.raster.face_ids``: the ray caster's answer, faster)."""
+    from mgt.render.raster import face_ids
 
-    face_id, _, _ = rasterize_ids(vertices, faces, camera)
+    face_id = face_ids(vertices, faces, camera)
     return face_id >= 0, face_id
 
 
