@@ -100,10 +100,46 @@ def test_fast_keypoints_equal_posing_the_mesh(body):
     p = body.default_params(2)
     p.phenotype = torch.as_tensor(rng.uniform(0.0, 1.0, (2, len(body.phenotype_labels))))
     p.bone_rotations = torch.as_tensor(rng.normal(0.0, 0.3, (2, len(body.bone_labels), 3)))
+    rot = p.bone_rotations.clone().requires_grad_(True)
+    p.bone_rotations = rot
+    want = body_keypoints(body, p)
+    got = AnnyKeypoints(body, keypoint_regressor(body)).keypoints(rot, p.phenotype)
+    np.testing.assert_allclose(got.detach().numpy(), want.detach().numpy(), atol=1e-9)
+    # the fit's gradients too (its own chain, not Anny's)
+    g = torch.as_tensor(rng.normal(size=tuple(want.shape)))
+    (g_want,) = torch.autograd.grad((want * g).sum(), rot)
+    (g_got,) = torch.autograd.grad((got * g).sum(), rot)
+    assert g_want.abs().max() > 0.1
+    np.testing.assert_allclose(g_got.numpy(), g_want.numpy(), atol=1e-9)
+
+
+@pytest.mark.parametrize("batch", [1, 2])
+def test_fast_keypoints_over_the_moving_bones_equal_the_whole_chain(body, batch):
+    """``active=``: the chain over the fit's bones (the others fixed) gives the whole chain's keypoints and gradients;
+    a changed fixed rotation or phenotype is not served from the cache; the root among them uses the whole chain."""
+    from mgt.fitting.problem import _bone_indices
+
+    fast = body.keypoint_kinematics()
+    idx = _bone_indices(body, "major")
+    rng = np.random.default_rng(5)
+    ph = torch.as_tensor(rng.uniform(0.0, 1.0, (batch, len(body.phenotype_labels))))
+    for _trial in range(2):  # the second trial changes the fixed bones: a fresh reduced chain
+        base = torch.as_tensor(rng.normal(0.0, 0.3, (batch, len(body.bone_labels), 3)))
+        theta = torch.as_tensor(rng.normal(0.0, 0.3, (batch, len(idx), 3))).requires_grad_(True)
+        rot = base.index_copy(1, torch.as_tensor(idx), theta)
+        want = fast.keypoints(rot, ph)
+        got = fast.keypoints(rot, ph, active=idx)
+        np.testing.assert_allclose(got.detach().numpy(), want.detach().numpy(), atol=1e-12)
+        g = torch.as_tensor(rng.normal(size=tuple(want.shape)))
+        (g_want,) = torch.autograd.grad((want * g).sum(), theta, retain_graph=True)
+        (g_got,) = torch.autograd.grad((got * g).sum(), theta)
+        np.testing.assert_allclose(g_got.numpy(), g_want.numpy(), atol=1e-12)
     with torch.no_grad():
-        want = body_keypoints(body, p)
-        got = AnnyKeypoints(body, keypoint_regressor(body)).keypoints(p.bone_rotations, p.phenotype)
-    np.testing.assert_allclose(got.numpy(), want.numpy(), atol=1e-9)
+        other = fast.keypoints(rot.detach(), 1.0 - ph, active=idx)
+        np.testing.assert_allclose(other.numpy(), fast.keypoints(rot.detach(), 1.0 - ph).numpy(), atol=1e-12)
+        root = [0] + idx
+        np.testing.assert_allclose(fast.keypoints(rot.detach(), ph, active=root).numpy(), want.detach().numpy(),
+                                   atol=1e-12)
 
 
 def test_fit_beats_rest_pose(body, samples, fits):

@@ -85,10 +85,19 @@ class AnnyKeypoints:
     """Anny's COCO keypoints without skinning every vertex (for stages with a fixed phenotype and no mask).
 
     Skinning is linear in the rest vertices and the keypoints are linear in the skinned vertices, so
-    ``kp_k = sum_j T_j @ Q_kj`` with the bone transforms ``T_j`` (4 x 4) and ``Q_kj = sum_i W_ki w_ij [r_i; 1]``
-    (``W`` the regressor, ``w`` the skinning weights, ``r`` the rest vertices of the phenotype). ``Q`` is computed once
-    per phenotype; an evaluation then only runs Anny's forward kinematics (about 5x faster than posing the mesh).
-    Uses the same Anny steps as ``mgt.body.anny_backend.AnnyBody._pose``; ``tests/test_fit.py`` checks the equality.
+    ``kp_k = sum_j T_j Q_kj`` with the bone transforms ``T_j = W_j P_j^-1`` (posed pose times inverse rest pose,
+    4 x 4) and ``Q_kj = sum_i W_ki w_ij [r_i; 1]`` (``W`` the regressor, ``w`` the skinning weights, ``r`` the rest
+    vertices of the phenotype). Per phenotype, ``Q'_kj = P_j^-1 Q_kj`` and the constant parts of the chain are
+    computed once; an evaluation then runs only the forward kinematics, written here for Anny's ``local-ref``
+    parameterisation (bone rotations about world-aligned rest axes, no bone translations):
+
+        W_0 = [U_0^T D_0 U_0 | 0],   W_c = W_p K_c,   K_c = [U_p^T D_c U_c | U_p^T A_p (h_c - h_p)],
+
+    with ``D`` the bones' rotation matrices, ``U`` Anny's reference orientations, ``h`` the rest bone heads and
+    ``A_p = U_p R_p^T`` (``A_0 = I``), one batched 4 x 4 product per depth level of the skeleton, and
+    ``kp = sum_j W_j Q'_kj`` as one matrix product. The same algebra as Anny's own ``forward_kinematic`` with far
+    fewer, larger operations (about 4x faster forward and backward for one body); ``tests/test_fit.py`` checks it
+    against posing the mesh.
 
     Args:
         body: the ``AnnyBody``; w: (17, n) regressor over its template vertices (``coco17_regressor``).
@@ -96,12 +105,21 @@ class AnnyKeypoints:
 
     def __init__(self, body: AnnyBody, w: np.ndarray):
         self.m = body._model
+        if getattr(self.m, "pose_parameterization", "local-ref") != "local-ref":
+            raise ValueError(f"AnnyKeypoints: expected Anny's 'local-ref' pose parameterization, got "
+                             f"{self.m.pose_parameterization!r}")
         self.index = torch.as_tensor(np.asarray(body.index_map))
         used = np.nonzero(np.abs(w).sum(axis=0) > 0)[0]
         self.used = torch.as_tensor(used)
         self.w = torch.as_tensor(w[:, used])  # (17, U)
         self.skin = torch.as_tensor(body.skinning_weights()[used])  # (U, J)
         self.n_bones = len(body.bone_labels)
+        levels, (local, order, inverse, parent) = self.m.kinematic_chain_levels, self.m.kinematic_chain_indices
+        self.levels = [(int(a), int(b)) for a, b in levels]
+        self.local, self.order = local.to(torch.int64), order.to(torch.int64)
+        self.inverse, self.parent = inverse.to(torch.int64), parent.to(torch.int64)
+        ref = self.m.reference_bone_orientations
+        self.ref = None if ref is None else ref.detach().to(torch.float64).cpu()
         self._key, self._cache = None, None
 
     def _transforms(self, rotations: torch.Tensor) -> torch.Tensor:
@@ -112,8 +130,14 @@ class AnnyKeypoints:
         t[:, :, :3, :3] = rotvec_to_rotmat(rotations.reshape(-1, 3)).reshape(b, j, 3, 3)
         return t
 
-    def prepare(self, phenotype: torch.Tensor):
-        """(Q (B, 17, J, 4), rest bone poses) for phenotypes (B, P), cached for the last phenotype."""
+    def prepare(self, phenotype: torch.Tensor) -> dict:
+        """The per-phenotype constants of :meth:`keypoints` for phenotypes (B', P), cached for the last phenotype.
+
+        Returns a dict: ``Q`` (B', 17, J, 4) (``Q_kj`` above, for the check against Anny's own transforms),
+        ``rest`` (B', J, 4, 4) rest bone poses, ``Qp`` (B', J 4, 17) the ``Q'`` in the chain's depth order, ``Ut``
+        (B', J, 3, 3) ``U_p^T`` per bone (the root's ``U_0^T``), ``U`` (B', J, 3, 3), ``kt`` (B', J, 3) the
+        translations of ``K`` (root: 0), all in the depth order.
+        """
         key = phenotype.detach().cpu().numpy().tobytes()
         if key != self._key:
             m = self.m
@@ -123,18 +147,159 @@ class AnnyKeypoints:
                 rest = m.get_rest_model(m._get_phenotype_blendshape_coefficients(phen, local, facial))
                 r = rest["rest_vertices"].to(torch.float64)[:, self.index][:, self.used]  # (B', U, 3)
                 rh = torch.cat([r, torch.ones_like(r[..., :1])], dim=-1)
-                q = torch.einsum("ku,uj,bud->bkjd", self.w, self.skin, rh)
-            self._key, self._cache = key, (q, rest["rest_bone_poses"])
+                q = torch.einsum("ku,uj,bud->bkjd", self.w, self.skin, rh)  # (B', 17, J, 4)
+                P = rest["rest_bone_poses"].to(torch.float64)  # (B', J, 4, 4)
+                R, h = P[..., :3, :3], P[..., :3, 3]
+                U = R if self.ref is None else self.ref.expand_as(R)
+                A = U @ R.transpose(-1, -2)
+                A[:, 0] = torch.eye(3, dtype=torch.float64)
+                par = self.parent
+                q_off = (A[:, par] @ (h - h[:, par]).unsqueeze(-1)).squeeze(-1)  # (B', J, 3)
+                Ut = U[:, par].transpose(-1, -2).clone()
+                Ut[:, 0] = U[:, 0].transpose(-1, -2)
+                kt = (Ut @ q_off.unsqueeze(-1)).squeeze(-1)
+                kt[:, 0] = 0.0
+                # Q'_kj = P_j^-1 Q_kj = [R_j^T (q_xyz - h_j q_w); q_w]
+                qx = torch.einsum("bjdc,bkjd->bkjc", R, q[..., :3] - h.unsqueeze(1) * q[..., 3:])
+                qp = torch.cat([qx, q[..., 3:]], dim=-1)  # (B', 17, J, 4)
+                o = self.order
+                b = qp.shape[0]
+                cache = {"Q": q, "rest": P, "Qp": qp[:, :, o].reshape(b, 17, -1).transpose(1, 2).contiguous(),
+                         "Ut": Ut[:, o].contiguous(), "U": U[:, o].contiguous(), "kt": kt[:, o].contiguous()}
+            self._key, self._cache = key, cache
         return self._cache
 
-    def keypoints(self, rotations: torch.Tensor, phenotype: torch.Tensor) -> torch.Tensor:
-        """Model-space keypoints (B, 17, 3) for bone rotations (B, J, 3) and a fixed phenotype (B, P)."""
-        q, rest_bone_poses = self.prepare(phenotype)
-        m = self.m
-        pose, _, _, _ = m.get_tensor_inputs(self._transforms(rotations), phenotype.detach(), None, None)
-        bone_transforms, _ = m.get_bone_transforms(pose, rest_bone_poses)
-        q = q.expand(rotations.shape[0], -1, -1, -1)
-        return torch.einsum("bjxy,bkjy->bkx", bone_transforms[:, :, :3, :].to(torch.float64), q)
+    def _constant_transforms(self, c: dict, rotations: torch.Tensor) -> torch.Tensor:
+        """K (B, J, 4, 4) of every bone in the depth order (the root's is W_0) for rotations (B, J, 3), float64."""
+        b, j = rotations.shape[:2]
+        D = _rotation_matrices(rotations.to(torch.float64)[:, self.order])
+        kr = c["Ut"] @ D @ c["U"]
+        k = torch.cat([kr, c["kt"].expand(b, -1, -1).unsqueeze(-1)], dim=-1)  # (B, J, 3, 4)
+        bottom = torch.zeros(b, j, 1, 4, dtype=torch.float64)
+        bottom[..., 3] = 1.0
+        return torch.cat([k, bottom], dim=-2)
+
+    def keypoints(self, rotations: torch.Tensor, phenotype: torch.Tensor, active=None) -> torch.Tensor:
+        """Model-space keypoints (B, 17, 3) for bone rotations (B, J, 3) and a fixed phenotype (B, P).
+
+        Args:
+            active: optional bone indices (A,) that may change between calls and carry gradients; the other bones'
+                rotations are then constants (cached with the phenotype) and the chain runs over the active bones
+                only (:class:`_ReducedChain`; the fit moves 19 of Anny's 104 bones). Without it every bone is
+                differentiable (also when the root bone is among ``active``).
+        """
+        c = self.prepare(phenotype)
+        if active is not None and int(self.order[0]) not in {int(a) for a in np.asarray(active).reshape(-1)}:
+            return self._reduced(c, rotations, active).keypoints(rotations[:, torch.as_tensor(active)])
+        b, j = rotations.shape[:2]
+        k = self._constant_transforms(c, rotations)
+        xs = [k[:, :1]]
+        for first, last in self.levels[1:]:
+            xs.append(xs[-1][:, self.local[first:last]] @ k[:, first:last])
+        w = torch.cat(xs, dim=1)[:, :, :3, :]  # (B, J, 3, 4) posed poses, depth order
+        flat = w.transpose(1, 2).reshape(b, 3, j * 4)
+        return (flat @ c["Qp"]).transpose(1, 2)  # (B, 17, 3)
+
+    def _reduced(self, c: dict, rotations: torch.Tensor, active) -> _ReducedChain:
+        active = [int(a) for a in np.asarray(active).reshape(-1)]
+        rest = rotations.detach().to(torch.float64).clone()
+        rest[:, active] = 0.0
+        key = (self._key, tuple(active), rest.numpy().tobytes())
+        if getattr(self, "_reduced_key", None) != key:
+            self._reduced_key, self._reduced_chain = key, _ReducedChain(self, c, rest, active)
+        return self._reduced_chain
+
+
+def _rotation_matrices(rotvec: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices (..., 3, 3) of axis-angle vectors (..., 3) (roma's, which Anny uses)."""
+    from roma import rotvec_to_rotmat
+
+    return rotvec_to_rotmat(rotvec.reshape(-1, 3)).reshape(*rotvec.shape[:-1], 3, 3)
+
+
+class _ReducedChain:
+    """The keypoint chain over a few active bones, the others' rotations fixed.
+
+    Every bone c hangs off its nearest active-or-root ancestor-or-self a(c) by a constant transform
+    ``C_c`` (the product of the fixed K's between them), so ``W_c = W_a(c) C_c`` and the keypoints are
+    ``sum_a W_a Q''_a`` with ``Q''_a = sum_{c: a(c) = a} C_c Q'_c``; an active bone's pose is
+    ``W_a = W_a' C_p(a) K_a(D_a)`` with a' = a(parent(a)). One evaluation is then a chain over the active bones
+    only (fewer and shorter levels: Anny's 17 levels of 104 bones become about 10 of 19 for the fit).
+
+    Args:
+        kin: the ``AnnyKeypoints``; c: its ``prepare`` dict; rest: (B0, J, 3) rotations with the active ones zeroed;
+            active: the active bone indices (Anny's order).
+    """
+
+    def __init__(self, kin: AnnyKeypoints, c: dict, rest: torch.Tensor, active: list[int]):
+        with torch.no_grad():
+            k = kin._constant_transforms(c, rest)  # (B0, J, 4, 4), depth order
+            order = kin.order.tolist()
+            pos = {bone: i for i, bone in enumerate(order)}  # Anny index -> depth position
+            parent = kin.parent.tolist()
+            act = set(active)
+            nodes = [order[0]] + [b for b in order[1:] if b in act]  # root first, then depth order
+            node_of = {}  # Anny bone -> its node (a(c))
+            C = {}  # Anny bone -> C_c (B0, 4, 4)
+            eye = torch.eye(4, dtype=torch.float64).expand(k.shape[0], 4, 4)
+            for bone in order:
+                if bone == order[0] or bone in act:
+                    node_of[bone], C[bone] = bone, eye
+                else:
+                    p = parent[bone]
+                    node_of[bone], C[bone] = node_of[p], C[p] @ k[:, pos[bone]]
+            b0, j4, nk = c["Qp"].shape
+            qp = c["Qp"].reshape(b0, j4 // 4, 4, nk)  # (B0, J, 4, 17), depth order
+            q2 = torch.zeros(max(b0, k.shape[0]), len(nodes), 4, nk, dtype=torch.float64)
+            idx = {bone: i for i, bone in enumerate(nodes)}
+            for bone in order:
+                q2[:, idx[node_of[bone]]] += C[bone] @ qp[:, pos[bone]]
+            self.Qpp = q2.reshape(q2.shape[0], len(nodes) * 4, nk)
+            self.w_root = k[:, 0]  # W_0 with the root's fixed rotation (B0, 4, 4)
+            # the active nodes (depth order) and their constants: K'_a = [L_a D_a U_a | t_a]
+            self.active_pos = [active.index(bone) for bone in nodes[1:]]  # column of each node in ``active``
+            pre = torch.stack([C[parent[bone]] for bone in nodes[1:]], dim=1)  # (B0, A, 4, 4)
+            ut = c["Ut"][:, [pos[bone] for bone in nodes[1:]]]
+            self.U = c["U"][:, [pos[bone] for bone in nodes[1:]]]
+            self.L = pre[..., :3, :3] @ ut
+            kt = c["kt"][:, [pos[bone] for bone in nodes[1:]]]
+            self.t = (pre[..., :3, :3] @ kt.unsqueeze(-1)).squeeze(-1) + pre[..., :3, 3]
+            # levels of the reduced tree: depth of each node, each node's parent's position in the level before
+            depth, up = {nodes[0]: 0}, {}
+            for bone in nodes[1:]:
+                a = node_of[parent[bone]]
+                up[bone], depth[bone] = a, depth[a] + 1
+            self.levels, self.local = [], []
+            level_nodes = [[nodes[0]]]
+            while True:
+                nxt = [bone for bone in nodes[1:] if depth[bone] == len(level_nodes)]
+                if not nxt:
+                    break
+                prev = {bone: i for i, bone in enumerate(level_nodes[-1])}
+                self.local.append(torch.as_tensor([prev[up[bone]] for bone in nxt]))
+                self.levels.append([nodes.index(bone) - 1 for bone in nxt])  # rows of K' (node order minus root)
+                level_nodes.append(nxt)
+            self.level_nodes = level_nodes
+            # level order -> node order
+            self.unlevel = torch.argsort(torch.as_tensor([nodes.index(bone) for lv in level_nodes for bone in lv]))
+            self.n_nodes = len(nodes)
+
+    def keypoints(self, theta: torch.Tensor) -> torch.Tensor:
+        """(B, 17, 3) keypoints for the active bones' rotations theta (B, A, 3) (in the order of ``active``)."""
+        b = theta.shape[0]
+        D = _rotation_matrices(theta.to(torch.float64)[:, self.active_pos])  # (B, A, 3, 3), node order
+        kr = self.L @ D @ self.U
+        k = torch.cat([kr, self.t.expand(b, -1, -1).unsqueeze(-1)], dim=-1)  # (B, A, 3, 4)
+        bottom = torch.zeros(b, k.shape[1], 1, 4, dtype=torch.float64)
+        bottom[..., 3] = 1.0
+        k = torch.cat([k, bottom], dim=-2)
+        xs = [self.w_root.expand(b, 4, 4).unsqueeze(1)]
+        for rows, local in zip(self.levels, self.local, strict=True):
+            xs.append(xs[-1][:, local] @ k[:, rows])
+        w = torch.cat(xs, dim=1)  # (B, nodes, 4, 4) in level order
+        w = w[:, self.unlevel, :3, :]  # node order
+        flat = w.transpose(1, 2).reshape(b, 3, self.n_nodes * 4)
+        return (flat @ self.Qpp).transpose(1, 2)
 
 
 __all__ = ["AnnyKeypoints", "anny_full_vertices", "coco17_regressor"]

@@ -180,9 +180,10 @@ class BodyModel(ABC):
         """Optional fast path for the COCO-17 keypoints of a fixed phenotype, or None (the default).
 
         Backends that have one return an object (cached per body model) whose
-        ``keypoints(rotations (B, J, 3), phenotype (B, P)) -> (B, 17, 3)`` float64 gives the model-space keypoints
-        (no global orientation or translation) equal to ``keypoint_regressor() @ pose(...)``, differentiable in the
-        rotations but not in the phenotype, without skinning every vertex.
+        ``keypoints(rotations (B, J, 3), phenotype (B, P), active=None) -> (B, 17, 3)`` float64 gives the
+        model-space keypoints (no global orientation or translation) equal to ``keypoint_regressor() @ pose(...)``,
+        differentiable in the rotations (only in those of the ``active`` bone indices when given: the others are
+        constants) but not in the phenotype, without skinning every vertex.
         """
         return None
 

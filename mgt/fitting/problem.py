@@ -255,7 +255,8 @@ class _Problem:
         """Model-space vertices (B, n, 3) (or None) and keypoints (B, 17, 3)."""
         b = s.theta.shape[0]
         if not need_vertices and self.fast is not None and not s.z_ph.requires_grad:
-            return None, self.fast.keypoints(self.bones(s), self.phenotype(s).detach())
+            # the chain over the moving bones only (the others' rotations are this stage's constants)
+            return None, self.fast.keypoints(self.bones(s), self.phenotype(s).detach(), active=self.idx)
         params = BodyParams(phenotype=self.phenotype(s), bone_rotations=self.bones(s),
                             global_orient=torch.zeros(b, 3, dtype=torch.float64),
                             translation=torch.zeros(b, 3, dtype=torch.float64))
