@@ -20,12 +20,12 @@ import torch
 
 
 def _metrics(pred, gt, faces, quick: bool = False) -> dict:
-    from mgt.evaluation.metrics import chamfer, evaluate_mesh, icp_align, p2s
+    from mgt.evaluation.metrics import evaluate_mesh, icp_align, surface_distances
 
     if quick:  # tuning: the shape after ICP only, without the normal renders
         aligned, _, _ = icp_align(pred, gt, faces, count=2000, init="centroid")
-        g2p, ch = 100 * p2s(aligned, gt, faces, count=3000), 100 * chamfer(aligned, gt, faces, count=3000)
-        return {"gt_to_pred_cm_icp": g2p, "pred_to_gt_cm_icp": 2 * ch - g2p, "chamfer_cm_icp": ch}
+        g2p, p2g = (100 * d for d in surface_distances(aligned, gt, faces, count=3000))
+        return {"gt_to_pred_cm_icp": g2p, "pred_to_gt_cm_icp": p2g, "chamfer_cm_icp": 0.5 * (g2p + p2g)}
     out = {}
     for suffix, align in (("", False), ("_icp", True)):
         m = evaluate_mesh(pred, gt, faces, align=align, count=5000)

@@ -87,6 +87,10 @@ def test_sphere_radius(sphere):
     assert c == pytest.approx(0.01, rel=0.01)
     # separate faces arguments give the same numbers
     assert M.p2s(1.01 * V, V, pred_faces=F, gt_faces=F, count=20000) == p
+    # both directions at once: the first is p2s, their mean chamfer
+    g2p, p2g = M.surface_distances(1.01 * V, V, F, count=20000)
+    assert g2p == p and 0.5 * (g2p + p2g) == pytest.approx(c, rel=1e-12)
+    assert p2g == pytest.approx(0.01, rel=0.01)
 
 
 def test_pymeshlab_hausdorff_agreement(tmpl):

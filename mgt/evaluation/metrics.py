@@ -42,6 +42,7 @@ __all__ = [
     "point_to_surface",
     "render_heatmap",
     "sample_surface",
+    "surface_distances",
 ]
 
 _COLORMAPS = {"viridis": cv2.COLORMAP_VIRIDIS, "turbo": cv2.COLORMAP_TURBO, "inferno": cv2.COLORMAP_INFERNO,
@@ -188,6 +189,16 @@ def chamfer(pred_v, gt_v, faces=None, count: int = 10000, seed=0, *, pred_faces=
     pv, pf, gv, gf = _pair(pred_v, gt_v, faces, pred_faces, gt_faces)
     gt_to_pred, pred_to_gt = _both_directions(pv, pf, gv, gf, count, seed)
     return float(0.5 * (gt_to_pred + pred_to_gt))
+
+
+def surface_distances(pred_v, gt_v, faces=None, count: int = 10000, seed=0, *, pred_faces=None,
+                      gt_faces=None) -> tuple[float, float]:
+    """Both directions of ``chamfer`` at once: (GT -> prediction, prediction -> GT) mean distances.
+
+    The first is ``p2s`` (the same GT samples), their mean is ``chamfer``; arguments as for ``chamfer``.
+    """
+    pv, pf, gv, gf = _pair(pred_v, gt_v, faces, pred_faces, gt_faces)
+    return _both_directions(pv, pf, gv, gf, count, seed)
 
 
 def _both_directions(pv, pf, gv, gf, count, seed) -> tuple[float, float]:
