@@ -134,3 +134,30 @@ def test_rest_offsets_are_skinned_and_joints_returned(body):
     assert turned.min() < 0.9  # the bent forearm carries its offsets round
     with pytest.raises(ValueError, match="rest_offsets: expected"):
         body.pose(p, rest_offsets=torch.zeros(5, 3))
+
+
+def test_pose_vertices_equal_the_posed_mesh_rows(body, monkeypatch):
+    """``pose_vertices``: the posed mesh's rows (values and gradients in phenotype and rotations), by Anny's subset
+    path; the generic path (pose everything, take the rows) gives the same; bad indices are refused."""
+    rng = np.random.default_rng(4)
+    p = body.default_params(2)
+    p.phenotype = torch.as_tensor(rng.uniform(0.0, 1.0, (2, len(body.phenotype_labels)))).requires_grad_(True)
+    p.bone_rotations = torch.as_tensor(rng.normal(0.0, 0.3, (2, len(body.bone_labels), 3))).requires_grad_(True)
+    p.global_orient = torch.as_tensor(rng.normal(0.0, 1.0, (2, 3)))
+    p.translation = torch.as_tensor(rng.normal(0.0, 1.0, (2, 3)))
+    idx = np.unique(rng.integers(0, body.n_vertices, 700))
+    assert body._pose_subset(p.to(torch.float64), torch.as_tensor(idx)) is not None  # Anny's own path is taken
+    want = body.pose(p)[:, idx]
+    got = body.pose_vertices(p, idx)
+    np.testing.assert_allclose(got.detach().numpy(), want.detach().numpy(), atol=1e-12)
+    g = torch.as_tensor(rng.normal(size=tuple(want.shape)))
+    g_want = torch.autograd.grad((want * g).sum(), [p.phenotype, p.bone_rotations])
+    g_got = torch.autograd.grad((got * g).sum(), [p.phenotype, p.bone_rotations])
+    for a, b in zip(g_got, g_want, strict=True):
+        assert b.abs().max() > 0.1
+        np.testing.assert_allclose(a.numpy(), b.numpy(), atol=1e-10)
+    monkeypatch.setattr(type(body), "_pose_subset", lambda self, params, index: None)
+    np.testing.assert_allclose(body.pose_vertices(p, idx).detach().numpy(), want.detach().numpy(), atol=1e-12)
+    for bad in ([body.n_vertices], [-1], [[0, 1]]):
+        with pytest.raises(ValueError, match="index"):
+            body.pose_vertices(p, bad)

@@ -90,6 +90,45 @@ class AnnyBody(BodyModel):
         params.phenotype = phenotype.to(torch.float64)
         return self.pose(params)
 
+    def _pose_subset(self, params: BodyParams, index: torch.Tensor) -> torch.Tensor | None:
+        """``_pose``'s vertices at template rows ``index`` (k,) only, or None where Anny's set-up is not the one
+        this mirrors (then the caller poses every vertex).
+
+        The same steps as ``_pose`` (Anny's blend shapes, its cached-orientation rest bone poses, its forward
+        kinematics and linear blend skinning with its sparse weights), with the blend shapes and the skinning
+        restricted to the k vertices: the fit's silhouette and keypoint vertices are a fifth of the mesh.
+        """
+        import roma
+        from anny.skinning.skinning import apply_linear_blendshape
+
+        m = self._model
+        if getattr(m, "bone_orientation", None) != "cached" or getattr(m, "rest_orientation_refiner", None) is not None:
+            return None
+        key = index.numpy().tobytes()
+        if getattr(self, "_subset_key", None) != key:
+            full = self._index[index]
+            self._subset_key = key
+            self._subset = (m.template_vertices[full].to(torch.float64), m.blendshapes[:, full].to(torch.float64),
+                            m.vertex_bone_indices[full].to(torch.int64), m.vertex_bone_weights[full].to(torch.float64))
+        template, shapes, bones, weights = self._subset
+        b, j = params.bone_rotations.shape[:2]
+        transforms = torch.eye(4, dtype=torch.float64).repeat(b, j, 1, 1)
+        transforms[:, :, :3, :3] = roma.rotvec_to_rotmat(params.bone_rotations.reshape(-1, 3)).reshape(b, j, 3, 3)
+        pose, phenotype, local, facial = m.get_tensor_inputs(transforms, params.phenotype, None, None)
+        coeffs = m._get_phenotype_blendshape_coefficients(phenotype, local, facial)
+        # Anny's _get_cached_rest_model without its rest vertices
+        heads = apply_linear_blendshape(m.template_bone_heads, m.bone_heads_blendshapes, coeffs)
+        M = m.bone_template_orientation_matrices[None] + torch.einsum("ba,akij->bkij", coeffs,
+                                                                     m.bone_orientation_blendshapes)
+        rest_poses = roma.Rigid(linear=roma.special_procrustes(M), translation=heads).to_homogeneous()
+        if m.root_identity_orientation:
+            rest_poses[:, 0, :3, :3] = torch.eye(3, dtype=rest_poses.dtype)
+        bone_transforms, _ = m.get_bone_transforms(pose, rest_poses)
+        rest = apply_linear_blendshape(template, shapes, coeffs.to(torch.float64))  # (B', k, 3)
+        t = bone_transforms.to(torch.float64)[:, :, :3, :][:, bones]  # (B, k, 9, 3, 4)
+        blend = (weights[None, :, :, None, None] * t).sum(2)  # (B, k, 3, 4)
+        return (blend[..., :3] @ rest.unsqueeze(-1)).squeeze(-1) + blend[..., 3]
+
     def _pose(self, params: BodyParams, rest_offsets: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         from roma import rotvec_to_rotmat
 

@@ -164,6 +164,26 @@ class BodyModel(ABC):
         shift = params.translation.to(torch.float64)[:, None]
         return verts @ rot + shift, joints @ rot + shift
 
+    def pose_vertices(self, params: BodyParams, index) -> torch.Tensor:
+        """``pose(params)[:, index]``: posed vertices (B, k, 3) of the template vertices ``index`` (k,) only;
+        differentiable. Backends that can pose a subset without the rest (``_pose_subset``) do so (the fit)."""
+        self.check_params(params)
+        index = torch.as_tensor(index, dtype=torch.int64)
+        if index.ndim != 1 or (index.numel() and (int(index.min()) < 0 or int(index.max()) >= self.n_vertices)):
+            raise ValueError(f"index: expected vertex indices (k,) in [0, {self.n_vertices})")
+        p = params.to(torch.float64)
+        verts = self._pose_subset(p, index)
+        if verts is None:
+            return self.pose(params)[:, index]
+        from mesh_ops.rotations import exp_so3
+
+        rot = exp_so3(p.global_orient).transpose(1, 2)
+        return verts @ rot + p.translation[:, None]
+
+    def _pose_subset(self, params: BodyParams, index: torch.Tensor) -> torch.Tensor | None:
+        """Model-space posed vertices (B, k, 3) at ``index`` without posing the rest, or None (the default)."""
+        return None
+
     def skinning_weights(self) -> np.ndarray:
         """Dense linear-blend skinning weights (n, J) float64 in the template topology (rows sum to 1)."""
         raise NotImplementedError(f"{type(self).__name__} does not expose skinning weights")

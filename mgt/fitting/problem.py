@@ -208,6 +208,9 @@ class _Problem:
         # 3D keypoints (17, 3) in camera axes, relative to the mid-hip (a detector's world landmarks), or None
         self.world = None if world is None else torch.as_tensor(np.asarray(world, np.float64))
         self.W = torch.as_tensor(keypoint_regressor(body))
+        # the vertices the keypoints read (a stage without a mask poses only these)
+        self.kp_idx = torch.as_tensor(np.nonzero(np.abs(self.W.numpy()).sum(0) > 0)[0])
+        self.W_kp = self.W[:, self.kp_idx].contiguous()
         kp = keypoints.copy()
         kp[kp[:, 2] < cfg.min_confidence, 2] = 0.0
         self.kp = torch.as_tensor(kp[:, :2])
@@ -227,6 +230,11 @@ class _Problem:
             n = body.n_vertices
             k = min(int(cfg.silhouette_vertices), n)
             self.sil_idx = torch.as_tensor(np.linspace(0, n - 1, k).round().astype(np.int64))
+            # the vertices a silhouette stage poses: the silhouette's and the keypoints'
+            self.posed_idx, inv = torch.unique(torch.cat([self.sil_idx, self.kp_idx]), return_inverse=True)
+            self.sil_rows = inv[: len(self.sil_idx)]
+            self.W_posed = torch.zeros(len(self.W), len(self.posed_idx), dtype=torch.float64)
+            self.W_posed[:, inv[len(self.sil_idx):]] = self.W_kp
         self.ppm = 1.0  # pixels per metre at the body's depth, set by the initialisation
         self.fast = body.keypoint_kinematics()  # keypoints by forward kinematics (fixed phenotype), or None
 
@@ -252,7 +260,8 @@ class _Problem:
         return torch.sigmoid(s.z_ph)
 
     def model_points(self, s: _State, need_vertices: bool) -> tuple[torch.Tensor | None, torch.Tensor]:
-        """Model-space vertices (B, n, 3) (or None) and keypoints (B, 17, 3)."""
+        """Model-space silhouette vertices (B, k, 3) (rows ``sil_idx``; None unless ``need_vertices``, which needs a
+        mask) and keypoints (B, 17, 3)."""
         b = s.theta.shape[0]
         if not need_vertices and self.fast is not None and not s.z_ph.requires_grad:
             # the chain over the moving bones only (the others' rotations are this stage's constants)
@@ -260,9 +269,10 @@ class _Problem:
         params = BodyParams(phenotype=self.phenotype(s), bone_rotations=self.bones(s),
                             global_orient=torch.zeros(b, 3, dtype=torch.float64),
                             translation=torch.zeros(b, 3, dtype=torch.float64))
-        verts = self.body.pose(params)
-        kp = torch.einsum("kn,bnd->bkd", self.W, verts)
-        return (verts if need_vertices else None), kp
+        if need_vertices:  # only the vertices the terms read
+            verts = self.body.pose_vertices(params, self.posed_idx)
+            return verts[:, self.sil_rows], torch.einsum("kn,bnd->bkd", self.W_posed, verts)
+        return None, torch.einsum("kn,bnd->bkd", self.W_kp, self.body.pose_vertices(params, self.kp_idx))
 
     def to_world(self, s: _State, x: torch.Tensor) -> torch.Tensor:
         return x @ self.rotation(s).transpose(1, 2) + self.translation(s)[:, None]
@@ -288,7 +298,7 @@ class _Problem:
             ph = self.phenotype(s)
             out["phenotype"] = cfg.w_phenotype * (ph - self.ph0).pow(2).sum(-1)
         if use_mask and verts is not None:
-            vw = self.to_world(s, verts[:, self.sil_idx])
+            vw = self.to_world(s, verts)
             vuv, _ = self.project(vw)
             out["silhouette"] = cfg.w_silhouette * self._outside(vuv).pow(2).mean(-1) / (cfg.sigma_m ** 2)
         if self.world is not None and cfg.w_world > 0:
