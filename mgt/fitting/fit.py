@@ -18,8 +18,8 @@ Stages (L-BFGS with strong-Wolfe line search by default, or Adam): (1) rigid: or
 initial pose, from several yaw hypotheses at once (the body facing the camera, turned by 90, 180, 270 degrees about
 the torso axis seen in the image); (2) + the bone rotations, for the best hypotheses; (3) + the phenotype (and the
 silhouette) for the best one; (4) the pose again with the final phenotype. Stages without a phenotype gradient or a
-mask compute only the keypoints, by forward kinematics (``BodyModel.keypoint_kinematics``), about 5x faster than
-posing the mesh.
+mask compute only the keypoints, by forward kinematics over the moving bones (``BodyModel.keypoint_kinematics``);
+the others pose only the vertices their terms read (``BodyModel.pose_vertices``).
 The translation is parametrised in camera space as the model origin at ``exp(l) * (a, b, 1)``, so the body never
 goes behind the camera; its depth starts at ``f * L / l_px`` from the lengths ``L`` of the initial body's torso (or
 limb) segments and their pixel lengths ``l_px``.
