@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from mesh_ops.topology import largest_component
-from mgt.body.anny_keypoints import AnnyKeypoints, coco17_regressor
+from mgt.body.anny_keypoints import AnnyKeypoints, coco17_regressor, pose_inputs
 from mgt.body.base import BodyModel, BodyParams
 
 log = logging.getLogger(__name__)
@@ -111,10 +111,8 @@ class AnnyBody(BodyModel):
             self._subset = (m.template_vertices[full].to(torch.float64), m.blendshapes[:, full].to(torch.float64),
                             m.vertex_bone_indices[full].to(torch.int64), m.vertex_bone_weights[full].to(torch.float64))
         template, shapes, bones, weights = self._subset
-        b, j = params.bone_rotations.shape[:2]
-        transforms = torch.eye(4, dtype=torch.float64).repeat(b, j, 1, 1)
-        transforms[:, :, :3, :3] = roma.rotvec_to_rotmat(params.bone_rotations.reshape(-1, 3)).reshape(b, j, 3, 3)
-        pose, phenotype, local, facial = m.get_tensor_inputs(transforms, params.phenotype, None, None)
+        pose, phenotype, local, facial = m.get_tensor_inputs(pose_inputs(params.bone_rotations), params.phenotype,
+                                                             None, None)
         coeffs = m._get_phenotype_blendshape_coefficients(phenotype, local, facial)
         # Anny's _get_cached_rest_model without its rest vertices
         heads = apply_linear_blendshape(m.template_bone_heads, m.bone_heads_blendshapes, coeffs)
@@ -130,14 +128,10 @@ class AnnyBody(BodyModel):
         return (blend[..., :3] @ rest.unsqueeze(-1)).squeeze(-1) + blend[..., 3]
 
     def _pose(self, params: BodyParams, rest_offsets: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
-        from roma import rotvec_to_rotmat
-
         m = self._model
-        b, j = params.bone_rotations.shape[:2]
-        transforms = torch.eye(4, dtype=torch.float64).repeat(b, j, 1, 1)
-        transforms[:, :, :3, :3] = rotvec_to_rotmat(params.bone_rotations.reshape(-1, 3)).reshape(b, j, 3, 3)
         # The steps of anny.Anny.forward, with the rest vertices exposed so offsets can be skinned too.
-        pose, phenotype, local, facial = m.get_tensor_inputs(transforms, params.phenotype, None, None)
+        pose, phenotype, local, facial = m.get_tensor_inputs(pose_inputs(params.bone_rotations), params.phenotype,
+                                                             None, None)
         rest = m.get_rest_model(m._get_phenotype_blendshape_coefficients(phenotype, local, facial))
         bone_transforms, bone_poses = m.get_bone_transforms(pose, rest["rest_bone_poses"])
         rest_vertices = rest["rest_vertices"].expand(bone_transforms.shape[0], -1, -1)

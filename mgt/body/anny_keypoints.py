@@ -24,11 +24,7 @@ _EYE_RADIUS = 0.03  # metres: template vertices around an eye that may carry its
 
 def anny_full_vertices(model, phenotype: np.ndarray, rotations: np.ndarray) -> np.ndarray:
     """All of Anny's vertices (eyeballs included): (B, V_full, 3) for phenotypes (B, P) and bone rotations (B, J, 3)."""
-    from roma import rotvec_to_rotmat
-
-    b, j = rotations.shape[:2]
-    transforms = torch.eye(4, dtype=torch.float64).repeat(b, j, 1, 1)
-    transforms[:, :, :3, :3] = rotvec_to_rotmat(torch.as_tensor(rotations).reshape(-1, 3)).reshape(b, j, 3, 3)
+    transforms = pose_inputs(torch.as_tensor(rotations))
     with torch.no_grad():
         out = model(pose_parameters=transforms, phenotype_kwargs=torch.as_tensor(phenotype, dtype=torch.float64))
     return out["vertices"].detach().double().cpu().numpy()
@@ -114,27 +110,18 @@ class AnnyKeypoints:
         self.w = torch.as_tensor(w[:, used])  # (17, U)
         self.skin = torch.as_tensor(body.skinning_weights()[used])  # (U, J)
         self.n_bones = len(body.bone_labels)
-        levels, (local, order, inverse, parent) = self.m.kinematic_chain_levels, self.m.kinematic_chain_indices
+        levels, (local, order, _, parent) = self.m.kinematic_chain_levels, self.m.kinematic_chain_indices
         self.levels = [(int(a), int(b)) for a, b in levels]
         self.local, self.order = local.to(torch.int64), order.to(torch.int64)
-        self.inverse, self.parent = inverse.to(torch.int64), parent.to(torch.int64)
+        self.parent = parent.to(torch.int64)
         ref = self.m.reference_bone_orientations
         self.ref = None if ref is None else ref.detach().to(torch.float64).cpu()
         self._key, self._cache = None, None
 
-    def _transforms(self, rotations: torch.Tensor) -> torch.Tensor:
-        from roma import rotvec_to_rotmat
-
-        b, j = rotations.shape[:2]
-        t = torch.eye(4, dtype=torch.float64).repeat(b, j, 1, 1)
-        t[:, :, :3, :3] = rotvec_to_rotmat(rotations.reshape(-1, 3)).reshape(b, j, 3, 3)
-        return t
-
     def prepare(self, phenotype: torch.Tensor) -> dict:
         """The per-phenotype constants of :meth:`keypoints` for phenotypes (B', P), cached for the last phenotype.
 
-        Returns a dict: ``Q`` (B', 17, J, 4) (``Q_kj`` above, for the check against Anny's own transforms),
-        ``rest`` (B', J, 4, 4) rest bone poses, ``Qp`` (B', J 4, 17) the ``Q'`` in the chain's depth order, ``Ut``
+        Returns a dict: ``Qp`` (B', J 4, 17) the ``Q'`` in the chain's depth order, ``Ut``
         (B', J, 3, 3) ``U_p^T`` per bone (the root's ``U_0^T``), ``U`` (B', J, 3, 3), ``kt`` (B', J, 3) the
         translations of ``K`` (root: 0), all in the depth order.
         """
@@ -142,7 +129,7 @@ class AnnyKeypoints:
         if key != self._key:
             m = self.m
             with torch.no_grad():
-                eye = self._transforms(torch.zeros(phenotype.shape[0], self.n_bones, 3, dtype=torch.float64))
+                eye = pose_inputs(torch.zeros(phenotype.shape[0], self.n_bones, 3, dtype=torch.float64))
                 _, phen, local, facial = m.get_tensor_inputs(eye, phenotype.detach(), None, None)
                 rest = m.get_rest_model(m._get_phenotype_blendshape_coefficients(phen, local, facial))
                 r = rest["rest_vertices"].to(torch.float64)[:, self.index][:, self.used]  # (B', U, 3)
@@ -164,7 +151,7 @@ class AnnyKeypoints:
                 qp = torch.cat([qx, q[..., 3:]], dim=-1)  # (B', 17, J, 4)
                 o = self.order
                 b = qp.shape[0]
-                cache = {"Q": q, "rest": P, "Qp": qp[:, :, o].reshape(b, 17, -1).transpose(1, 2).contiguous(),
+                cache = {"Qp": qp[:, :, o].reshape(b, 17, -1).transpose(1, 2).contiguous(),
                          "Ut": Ut[:, o].contiguous(), "U": U[:, o].contiguous(), "kt": kt[:, o].contiguous()}
             self._key, self._cache = key, cache
         return self._cache
@@ -215,6 +202,14 @@ def _rotation_matrices(rotvec: torch.Tensor) -> torch.Tensor:
     from roma import rotvec_to_rotmat
 
     return rotvec_to_rotmat(rotvec.reshape(-1, 3)).reshape(*rotvec.shape[:-1], 3, 3)
+
+
+def pose_inputs(rotations: torch.Tensor) -> torch.Tensor:
+    """Anny's pose input: (B, J, 4, 4) float64 homogeneous rotations of bone rotation vectors (B, J, 3)."""
+    b, j = rotations.shape[:2]
+    t = torch.eye(4, dtype=torch.float64).repeat(b, j, 1, 1)
+    t[:, :, :3, :3] = _rotation_matrices(rotations.to(torch.float64))
+    return t
 
 
 class _ReducedChain:
@@ -279,7 +274,6 @@ class _ReducedChain:
                 self.local.append(torch.as_tensor([prev[up[bone]] for bone in nxt]))
                 self.levels.append([nodes.index(bone) - 1 for bone in nxt])  # rows of K' (node order minus root)
                 level_nodes.append(nxt)
-            self.level_nodes = level_nodes
             # level order -> node order
             self.unlevel = torch.argsort(torch.as_tensor([nodes.index(bone) for lv in level_nodes for bone in lv]))
             self.n_nodes = len(nodes)
