@@ -83,6 +83,16 @@ class Hierarchy:
         """Vertex count of every level, finest first."""
         return tuple(int(v.shape[0]) for v in self.vertices)
 
+    def upsampler(self, level: int) -> sp.csr_matrix:
+        """(n_0, n_level) CSR interpolation from level ``level`` to the input mesh: ``up[0] @ ... @ up[level - 1]``
+        (the identity for level 0)."""
+        if not 0 <= level < self.num_levels:
+            raise ValueError(f"level {level} is not a level of the hierarchy (0..{self.num_levels - 1})")
+        chain = sp.identity(self.sizes[0], format="csr")
+        for k in range(level):
+            chain = chain @ self.up[k]
+        return sp.csr_matrix(chain)
+
     def original_index(self, level: int) -> np.ndarray:
         """Indices ``(n_level,)`` int64 of level ``level``'s vertices in the input (level-0) mesh."""
         idx = np.arange(self.sizes[0], dtype=np.int64)

@@ -68,6 +68,13 @@ def main() -> None:
     ds = ShardDataset(args.data, args.split)
     rows = []
     ops = None
+    up = None
+    if cfg.levels:
+        from mesh_ops.sampling import load_or_build_hierarchy
+        from mgt.inference.refine import refine_upsamplers
+
+        up = refine_upsamplers(load_or_build_hierarchy(body.template_vertices, body.faces, tuple(model.cfg.ratios)),
+                               cfg.levels)
     cache = None
     if args.cache:
         from pathlib import Path
@@ -105,7 +112,7 @@ def main() -> None:
         if cached is not None and not cached.exists():
             np.save(cached.with_suffix(".tmp.npy"), pred)
             cached.with_suffix(".tmp.npy").replace(cached)
-        out, info = refine(pred, body.faces, cam, target, mask, fixed, cfg)
+        out, info = refine(pred, body.faces, cam, target, mask, fixed, cfg, up=up)
         before, after = evaluate_mesh(pred, gt, body.faces, align=True), evaluate_mesh(out, gt, body.faces, align=True)
         rows.append({
             "p2s": (before["p2s_cm"], after["p2s_cm"]), "chamfer": (before["chamfer_cm"], after["chamfer_cm"]),

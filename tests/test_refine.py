@@ -5,6 +5,8 @@ import pytest
 import torch
 import trimesh
 
+from mesh_ops.sampling import build_hierarchy
+from mgt.inference import refine as refine_module
 from mgt.inference.refine import RefineConfig, fixed_vertices, pixel_normals, read_normal_map, refine
 from mgt.render.camera import Camera
 from mgt.render.raycast import render
@@ -57,6 +59,33 @@ def test_given_map_settings_recover_more_detail_from_a_sharp_map():
     _, sharp = refine(u.copy(), m.faces, cam, shot.normal, shot.mask, fixed, given)
     assert sharp["after"]["normal"] < default["after"]["normal"]
     assert sharp["smooth_weight"] == given.smooth_weight and default["smooth_weight"] == RefineConfig().smooth_weight
+
+
+def test_coarse_levels_reach_a_lower_energy_on_a_low_frequency_change():
+    """A sphere refined toward an ellipsoid's normal map: with the hierarchy's coarse displacement fields as
+    unknowns too (``levels``), 10 L-BFGS iterations get further down the same energy than per-vertex unknowns."""
+    m = trimesh.creation.icosphere(4)
+    u = m.vertices
+    cam = _camera(96)
+    shot = render(u * np.array([1.25, 1.0, 0.85]), m.faces, cam, supersample=1)
+    h = build_hierarchy(u, m.faces)
+    runs = {}
+    for levels in ((), (2, 1)):
+        cfg = RefineConfig.for_given_map(iterations=10, levels=levels)
+        up = refine_module.refine_upsamplers(h, levels)
+        out, info = refine(u.copy(), m.faces, cam, shot.normal, shot.mask, None, cfg, up=up)
+        assert np.isfinite(out).all()
+        runs[levels] = (info["before"]["total"], info["after"]["total"])
+    assert runs[(2, 1)][0] == pytest.approx(runs[()][0])  # the same energy at the start
+    runs = {k: after for k, (_, after) in runs.items()}
+    assert runs[(2, 1)] < 0.9 * runs[()]
+    same, _ = refine(u.copy(), m.faces, cam, shot.normal, shot.mask, None,
+                     RefineConfig(iterations=0, levels=(2, 1)), up=refine_module.refine_upsamplers(h, (2, 1)))
+    assert np.array_equal(same, u)
+    with pytest.raises(ValueError, match="interpolations for levels"):
+        refine(u.copy(), m.faces, cam, shot.normal, shot.mask, None, RefineConfig(levels=(2,)))
+    with pytest.raises(ValueError, match="levels"):
+        RefineConfig(levels=(0,))
 
 
 def test_fixed_groups_and_bad_inputs(body):

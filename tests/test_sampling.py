@@ -91,6 +91,19 @@ def test_up_down_reproduces_kept(sphere_h):
         assert err.max() < 0.1
 
 
+def test_upsampler_chains_the_levels(sphere_h):
+    """``upsampler(l)`` interpolates level l to the input mesh: the product of the ``up`` steps, identity at 0."""
+    h = sphere_h
+    x = np.random.default_rng(1).normal(size=(h.sizes[2], 3))
+    assert np.allclose(h.upsampler(2) @ x, h.up[0] @ (h.up[1] @ x), atol=1e-14)
+    assert h.upsampler(2).shape == (h.sizes[0], h.sizes[2]) and h.upsampler(2).format == "csr"
+    assert np.array_equal(h.upsampler(0).toarray(), np.eye(h.sizes[0]))
+    assert np.allclose(h.upsampler(1) @ h.vertices[1][:, :1], h.up[0] @ h.vertices[1][:, :1])
+    for bad in (-1, 3):
+        with pytest.raises(ValueError, match="not a level"):
+            h.upsampler(bad)
+
+
 def test_levels_are_watertight_single_component(sphere_h):
     assert_clean_levels(sphere_h, watertight=True)
 

@@ -40,7 +40,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 import torch
 
 from mesh_ops.checks import check_mesh
@@ -129,10 +128,7 @@ def fit_operators(hierarchy, fixed: np.ndarray | None, levels=(2, 1), segments=N
     for lv in levels:
         if not 0 <= lv < hierarchy.num_levels:
             raise ValueError(f"levels: {lv} is not a level of the hierarchy (0..{hierarchy.num_levels - 1})")
-        chain = sp.identity(n, format="csr")
-        for k in range(lv):
-            chain = chain @ hierarchy.up[k]
-        ups.append(SparseMatrix(chain))
+        ups.append(SparseMatrix(hierarchy.upsampler(lv)))
     e = hierarchy.edges[0]
     lap = uniform_laplacian(n, e)
     v = hierarchy.vertices[0]

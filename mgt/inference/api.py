@@ -167,6 +167,7 @@ class Reconstructor:
         self._normal_model = normal_model
         self._fixed: dict[tuple[str, ...], np.ndarray] = {}  # fixed-vertex masks per ``RefineConfig.exclude``
         self._fit_ops: dict[tuple, object] = {}  # fit-to-image operators per (exclude, levels)
+        self._refine_up: dict[tuple, list] = {}  # the refinement's coarse-level interpolations per levels
         self._detector = None  # the person detector, loaded when a mask-reading network gets no mask
 
     @property
@@ -296,7 +297,15 @@ class Reconstructor:
             target = estimate_normals(self.normal_model, warp_crop(img, a, self.input_size))
             if m is not None:
                 m = warp_crop(m.astype(np.uint8), a, self.input_size, nearest=True) > 0
-        verts, info = refine_mesh(out.vertices, self.faces, cam, target, m, fixed, cfg)
+        levels = tuple(cfg.levels)
+        if levels not in self._refine_up:
+            from mesh_ops.sampling import load_or_build_hierarchy
+            from mgt.inference.refine import refine_upsamplers
+
+            hierarchy = load_or_build_hierarchy(self.body_model.template_vertices, self.faces,
+                                                tuple(self.model.cfg.ratios)) if levels else None
+            self._refine_up[levels] = refine_upsamplers(hierarchy, levels)
+        verts, info = refine_mesh(out.vertices, self.faces, cam, target, m, fixed, cfg, up=self._refine_up[levels])
         return _after_stage(out, verts, "refine", time.perf_counter() - t0, refine_info=info)
 
     def prepare(self, image, body, camera=None, mask=None, name: str = "body") -> dict:

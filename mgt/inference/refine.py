@@ -45,6 +45,9 @@ class RefineConfig:
     max_angle_deg: float = 60.0  # ignore pixels whose rendered and target normals differ more (misalignment)
     min_facing: float = 0.2  # ignore pixels whose target normal faces the camera less (-n_z below this)
     along_normals: bool = False  # move each free vertex only along its initial normal (no tangential sliding)
+    # hierarchy levels (``mesh_ops.sampling``) whose coarse displacement fields are unknowns too, beside the
+    # per-vertex ones: L-BFGS then moves whole regions as readily as single vertices (the energy is the same)
+    levels: tuple[int, ...] = ()
 
     @classmethod
     def for_given_map(cls, **overrides) -> RefineConfig:
@@ -62,11 +65,21 @@ class RefineConfig:
             raise ValueError("iterations must be >= 0, refresh_every and history >= 1")
         if not (self.smooth_weight >= 0 and self.position_weight >= 0):
             raise ValueError("smooth_weight and position_weight must be >= 0")
+        self.levels = tuple(int(v) for v in self.levels)
+        if any(v < 1 for v in self.levels):
+            raise ValueError(f"levels {self.levels}: coarse hierarchy levels are >= 1 (level 0 is the mesh itself)")
 
 
 def fixed_vertices(body_model, groups=("face", "hand")) -> np.ndarray:
     """(n,) bool: template vertices kept fixed by the refinement (``mgt.body.groups.vertex_groups``)."""
     return vertex_groups(body_model, groups)
+
+
+def refine_upsamplers(hierarchy, levels) -> list:
+    """The ``up`` argument of ``refine`` for ``RefineConfig.levels``: (n, n_l) ``SparseMatrix`` per level."""
+    from mesh_ops.sparse_solve import SparseMatrix
+
+    return [SparseMatrix(hierarchy.upsampler(lv)) for lv in levels]
 
 
 def pixel_normals(v: torch.Tensor, faces: torch.Tensor, face_id: torch.Tensor, bary: torch.Tensor,
@@ -105,7 +118,7 @@ def read_normal_map(normals, shape: tuple[int, int], name: str = "normals") -> n
 
 def refine(vertices: np.ndarray, faces: np.ndarray, camera: Camera, target_normals: np.ndarray,
            mask: np.ndarray | None = None, fixed: np.ndarray | None = None,
-           cfg: RefineConfig | None = None) -> tuple[np.ndarray, dict]:
+           cfg: RefineConfig | None = None, up: list | None = None) -> tuple[np.ndarray, dict]:
     """Refine ``vertices`` (n, 3) so the mesh's normal map matches ``target_normals`` (H, W, 3).
 
     Args:
@@ -151,11 +164,22 @@ def refine(vertices: np.ndarray, faces: np.ndarray, camera: Camera, target_norma
         x = torch.zeros(len(free_idx), dtype=torch.float64, requires_grad=True)
     else:
         x = base[free_idx].clone().requires_grad_(True)
+    up = list(up or [])
+    if len(up) != len(cfg.levels):
+        raise ValueError(f"up: {len(up)} interpolations for levels {cfg.levels} (refine_upsamplers)")
+    for u in up:
+        if u.shape[0] != len(v0):
+            raise ValueError(f"up: interpolation of shape {u.shape}, expected ({len(v0)}, n_l) rows")
+    coarse = [torch.zeros(u.shape[1], 3, dtype=torch.float64, requires_grad=True) for u in up]
 
     def assemble(xv: torch.Tensor) -> torch.Tensor:
         if cfg.along_normals:
-            return base.index_put((free_idx,), base[free_idx] + xv[:, None] * n0)
-        return base.index_put((free_idx,), xv)
+            free = base[free_idx] + xv[:, None] * n0
+        else:
+            free = xv
+        for u, c in zip(up, coarse, strict=True):
+            free = free + (u @ c)[free_idx]
+        return base.index_put((free_idx,), free)
 
     def terms(v: torch.Tensor, fid: torch.Tensor, bary: torch.Tensor, tgt: torch.Tensor) -> dict:
         nrm = pixel_normals(v, ft, fid, bary, R)
@@ -186,7 +210,7 @@ def refine(vertices: np.ndarray, faces: np.ndarray, camera: Camera, target_norma
         before = {k: float(val) for k, val in terms(base, fid, bary, tgt).items()}
     pixels = int(len(fid))
     done = 0
-    opt = torch.optim.LBFGS([x], lr=1.0, max_iter=cfg.refresh_every, history_size=cfg.history,
+    opt = torch.optim.LBFGS([x, *coarse], lr=1.0, max_iter=cfg.refresh_every, history_size=cfg.history,
                             line_search_fn="strong_wolfe", tolerance_grad=1e-9, tolerance_change=1e-12)
     while done < cfg.iterations and len(x) and pixels:
         opt.param_groups[0]["max_iter"] = min(cfg.refresh_every, cfg.iterations - done)
