@@ -195,6 +195,7 @@ def test_refine_uses_the_configs_fixed_vertex_groups(body, sample):
         moved(("nope",))
     given = recon.refine(out, sample["image"], mask=sample["mask"], normals=normals).refine_info
     assert given["smooth_weight"] == RefineConfig.for_given_map().smooth_weight  # the caller's map: weaker priors
+    assert given["levels"] == [2, 1] and given["after"]["total"] < given["before"]["total"]  # coarse levels too
 
 
 def test_mask_reading_network_gets_the_cropped_mask(body, sample):

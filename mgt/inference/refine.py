@@ -51,14 +51,17 @@ class RefineConfig:
 
     @classmethod
     def for_given_map(cls, **overrides) -> RefineConfig:
-        """Settings for a normal map the caller supplies (``--normals``): weaker smoothness and position priors.
+        """Settings for a normal map the caller supplies (``--normals``): weaker smoothness and position priors,
+        and the hierarchy's two coarse levels as unknowns too.
 
         The defaults suit the shipped estimator's blurry, partly wrong map; a sharper map (a better estimator, a
-        capture) carries detail those priors would smooth away. Chosen on 20 validation samples after the fit to
-        the mask (docs/experiments.md): with the ground-truth map the 4-view normal error falls 2.1 deg instead of
-        1.4, with the shipped estimator's map it rises 1.0 deg instead of falling 0.4 - so not the default there.
+        capture) carries detail those priors would smooth away, and larger-scale tilts that per-vertex steps reach
+        slowly. Chosen on validation samples after the fit to the mask (docs/experiments.md): with the
+        ground-truth map the 4-view normal error falls 2.3 deg on 60 of them (smooth 0.2 / position 0.1 without
+        levels, the earlier choice: 1.8); with the shipped estimator's map weak priors make it rise, so not the
+        default there (the levels alone change nothing measurable with that map).
         """
-        return cls(**{"smooth_weight": 0.2, "position_weight": 0.1, **overrides})
+        return cls(**{"smooth_weight": 0.2, "position_weight": 0.01, "levels": (2, 1), **overrides})
 
     def __post_init__(self):
         if self.iterations < 0 or self.refresh_every < 1 or self.history < 1:
@@ -234,4 +237,5 @@ def refine(vertices: np.ndarray, faces: np.ndarray, camera: Camera, target_norma
         after = {k: float(val) for k, val in terms(assemble(x), fid, bary, tgt).items()}
     return out, {"before": before, "after": after, "pixels": pixels, "free_vertices": int((~fixed).sum()),
                  "iterations": min(done, cfg.iterations), "smooth_weight": cfg.smooth_weight,
-                 "position_weight": cfg.position_weight, "seconds": time.perf_counter() - t0}
+                 "position_weight": cfg.position_weight, "levels": list(cfg.levels),
+                 "seconds": time.perf_counter() - t0}
