@@ -134,7 +134,8 @@ class AnnyKeypoints:
                 rest = m.get_rest_model(m._get_phenotype_blendshape_coefficients(phen, local, facial))
                 r = rest["rest_vertices"].to(torch.float64)[:, self.index][:, self.used]  # (B', U, 3)
                 rh = torch.cat([r, torch.ones_like(r[..., :1])], dim=-1)
-                q = torch.einsum("ku,uj,bud->bkjd", self.w, self.skin, rh)  # (B', 17, J, 4)
+                # q_kj = sum_u w_ku skin_uj rh_u, as one matrix product over u (a three-operand einsum is ~20x slower)
+                q = torch.einsum("bkud,uj->bkjd", self.w[None, :, :, None] * rh[:, None], self.skin)  # (B', 17, J, 4)
                 P = rest["rest_bone_poses"].to(torch.float64)  # (B', J, 4, 4)
                 R, h = P[..., :3, :3], P[..., :3, 3]
                 U = R if self.ref is None else self.ref.expand_as(R)
