@@ -50,6 +50,8 @@ def main() -> None:
     ap.add_argument("--refine", type=int, default=2, help="landmark passes per person")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--no-world", action="store_true", help="fit without the world-landmark 3D term")
+    ap.add_argument("--drop-missing", action="store_true",
+                    help="fit without the joints of limbs reported cut off (mgt.detect.formats.fit_keypoints)")
     ap.add_argument("--no-baseline", action="store_true", help="skip the GT-keypoint (3 px noise) fit")
     ap.add_argument("--ray", action="store_true", help="turn the world landmarks onto the ray through the hips")
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
@@ -60,7 +62,7 @@ def main() -> None:
     from mgt.body.base import BodyParams
     from mgt.data.dataset import ShardDataset
     from mgt.detect.detector import PoseDetector, detect_people
-    from mgt.detect.formats import coco17, coco17_world, world_to_camera
+    from mgt.detect.formats import coco17, coco17_world, fit_keypoints, world_to_camera
     from mgt.evaluation.fit_benchmark import body_errors, synthetic_keypoints
     from mgt.fitting.fit import body_keypoints, fit_body, project_points
     from mgt.render.camera import Camera
@@ -114,7 +116,8 @@ def main() -> None:
                 world = None if args.no_world else coco17_world(p)
                 if world is not None and args.ray:
                     world = world_to_camera(world, p.landmarks[23:25, :2].mean(0), camera.K)
-                params, _ = fit_body(kp, camera, body, mask=m, world=world, cfg=fcfg)
+                fit_kp = fit_keypoints(p) if args.drop_missing else kp
+                params, _ = fit_body(fit_kp, camera, body, mask=m, world=world, cfg=fcfg)
                 fits["detected"] = (params, time.perf_counter() - t0)
             if not args.no_baseline:
                 rng = np.random.default_rng([0, i])

@@ -485,3 +485,28 @@ def test_world_to_camera_turns_the_crop_axes_onto_the_ray():
     assert np.allclose(np.linalg.norm(out, axis=1), np.linalg.norm(w, axis=1))  # a rotation
     ray = np.linalg.solve(K, [428, 28, 1.0])
     assert np.allclose(world_to_camera(np.array([[0, 0, 1.0]] * 17), (428, 28), K)[0], ray / np.linalg.norm(ray))
+
+
+def test_fit_keypoints_drop_the_doubtful_joints_of_limbs_cut_off_or_unseen():
+    """A leg whose ankle the model cannot see (presence 0.3) and whose knee it doubts (visibility 0.4) loses both
+    for the fit; an arm whose wrist leaves the image keeps its well-seen elbow; the other joints keep ``coco17``'s
+    values; a doubtful knee of a leg that is not reported missing is kept too."""
+    from mgt.detect.formats import coco17, fit_keypoints, missing_parts
+    from mgt.fitting.keypoints import COCO17_NAMES
+
+    mask = np.zeros((100, 60), bool)
+    mask[10:90, 20:40] = True
+    pts = np.stack([np.full(33, 30.0), np.linspace(10, 90, 33)], 1)
+    p = _person(pts, mask, vis=0.8)
+    p.landmarks[27, 4] = 0.3  # left ankle: presence below MIN_PRESENCE -> "left leg" not visible
+    p.landmarks[25, 3] = 0.4  # left knee: doubted
+    p.landmarks[26, 3] = 0.4  # right knee: doubted, but its leg is complete
+    p.landmarks[16, :2] = (70.0, 40.0)  # right wrist outside the 60 px wide image -> "right arm" cut off
+    assert set(missing_parts(p)) == {"left leg", "right arm"}
+    full, fit = coco17(p), fit_keypoints(p)
+    dropped = {COCO17_NAMES[k] for k in range(17) if fit[k, 2] == 0}
+    assert dropped == {"left_knee", "left_ankle", "right_wrist"}  # the wrist: 0 already (outside the image)
+    assert fit[COCO17_NAMES.index("right_elbow"), 2] == 0.8 and fit[COCO17_NAMES.index("right_knee"), 2] == 0.4
+    kept = fit[:, 2] > 0
+    np.testing.assert_array_equal(fit[kept], full[kept])
+    np.testing.assert_array_equal(fit[:, :2], full[:, :2])  # positions unchanged

@@ -32,6 +32,7 @@ PARTS = {
     "right leg": (26, 28), "feet": (29, 30, 31, 32),
 }
 MIN_PRESENCE = 0.5
+MIN_VISIBILITY_CUT = 0.5  # a joint of a limb reported missing is used by the fit only above this (fit_keypoints)
 
 
 def _inside(person) -> np.ndarray:
@@ -51,6 +52,27 @@ def coco17(person) -> np.ndarray:
     conf = keypoint_confidence(person)
     idx = list(MEDIAPIPE33_TO_COCO17)
     return np.concatenate([person.landmarks[idx, :2], conf[idx, None]], axis=1)
+
+
+def fit_keypoints(person) -> np.ndarray:
+    """``coco17`` without the doubtful joints of limbs that ``missing_parts`` reports cut off or not visible.
+
+    A limb whose end the model cannot see still gets all its landmarks, the hidden ones guessed: a knee under a long
+    coat, with the leg below the frame, is put on the coat, and a fit that follows it raises the leg out of the
+    person's outline. In such a limb every joint the model doubts (visibility below ``MIN_VISIBILITY_CUT`` or
+    presence below ``MIN_PRESENCE``) gets confidence 0, so the body fit places it by its priors; the joints it does
+    see (an elbow above a wrist that leaves the frame) are kept.
+    """
+    kp = coco17(person)
+    missing = set(missing_parts(person))
+    idx = list(MEDIAPIPE33_TO_COCO17)
+    lm = person.landmarks
+    for part, landmarks in PARTS.items():
+        if part in missing and part not in ("head", "hips"):
+            for k in landmarks:
+                if k in idx and (lm[k, 3] < MIN_VISIBILITY_CUT or lm[k, 4] < MIN_PRESENCE):
+                    kp[idx.index(k), 2] = 0.0
+    return kp
 
 
 def coco17_world(person) -> np.ndarray:

@@ -69,7 +69,7 @@ def reconstruct_photo(recon, image, camera=None, person_index: int | None = None
         ValueError: no person found, ``person_index`` out of range, or too few usable keypoints.
     """
     from mgt.detect.detector import PoseDetector, detect_people
-    from mgt.detect.formats import coco17, coco17_world, missing_parts
+    from mgt.detect.formats import coco17_world, fit_keypoints, missing_parts
     from mgt.fitting.fit import fit_body
     from mgt.fitting.keypoints import read_keypoints
 
@@ -93,7 +93,8 @@ def reconstruct_photo(recon, image, camera=None, person_index: int | None = None
         raise ValueError(f"person_index {k}: only {len(people)} {'person' if len(people) == 1 else 'people'} found "
                          f"in {name} (largest first, from 0)")
     person = people[k]
-    kp = (read_keypoints(keypoints, image_size=(w, h)) if keypoints is not None else coco17(person))
+    # the detected keypoints without the guessed joints of limbs cut off or not visible (fit_keypoints)
+    kp = (read_keypoints(keypoints, image_size=(w, h)) if keypoints is not None else fit_keypoints(person))
     m = read_mask(mask, (h, w)) if mask is not None else person.binary_mask()
     cut = missing_parts(person)
 
@@ -159,7 +160,7 @@ def video_bodies(body_model, video, out_dir, camera=None, person_index: int = 0,
     from tqdm import tqdm
 
     from mgt.detect.detector import PoseDetector, track_person
-    from mgt.detect.formats import coco17, coco17_world, people_json
+    from mgt.detect.formats import coco17_world, fit_keypoints, people_json
     from mgt.fitting.fit import fit_sequence, params_to_json
     from mgt.fitting.keypoints import N_KEYPOINTS
     from mgt.inference.video import _cameras, _digest, _open_video
@@ -208,7 +209,7 @@ def video_bodies(body_model, video, out_dir, camera=None, person_index: int = 0,
                 mask = np.zeros((height, width), bool)
             else:
                 redetected += bool(fresh and k > 0)
-                kps.append(coco17(person))
+                kps.append(fit_keypoints(person))
                 worlds.append(coco17_world(person))
                 mask = person.binary_mask()
             prev = person
