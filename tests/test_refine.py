@@ -56,7 +56,8 @@ def test_given_map_settings_recover_more_detail_from_a_sharp_map():
     assert given.smooth_weight < RefineConfig().smooth_weight and given.position_weight < RefineConfig().position_weight
     assert given.iterations == 20 and RefineConfig.for_given_map(smooth_weight=3.0).smooth_weight == 3.0
     _, default = refine(u.copy(), m.faces, cam, shot.normal, shot.mask, fixed, RefineConfig(iterations=20))
-    _, sharp = refine(u.copy(), m.faces, cam, shot.normal, shot.mask, fixed, given)
+    up = refine_module.refine_upsamplers(build_hierarchy(u, m.faces), given.levels)  # its coarse levels
+    _, sharp = refine(u.copy(), m.faces, cam, shot.normal, shot.mask, fixed, given, up=up)
     assert sharp["after"]["normal"] < default["after"]["normal"]
     assert sharp["smooth_weight"] == given.smooth_weight and default["smooth_weight"] == RefineConfig().smooth_weight
 

@@ -169,7 +169,8 @@ def refine(vertices: np.ndarray, faces: np.ndarray, camera: Camera, target_norma
         x = base[free_idx].clone().requires_grad_(True)
     up = list(up or [])
     if len(up) != len(cfg.levels):
-        raise ValueError(f"up: {len(up)} interpolations for levels {cfg.levels} (refine_upsamplers)")
+        raise ValueError(f"up: {len(up)} interpolations for levels {cfg.levels}: pass up=refine_upsamplers(hierarchy, "
+                         "cfg.levels) with the template's mesh hierarchy, or a config with levels=()")
     for u in up:
         if u.shape[0] != len(v0):
             raise ValueError(f"up: interpolation of shape {u.shape}, expected ({len(v0)}, n_l) rows")
