@@ -87,6 +87,8 @@ def test_coarse_levels_reach_a_lower_energy_on_a_low_frequency_change():
         refine(u.copy(), m.faces, cam, shot.normal, shot.mask, None, RefineConfig(levels=(2,)))
     with pytest.raises(ValueError, match="levels"):
         RefineConfig(levels=(0,))
+    with pytest.raises(ValueError, match="along_normals"):
+        RefineConfig(levels=(2,), along_normals=True)
 
 
 def test_fixed_groups_and_bad_inputs(body):

@@ -71,6 +71,9 @@ class RefineConfig:
         self.levels = tuple(int(v) for v in self.levels)
         if any(v < 1 for v in self.levels):
             raise ValueError(f"levels {self.levels}: coarse hierarchy levels are >= 1 (level 0 is the mesh itself)")
+        if self.levels and self.along_normals:
+            raise ValueError("levels and along_normals: the coarse levels move vertices in 3D, along_normals only "
+                             "along their normals; use one of them")
 
 
 def fixed_vertices(body_model, groups=("face", "hand")) -> np.ndarray:
