@@ -51,4 +51,5 @@ log_every: 10
 seed: 0
 num_workers: 0
 threads: 0
+gt_body_prob: 0.0         # share of training samples whose input body is the unclothed GT body (0: off)
 init: ""                  # weights to start from (checkpoint or exported file, same model config): a fine-tune

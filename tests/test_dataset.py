@@ -1,7 +1,18 @@
 import numpy as np
 import pytest
 
-from mgt.data.dataset import Augment, colour_jitter, crop_and_scale, degrade, jitter_mask, to_tensors
+from shapes import bend, closed_tube, twist
+
+from mesh_ops import Reconstructor, encode
+from mgt.data.dataset import (
+    Augment,
+    GroundTruthBodyInput,
+    colour_jitter,
+    crop_and_scale,
+    degrade,
+    jitter_mask,
+    to_tensors,
+)
 
 
 def _sample(h=64, w=80):
@@ -101,3 +112,24 @@ def test_mask_jitter_erodes_or_dilates_within_the_bound():
 def test_augment_refuses_bad_settings(bad):
     with pytest.raises(ValueError, match="augment"):
         Augment(**bad)
+
+
+def test_ground_truth_body_input_swaps_the_input_body_only():
+    ref, faces = closed_tube(rings=21, around=8)
+    est = twist(ref, 0.4)
+    body = bend(ref, 0.6) + np.array([0.1, -0.2, 0.3])
+    sample = {"dr_est": encode(ref, faces, est).astype(np.float32), "est_body_vertices": est.astype(np.float32),
+              "gt_body_vertices": body.astype(np.float32), "image": np.zeros((4, 4, 3), np.uint8)}
+    out = GroundTruthBodyInput(1.0, ref, faces)(sample, np.random.default_rng(0))
+    np.testing.assert_allclose(out["est_body_vertices"], body, atol=1e-6)
+    # the new input DR rebuilds the GT body at its centroid, and only the two input fields changed
+    rebuilt = Reconstructor(ref, faces).decode(out["dr_est"].astype(np.float64), translation=body.mean(0))
+    np.testing.assert_allclose(rebuilt, body, atol=1e-4)
+    assert out["image"] is sample["image"] and out["gt_body_vertices"] is sample["gt_body_vertices"]
+    assert GroundTruthBodyInput(0.0, ref, faces)(sample, np.random.default_rng(0)) is sample
+    swapped = [GroundTruthBodyInput(0.3, ref, faces)(sample, np.random.default_rng(k)) is not sample
+               for k in range(200)]
+    assert 40 <= sum(swapped) <= 80  # about 30 % of the draws
+    for bad in (-0.1, 1.5, True, "0.5"):
+        with pytest.raises(ValueError, match="gt_body_prob must be a number in"):
+            GroundTruthBodyInput(bad, ref, faces)

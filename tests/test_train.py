@@ -33,7 +33,7 @@ def fake_split(body, root: Path, split: str, count: int, seed: int, size: int = 
         "image": rng.integers(0, 255, (size, size, 3), dtype=np.uint8), "mask": np.ones((size, size), np.uint8),
         "K": K, "R": R, "t": np.array([0.0, 0.0, 2.5]), "dr_est": dr_est[k].astype(np.float32),
         "dr_gt": dr_gt[k].astype(np.float32), "est_body_vertices": est[k].astype(np.float32),
-        "gt_vertices": gt[k].astype(np.float32),
+        "gt_vertices": gt[k].astype(np.float32), "gt_body_vertices": (est[k] + 0.003).astype(np.float32),
     } for k in range(count)]
     write_shard(root / split / "shard_00000", samples, [{"index": k} for k in range(count)])
 
@@ -79,6 +79,14 @@ def test_resume_continues_the_same_loss_curve(data, tmp_path):
     first = train(_cfg(data), tmp_path / "b", progress=False, stop_after=3)["train_losses"]
     rest = train(_cfg(data), tmp_path / "b", resume=True, progress=False)["train_losses"]
     np.testing.assert_allclose(first + rest, full, rtol=1e-6)
+
+
+def test_ground_truth_body_inputs_change_the_loss_and_resume_keeps_the_setting(data, tmp_path):
+    base = train(_cfg(data, steps=2), tmp_path / "a", progress=False)["train_losses"]
+    swapped = train(_cfg(data, steps=2, gt_body_prob=1.0), tmp_path / "b", progress=False)["train_losses"]
+    assert np.isfinite(swapped).all() and not np.allclose(base, swapped)
+    with pytest.raises(Exception, match="gt_body_prob"):
+        train(_cfg(data, steps=4, gt_body_prob=0.5), tmp_path / "b", resume=True, progress=False)
 
 
 def _train_losses(run_dir: Path) -> list[float]:
@@ -186,6 +194,7 @@ def test_non_finite_losses_stop_with_the_step(data, tmp_path):
     ({"batch_size": 2.5}, "batch_size must be an integer"),
     ({"lr": -1.0}, "lr must be > 0"),
     ({"lr_min_ratio": 2.0}, r"lr_min_ratio must be in \[0, 1\]"),
+    ({"gt_body_prob": 1.5}, r"gt_body_prob must be a number in \[0, 1\]"),
 ])
 def test_config_values_are_checked(kw, match):
     with pytest.raises(ValueError, match=match):

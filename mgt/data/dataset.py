@@ -163,6 +163,38 @@ def crop_and_scale(sample: dict, rng: np.random.Generator, crop_scale: float, sh
     return out
 
 
+class GroundTruthBodyInput:
+    """With probability ``prob``, make a sample's input body the unclothed ground-truth body.
+
+    The network then learns from inputs without pose or shape error too (it must add clothing and no
+    roughness), besides the simulated estimates. ``dr_est`` becomes the GT body's DR (encoded with the
+    estimate's DR as the rotation-branch guide, like ``dr_gt``, so input and target stay on one branch)
+    and ``est_body_vertices`` the GT body (its centroid is the rebuild's translation).
+
+    Args:
+        prob: probability in [0, 1] per sample (and epoch).
+        ref_vertices: (n, 3) template vertices; faces: (m, 3) template faces.
+    """
+
+    def __init__(self, prob: float, ref_vertices, faces):
+        if isinstance(prob, bool) or not isinstance(prob, (int, float)) or not 0.0 <= prob <= 1.0:
+            raise ValueError(f"gt_body_prob must be a number in [0, 1], got {prob!r}")
+        self.prob = float(prob)
+        self.ref = np.asarray(ref_vertices, dtype=np.float64)
+        self.faces = np.asarray(faces)
+
+    def __call__(self, sample: dict, rng: np.random.Generator) -> dict:
+        if rng.uniform() >= self.prob:
+            return sample
+        from mesh_ops.deformation import encode
+
+        body = np.asarray(sample["gt_body_vertices"], dtype=np.float64)
+        out = dict(sample)
+        out["dr_est"] = encode(self.ref, self.faces, body, guide=sample["dr_est"]).astype(np.float32)
+        out["est_body_vertices"] = body.astype(np.float32)
+        return out
+
+
 class ShardDataset(Dataset):
     """Samples of one generated split, read lazily from memory-mapped shards.
 
@@ -170,12 +202,15 @@ class ShardDataset(Dataset):
         root: data folder given to ``mgt generate``; split: e.g. "train".
         augment: optional ``Augment`` (or any callable (sample, rng) -> sample) applied on the fly.
         seed: base seed of the augmentation random numbers (sample i uses SeedSequence([seed, i, epoch])).
+        input_body: optional callable (sample, rng) -> sample that changes the input body (e.g.
+            ``GroundTruthBodyInput``), applied before ``augment`` with its own random numbers
+            (SeedSequence([seed, i, epoch, 1])), so turning it on leaves the augmentation's draws as they were.
     Each item is a dict of tensors: ``image`` (3, H, W) float in [0, 1], ``mask`` (1, H, W), ``normal``
     (3, H, W) in [-1, 1], ``depth`` (1, H, W), ``K``/``R`` (3, 3), ``t`` (3,), the vertex fields
     ``VERTEX_FIELDS`` (n, 3) / (n, 9) float32, ``labels`` (n,), body parameters, and ``index``.
     """
 
-    def __init__(self, root: str | Path, split: str, augment=None, seed: int = 0):
+    def __init__(self, root: str | Path, split: str, augment=None, seed: int = 0, input_body=None):
         self.root, self.split = Path(root), split
         split_dir = self.root / split
         if not split_dir.is_dir():
@@ -194,6 +229,7 @@ class ShardDataset(Dataset):
             if not isinstance(self.manifest, dict):
                 raise ValueError(f"{manifest}: not a JSON object")
         self.augment = augment
+        self.input_body = input_body
         self.seed = seed
         self.epoch = 0
 
@@ -219,6 +255,8 @@ class ShardDataset(Dataset):
         """Sample ``i`` as tensors, augmented with random numbers seeded by (seed, i, epoch)."""
         sample = self.raw(i)
         meta = sample.pop("meta")
+        if self.input_body is not None:
+            sample = self.input_body(sample, np.random.default_rng(np.random.SeedSequence([self.seed, i, epoch, 1])))
         if self.augment is not None:
             rng = np.random.default_rng(np.random.SeedSequence([self.seed, i, epoch]))
             sample = self.augment(sample, rng)

@@ -39,7 +39,7 @@ log = logging.getLogger(__name__)
 CHECKPOINT_VERSION = 2  # 2: RNG states as tensors / plain numbers (weights_only-loadable)
 MIN_FREE_BYTES = 256 * 2**20  # refuse to start a run on a disk with less free space than this
 # settings that define the batch schedule and the samples: a resume must keep them (steps, lr... may change)
-RESUME_FIXED = ("data", "train_split", "seed", "batch_size", "augment", "body_model")
+RESUME_FIXED = ("data", "train_split", "seed", "batch_size", "augment", "body_model", "gt_body_prob")
 
 
 @dataclass

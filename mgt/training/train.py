@@ -45,6 +45,13 @@ class TrainConfig(RunConfig):
     model: ModelConfig = field(default_factory=ModelConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     augment: Augment = field(default_factory=Augment)
+    gt_body_prob: float = 0.0  # share of training samples whose input body is the unclothed GT body (0: off)
+
+    def __post_init__(self):
+        super().__post_init__()
+        p = self.gt_body_prob
+        if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 <= p <= 1.0:
+            raise ValueError(f"gt_body_prob must be a number in [0, 1], got {p!r}")
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -171,10 +178,11 @@ class MGTTask(Task):
         return torch.as_tensor(self.template[1], dtype=torch.int64)
 
     def datasets(self):
-        from mgt.data.dataset import ShardDataset
+        from mgt.data.dataset import GroundTruthBodyInput, ShardDataset
 
         cfg = self.cfg
-        return (ShardDataset(cfg.data, cfg.train_split, augment=cfg.augment, seed=cfg.seed),
+        swap = GroundTruthBodyInput(cfg.gt_body_prob, *self.template) if cfg.gt_body_prob > 0 else None
+        return (ShardDataset(cfg.data, cfg.train_split, augment=cfg.augment, seed=cfg.seed, input_body=swap),
                 ShardDataset(cfg.data, cfg.val_split))
 
     def check_data(self, train_ds) -> None:
