@@ -99,6 +99,10 @@ def test_config_values_are_checked():
         ImageFitConfig(shape_robust_px=(20,))
     with pytest.raises(ValueError, match="pose_robust_px"):
         ImageFitConfig(pose_robust_px=-1)
+    with pytest.raises(ValueError, match=r"cover_robust_px \(40.0,\): one scale > 0 per level"):
+        ImageFitConfig(cover_robust_px=(40,))
+    with pytest.raises(ValueError, match="cover_robust_px"):
+        ImageFitConfig(cover_robust_px=(40, 0))
 
 
 def test_a_coarse_robust_scale_reaches_a_garment_far_outside_the_body(setup, body):
@@ -115,6 +119,25 @@ def test_a_coarse_robust_scale_reaches_a_garment_far_outside_the_body(setup, bod
             for scales in ((), (20.0, 6.0))}
     before = fits[()]["iou_before"]
     assert fits[(20.0, 6.0)]["iou_after"] - before > 1.3 * (fits[()]["iou_after"] - before)  # measured 1.7x
+
+
+def test_a_wider_cover_scale_alone_reaches_farther_and_equal_scales_change_nothing(setup, body):
+    """The same ~12 px coat: with every scale at 6 px the fit stalls; a 20 px scale on the cover term only (the
+    outside and outline terms stay at 6 px) covers more of it. A cover scale equal to the others is the same fit."""
+    from dataclasses import replace
+
+    import cv2
+
+    ops, _, v, cam = setup
+    sil, _ = silhouette(v, body.faces, cam)
+    coat = cv2.dilate(sil.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (25, 25))) > 0
+    run = lambda **kw: fit_to_image(v, body.faces, cam, coat, ops, cfg=replace(FAST, shape_robust_px=(6.0, 6.0), **kw))  # noqa: E731
+    narrow, same, wide = run(), run(cover_robust_px=(6.0, 6.0)), run(cover_robust_px=(20.0, 6.0))
+    np.testing.assert_array_equal(narrow[0], same[0])
+    before = narrow[1]["iou_before"]
+    uncovered = [(coat & ~silhouette(x, body.faces, cam)[0]).sum() for x in (narrow[0], wide[0])]
+    assert wide[1]["iou_after"] - before > 1.2 * (narrow[1]["iou_after"] - before)
+    assert uncovered[1] < 0.9 * uncovered[0]  # measured 0.82x
 
 
 def test_iou_of_masks():

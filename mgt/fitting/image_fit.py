@@ -69,6 +69,9 @@ class ImageFitConfig:
     pose_robust_px: float = 0.0  # the same for the articulation stage (0: ``robust_px``)
     # per offset level (coarse first; empty: ``robust_px`` for all): the coarse level reaches garments ~20 px out
     shape_robust_px: tuple[float, ...] = (20.0, 10.0)
+    # the cover term's own scale per offset level (empty: ``shape_robust_px``): a wider one lets mask pixels far
+    # outside the mesh (a long coat) pull it out while the outside and outline terms stay as robust
+    cover_robust_px: tuple[float, ...] = ()
     outside_weight: float = 1.0
     outline_weight: float = 3.0  # the mesh's outline vertices onto the mask's outline (signed distance)
     cover_weight: float = 1.0
@@ -91,6 +94,10 @@ class ImageFitConfig:
         if self.shape_robust_px and (len(self.shape_robust_px) != len(self.levels)
                                      or not all(x > 0 for x in self.shape_robust_px)):
             raise ValueError(f"shape_robust_px {self.shape_robust_px}: one scale > 0 per level {self.levels}, or ()")
+        self.cover_robust_px = tuple(float(x) for x in self.cover_robust_px)
+        if self.cover_robust_px and (len(self.cover_robust_px) != len(self.levels)
+                                     or not all(x > 0 for x in self.cover_robust_px)):
+            raise ValueError(f"cover_robust_px {self.cover_robust_px}: one scale > 0 per level {self.levels}, or ()")
         if len(self.shape_iters) != len(self.levels) or len(self.warm_shape_iters) != len(self.levels):
             raise ValueError(f"shape_iters {self.shape_iters}, warm_shape_iters {self.warm_shape_iters} and levels "
                              f"{self.levels} must have the same length")
@@ -370,7 +377,9 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
             out["outline"] = v.sum() * 0.0
         if len(sil_state.contour):
             d2 = ((uv[sil_state.contour] - sil_state.targets) ** 2).sum(1)
-            out["cover"] = geman_mcclure(d2, s2).mean() * (len(sil_state.targets) / max(m.sum(), 1)) ** 0.5
+            cs = robust.get("cover_s", s2)
+            out["cover"] = (geman_mcclure(d2, cs).mean() * (len(sil_state.targets) / max(m.sum(), 1)) ** 0.5
+                            * robust.get("cover_gain", 1.0))
         else:
             out["cover"] = v.sum() * 0.0
         if kp is not None:
@@ -402,11 +411,17 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
         gain = robust.get("gain", 1.0)
         return sum(weights[k] * (gain if k in image_terms else 1.0) * v for k, v in parts.items())
 
-    def set_scale(scale: float, balance: bool = True) -> None:
+    def set_scale(scale: float, balance: bool = True, cover: float | None = None) -> None:
         # a larger robust scale s flattens rho near 0 by 1 / s^2: against the priors, the image terms are scaled
-        # so small residuals weigh the same at every scale (the translation stage, without priors, needs none)
+        # so small residuals weigh the same at every scale (the translation stage, without priors, needs none);
+        # ``cover``: the cover term's own scale (its gain relative to the others' so that it, too, is balanced)
         robust["s"] = scale
         robust["gain"] = (scale / cfg.robust_px) ** 2 if balance else 1.0
+        robust.pop("cover_s", None)
+        robust.pop("cover_gain", None)
+        if cover is not None and cover != scale:
+            robust["cover_s"] = cover
+            robust["cover_gain"] = (cover / scale) ** 2 if balance else 1.0
 
     def refresh() -> float:
         with torch.no_grad():
@@ -485,10 +500,12 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
             set_scale(cfg.pose_robust_px or cfg.robust_px)
             run([trans, rot], cfg.pose_iters, False, "pose")
         scales = cfg.shape_robust_px or (cfg.robust_px,) * len(cfg.levels)
-        for lv, c, iters, scale in zip(cfg.levels, coarse, cfg.shape_iters if warm is None else cfg.warm_shape_iters,
-                                       scales, strict=True):
+        cover_scales = cfg.cover_robust_px or scales
+        for lv, c, iters, scale, cover in zip(cfg.levels, coarse,
+                                              cfg.shape_iters if warm is None else cfg.warm_shape_iters, scales,
+                                              cover_scales, strict=True):
             if iters > 0:
-                set_scale(scale)
+                set_scale(scale, cover=cover)
                 run([trans, c, *joints], iters, True, f"offsets level {lv}")
     except _Diverged:
         return v0.copy(), {"accepted": False, "iou_before": iou_before, "iou_after": iou_before, "stages": stages,
