@@ -81,7 +81,16 @@ def main() -> None:
 
         from mgt.io import sha256_file
 
-        cache = Path(args.cache) / f"{sha256_file(args.weights)[:12]}_{args.split}_{'fit' if args.fit else 'net'}"
+        tag = "net"
+        if args.fit:  # the fitted meshes depend on the fit's settings too: a changed default is not served stale
+            import hashlib
+            import json
+
+            from mgt.config import to_dict
+            from mgt.fitting.image_fit import ImageFitConfig
+
+            tag = "fit" + hashlib.sha256(json.dumps(to_dict(ImageFitConfig()), sort_keys=True).encode()).hexdigest()[:8]
+        cache = Path(args.cache) / f"{sha256_file(args.weights)[:12]}_{args.split}_{tag}"
         cache.mkdir(parents=True, exist_ok=True)
     for i in range(args.start, min(args.start + args.count, len(ds))):
         s = ds[i]

@@ -132,7 +132,7 @@ def test_a_wider_cover_scale_alone_reaches_farther_and_equal_scales_change_nothi
     sil, _ = silhouette(v, body.faces, cam)
     coat = cv2.dilate(sil.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (25, 25))) > 0
     run = lambda **kw: fit_to_image(v, body.faces, cam, coat, ops, cfg=replace(FAST, shape_robust_px=(6.0, 6.0), **kw))  # noqa: E731
-    narrow, same, wide = run(), run(cover_robust_px=(6.0, 6.0)), run(cover_robust_px=(20.0, 6.0))
+    narrow, same, wide = run(cover_robust_px=()), run(cover_robust_px=(6.0, 6.0)), run(cover_robust_px=(20.0, 6.0))
     np.testing.assert_array_equal(narrow[0], same[0])
     before = narrow[1]["iou_before"]
     uncovered = [(coat & ~silhouette(x, body.faces, cam)[0]).sum() for x in (narrow[0], wide[0])]

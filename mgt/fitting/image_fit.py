@@ -17,7 +17,8 @@ Unknowns, coarse to fine (each stage L-BFGS, ``torch.optim.LBFGS``):
 Terms (pixel distances at the fit resolution, robust Geman-McClure ``rho(d) = d^2 / (d^2 + s^2)`` so a bad
 mask, a hole or a second person cannot drag the mesh far; the scale s is ``translation_robust_px`` for the
 translation, ``pose_robust_px`` for the articulation and ``shape_robust_px`` per offset level: 20 px on the coarse
-level lets a skirt or coat far outside the body pull the mesh out, 10 px on the finer one; where s is larger than
+level lets a skirt or coat far outside the body pull the mesh out, 10 px on the finer one, and the cover term its
+own, wider ``cover_robust_px`` (40 / 20 px) so a long coat's far mask pixels keep pulling; where s is larger than
 ``robust_px`` the image terms are multiplied by ``(s / robust_px)^2`` so that small residuals keep their weight
 against the priors):
 
@@ -71,10 +72,10 @@ class ImageFitConfig:
     shape_robust_px: tuple[float, ...] = (20.0, 10.0)
     # the cover term's own scale per offset level (empty: ``shape_robust_px``): a wider one lets mask pixels far
     # outside the mesh (a long coat) pull it out while the outside and outline terms stay as robust
-    cover_robust_px: tuple[float, ...] = ()
+    cover_robust_px: tuple[float, ...] = (40.0, 20.0)
     outside_weight: float = 1.0
     outline_weight: float = 3.0  # the mesh's outline vertices onto the mask's outline (signed distance)
-    cover_weight: float = 1.0
+    cover_weight: float = 5.0  # 1 before 2026-12-22 (val: a coat's far mask pixels were left uncovered)
     keypoint_weight: float = 0.5
     smooth_weight: float = 2.0
     offset_weight: float = 0.01
