@@ -84,7 +84,6 @@ def main() -> None:
         tag = "net"
         if args.fit:  # the fitted meshes depend on the fit's settings too: a changed default is not served stale
             import hashlib
-            import json
 
             from mgt.config import to_dict
             from mgt.fitting.image_fit import ImageFitConfig

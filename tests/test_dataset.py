@@ -1,6 +1,5 @@
 import numpy as np
 import pytest
-
 from shapes import bend, closed_tube, twist
 
 from mesh_ops import Reconstructor, encode
