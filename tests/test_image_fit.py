@@ -7,7 +7,8 @@ import torch
 from mgt.fitting.image_fit import ImageFitConfig, fit_operators, fit_to_image, iou, silhouette
 from mgt.render.camera import Camera
 
-FAST = ImageFitConfig(translation_iters=10, shape_iters=(20, 10), cover_weight=1.0, cover_robust_px=())  # the pre-2026-12-22 cover term
+# the pre-2026-12-22 cover term
+FAST = ImageFitConfig(translation_iters=10, shape_iters=(20, 10), cover_weight=1.0, cover_robust_px=())
 
 
 @pytest.fixture(scope="module")
