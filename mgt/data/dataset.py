@@ -177,11 +177,16 @@ class GroundTruthBodyInput:
     """
 
     def __init__(self, prob: float, ref_vertices, faces):
-        if isinstance(prob, bool) or not isinstance(prob, (int, float)) or not 0.0 <= prob <= 1.0:
-            raise ValueError(f"gt_body_prob must be a number in [0, 1], got {prob!r}")
-        self.prob = float(prob)
+        self.prob = self.check_prob(prob)
         self.ref = np.asarray(ref_vertices, dtype=np.float64)
         self.faces = np.asarray(faces)
+
+    @staticmethod
+    def check_prob(prob) -> float:
+        """``prob`` as a float, or a ValueError naming ``gt_body_prob`` (its setting in ``TrainConfig``)."""
+        if isinstance(prob, bool) or not isinstance(prob, (int, float)) or not 0.0 <= prob <= 1.0:
+            raise ValueError(f"gt_body_prob must be a number in [0, 1], got {prob!r}")
+        return float(prob)
 
     def __call__(self, sample: dict, rng: np.random.Generator) -> dict:
         if rng.uniform() >= self.prob:

@@ -91,14 +91,11 @@ class ImageFitConfig:
     def __post_init__(self):
         if self.max_side < 32 or self.refresh_every < 1 or self.history < 1:
             raise ValueError("max_side must be >= 32, refresh_every and history >= 1")
-        self.shape_robust_px = tuple(float(x) for x in self.shape_robust_px)
-        if self.shape_robust_px and (len(self.shape_robust_px) != len(self.levels)
-                                     or not all(x > 0 for x in self.shape_robust_px)):
-            raise ValueError(f"shape_robust_px {self.shape_robust_px}: one scale > 0 per level {self.levels}, or ()")
-        self.cover_robust_px = tuple(float(x) for x in self.cover_robust_px)
-        if self.cover_robust_px and (len(self.cover_robust_px) != len(self.levels)
-                                     or not all(x > 0 for x in self.cover_robust_px)):
-            raise ValueError(f"cover_robust_px {self.cover_robust_px}: one scale > 0 per level {self.levels}, or ()")
+        for name in ("shape_robust_px", "cover_robust_px"):  # one scale per offset level, or () for the default
+            scales = tuple(float(x) for x in getattr(self, name))
+            if scales and (len(scales) != len(self.levels) or not all(x > 0 for x in scales)):
+                raise ValueError(f"{name} {scales}: one scale > 0 per level {self.levels}, or ()")
+            setattr(self, name, scales)
         if len(self.shape_iters) != len(self.levels) or len(self.warm_shape_iters) != len(self.levels):
             raise ValueError(f"shape_iters {self.shape_iters}, warm_shape_iters {self.warm_shape_iters} and levels "
                              f"{self.levels} must have the same length")

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import torch
 
-from mgt.data.dataset import Augment
+from mgt.data.dataset import Augment, GroundTruthBodyInput
 from mgt.model import MGTNet, ModelConfig, model_inputs
 from mgt.training.harness import RunConfig, Task, batch_indices, lr_factor, run
 
@@ -49,9 +49,7 @@ class TrainConfig(RunConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        p = self.gt_body_prob
-        if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 <= p <= 1.0:
-            raise ValueError(f"gt_body_prob must be a number in [0, 1], got {p!r}")
+        GroundTruthBodyInput.check_prob(self.gt_body_prob)
 
 
 # ---------------------------------------------------------------------------------------------------
@@ -178,7 +176,7 @@ class MGTTask(Task):
         return torch.as_tensor(self.template[1], dtype=torch.int64)
 
     def datasets(self):
-        from mgt.data.dataset import GroundTruthBodyInput, ShardDataset
+        from mgt.data.dataset import ShardDataset
 
         cfg = self.cfg
         swap = GroundTruthBodyInput(cfg.gt_body_prob, *self.template) if cfg.gt_body_prob > 0 else None
