@@ -7,8 +7,12 @@ import torch
 from mgt.fitting.image_fit import ImageFitConfig, fit_operators, fit_to_image, iou, silhouette
 from mgt.render.camera import Camera
 
-# the pre-2026-12-22 cover term
-FAST = ImageFitConfig(translation_iters=10, shape_iters=(20, 10), cover_weight=1.0, cover_robust_px=())
+# the defaults with fewer offset iterations; the translation stage keeps its 20 (with 10, a heavy cover term makes
+# the offsets swell to make up for a depth the translation had not yet recovered: 3.9 cm left in depth)
+FAST = ImageFitConfig(shape_iters=(20, 10))
+# the robust-scale cases measure a scale's effect at the pre-2026-12-22 cover weight 1: at weight 5 the cover term
+# alone already reaches much of their coat, and a scale's extra gain shrinks (measured 1.16x / 1.18x, not 1.9x / 1.5x)
+SCALE_ONLY = dict(cover_weight=1.0)
 
 
 @pytest.fixture(scope="module")
@@ -116,10 +120,13 @@ def test_a_coarse_robust_scale_reaches_a_garment_far_outside_the_body(setup, bod
     ops, _, v, cam = setup
     sil, _ = silhouette(v, body.faces, cam)
     coat = cv2.dilate(sil.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (25, 25))) > 0
-    fits = {scales: fit_to_image(v, body.faces, cam, coat, ops, cfg=replace(FAST, shape_robust_px=scales))[1]
+    # the shape scale's effect alone: the cover term follows it (at weight 5 with its own 40 / 20 px scale it
+    # reaches much of the coat whatever the shape scale: IoU 0.30 -> 0.70 vs 0.72)
+    fits = {scales: fit_to_image(v, body.faces, cam, coat, ops, cfg=replace(FAST, shape_robust_px=scales,
+                                                                               cover_robust_px=(), **SCALE_ONLY))[1]
             for scales in ((), (20.0, 6.0))}
     before = fits[()]["iou_before"]
-    assert fits[(20.0, 6.0)]["iou_after"] - before > 1.3 * (fits[()]["iou_after"] - before)  # measured 1.7x
+    assert fits[(20.0, 6.0)]["iou_after"] - before > 1.3 * (fits[()]["iou_after"] - before)  # measured 1.9x
 
 
 def test_a_wider_cover_scale_alone_reaches_farther_and_equal_scales_change_nothing(setup, body):
@@ -132,13 +139,14 @@ def test_a_wider_cover_scale_alone_reaches_farther_and_equal_scales_change_nothi
     ops, _, v, cam = setup
     sil, _ = silhouette(v, body.faces, cam)
     coat = cv2.dilate(sil.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (25, 25))) > 0
-    run = lambda **kw: fit_to_image(v, body.faces, cam, coat, ops, cfg=replace(FAST, shape_robust_px=(6.0, 6.0), **kw))  # noqa: E731
+    narrow6 = replace(FAST, shape_robust_px=(6.0, 6.0), **SCALE_ONLY)
+    run = lambda **kw: fit_to_image(v, body.faces, cam, coat, ops, cfg=replace(narrow6, **kw))  # noqa: E731
     narrow, same, wide = run(cover_robust_px=()), run(cover_robust_px=(6.0, 6.0)), run(cover_robust_px=(20.0, 6.0))
     np.testing.assert_array_equal(narrow[0], same[0])
     before = narrow[1]["iou_before"]
     uncovered = [(coat & ~silhouette(x, body.faces, cam)[0]).sum() for x in (narrow[0], wide[0])]
     assert wide[1]["iou_after"] - before > 1.2 * (narrow[1]["iou_after"] - before)
-    assert uncovered[1] < 0.9 * uncovered[0]  # measured 0.82x
+    assert uncovered[1] < 0.9 * uncovered[0]  # measured 0.84x (IoU gain 1.5x)
 
 
 def test_iou_of_masks():
