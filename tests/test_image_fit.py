@@ -216,3 +216,21 @@ def test_articulation_turns_segments_about_their_joints_children_following():
     assert torch.allclose(exp_so3(quarter)[1], torch.eye(3, dtype=torch.float64))
     rot = (0.3 * torch.randn(2, 3, dtype=torch.float64)).requires_grad_(True)
     assert torch.autograd.gradcheck(lambda r: articulate(base, r, w, piv, parents), (rot,))
+
+
+def test_the_default_cover_term_covers_more_of_a_long_coat_than_the_old_one(setup, body):
+    """The same ~12 px coat with the defaults (cover weight 5, its own 40 / 20 px scale) and with the cover term of
+    before 2026-12-22 (weight 1, the shape scales): more of the coat ends inside the mesh, and the IoU rises more."""
+    from dataclasses import replace
+
+    import cv2
+
+    ops, _, v, cam = setup
+    sil, _ = silhouette(v, body.faces, cam)
+    coat = cv2.dilate(sil.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (25, 25))) > 0
+    new = fit_to_image(v, body.faces, cam, coat, ops, cfg=FAST)
+    old = fit_to_image(v, body.faces, cam, coat, ops, cfg=replace(FAST, cover_weight=1.0, cover_robust_px=()))
+    before = new[1]["iou_before"]
+    uncovered = [(coat & ~silhouette(x, body.faces, cam)[0]).sum() for x in (old[0], new[0])]
+    assert new[1]["accepted"] and new[1]["iou_after"] - before > 1.2 * (old[1]["iou_after"] - before)  # 1.38x
+    assert uncovered[1] < 0.8 * uncovered[0]  # measured 0.67x
