@@ -234,3 +234,46 @@ def test_the_default_cover_term_covers_more_of_a_long_coat_than_the_old_one(setu
     uncovered = [(coat & ~silhouette(x, body.faces, cam)[0]).sum() for x in (old[0], new[0])]
     assert new[1]["accepted"] and new[1]["iou_after"] - before > 1.2 * (old[1]["iou_after"] - before)  # 1.38x
     assert uncovered[1] < 0.8 * uncovered[0]  # measured 0.67x
+
+
+def test_the_occluding_contour_of_a_sphere_is_where_the_view_rays_graze_it():
+    """A unit sphere seen from C = (0, 0, -5): its contour is the circle where p . (C - p) = 0, i.e. p . C = 1:
+    z = -0.2."""
+    import trimesh
+
+    from mgt.fitting.image_fit import occluding_contour
+
+    sphere = trimesh.creation.icosphere(subdivisions=4)
+    centre = np.array([0.0, 0.0, -5.0])
+    R = np.eye(3)
+    cam = Camera(K=np.array([[200.0, 0, 64], [0, 200, 64], [0, 0, 1]]), R=R, t=-R @ centre, width=128, height=128)
+    ids = occluding_contour(np.asarray(sphere.vertices), np.asarray(sphere.faces), cam)
+    p = np.asarray(sphere.vertices)[ids]
+    assert 40 < len(ids) < 400
+    np.testing.assert_allclose(p[:, 2], -0.2, atol=0.08)  # within an edge length (~0.08) of the grazing circle
+    np.testing.assert_allclose(np.linalg.norm(p[:, :2], axis=1), np.sqrt(1 - 0.2 ** 2), atol=0.02)
+
+
+def test_outline_vertices_from_the_occluding_contour_sit_on_the_outline(setup, body):
+    """The template on its own silhouette: the rim of faces under the edge pixels lies ~1 px inside the outline
+    (the outline term then pulls the mesh larger); the occluding contour's vertices lie much closer to it, and a mesh
+    4 cm too far from the camera is brought back closer to its mask."""
+    from dataclasses import replace
+
+    from mesh_ops.projection import project
+    from mgt.fitting.image_fit import _sample_map, _Silhouette
+
+    ops, _, v, cam = setup
+    mask, _ = silhouette(v, body.faces, cam)
+    uv, _ = project(v, cam.K, cam.R, cam.t)
+    depth = {}
+    for on in (False, True):
+        state = _Silhouette(mask, ImageFitConfig(outline_contour=on), np.random.default_rng(0))
+        state.refresh(v, body.faces, cam, uv)
+        depth[on] = _sample_map(state.sdf, torch.from_numpy(uv[state.rim.numpy()])).numpy().mean()
+    assert depth[False] < -0.8 and depth[True] > -0.6  # measured -0.99 / -0.39 px
+    near = v + np.array([0.0, -0.04, 0.0])  # the person 4 cm closer than the mesh
+    target, _ = silhouette(near, body.faces, cam)
+    fits = {on: fit_to_image(v, body.faces, cam, target, ops, cfg=replace(FAST, outline_contour=on))[1]
+            for on in (False, True)}
+    assert fits[True]["iou_after"] > fits[False]["iou_after"]

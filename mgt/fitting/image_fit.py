@@ -75,6 +75,10 @@ class ImageFitConfig:
     cover_robust_px: tuple[float, ...] = (40.0, 20.0)
     outside_weight: float = 1.0
     outline_weight: float = 3.0  # the mesh's outline vertices onto the mask's outline (signed distance)
+    # outline vertices only on the occluding contour (edges between a face turned toward the camera and one turned
+    # away): the rim of faces under the silhouette's edge pixels lies ~1 px inside the outline on average, which
+    # pulls the mesh ~1 px larger all round (off by default until measured on the splits)
+    outline_contour: bool = False
     cover_weight: float = 5.0  # 1 before 2026-12-22 (val: a coat's far mask pixels were left uncovered)
     keypoint_weight: float = 0.5
     smooth_weight: float = 2.0
@@ -215,6 +219,27 @@ def silhouette(vertices: np.ndarray, faces: np.ndarray, camera: Camera) -> tuple
     return face_id >= 0, face_id
 
 
+_FACE_PAIRS: dict = {}  # faces hash -> (F, 2) faces sharing an edge (trimesh's face adjacency), one per topology
+
+
+def occluding_contour(vertices: np.ndarray, faces: np.ndarray, camera: Camera) -> np.ndarray:
+    """Sorted vertex ids (k,) on the mesh's occluding contour seen from ``camera``: the endpoints of every edge
+    shared by a face turned toward the camera centre and one turned away. ``vertices`` (n, 3), ``faces`` (m, 3)."""
+    import trimesh
+
+    from mesh_ops.topology import faces_hash
+
+    key = faces_hash(faces)
+    if key not in _FACE_PAIRS:
+        _FACE_PAIRS[key] = trimesh.graph.face_adjacency(faces=faces, return_edges=True)
+    pairs, edges = _FACE_PAIRS[key]
+    tri = vertices[faces]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    centre = -camera.R.T @ camera.t
+    front = np.einsum("ij,ij->i", normal, centre - tri.mean(1)) > 0
+    return np.unique(edges[front[pairs[:, 0]] != front[pairs[:, 1]]])
+
+
 def iou(a: np.ndarray, b: np.ndarray) -> float:
     """Intersection over union of two boolean masks (1.0 when both are empty)."""
     union = np.logical_or(a, b).sum()
@@ -272,7 +297,11 @@ class _Silhouette:
         if len(contour):  # rim: contour vertices that project onto the silhouette's outline (within 1 px)
             to_edge = cv2.distanceTransform((~edge).astype(np.uint8), cv2.DIST_L2, 3)
             px = np.clip(np.rint(uv[contour]).astype(np.int64), 0, [camera.width - 1, camera.height - 1])
-            self.rim = torch.from_numpy(contour[to_edge[px[:, 1], px[:, 0]] <= 1.0].astype(np.int64))
+            rim = contour[to_edge[px[:, 1], px[:, 0]] <= 1.0]
+            if self.cfg.outline_contour:
+                on_contour = np.isin(rim, occluding_contour(vertices, faces, camera))
+                rim = rim[on_contour] if on_contour.any() else rim
+            self.rim = torch.from_numpy(rim.astype(np.int64))
         else:
             self.rim = torch.zeros(0, dtype=torch.long)
         uncovered = np.argwhere(self.mask & ~sil)  # (P, 2) rows, cols
