@@ -77,7 +77,9 @@ class ImageFitConfig:
     outline_weight: float = 3.0  # the mesh's outline vertices onto the mask's outline (signed distance)
     # outline vertices only on the occluding contour (edges between a face turned toward the camera and one turned
     # away): the rim of faces under the silhouette's edge pixels lies ~1 px inside the outline on average, which
-    # pulls the mesh ~1 px larger all round (off by default until measured on the splits)
+    # pulls the mesh ~1 px larger all round. Off by default: val IoU 0.964 -> 0.974 and pred->GT 0.884x -> 0.873x,
+    # test IoU 0.961 -> 0.970 with the 3D distances level, but a mesh displaced 15 cm in depth is left 3.2 cm too
+    # far instead of 0.5 cm (docs/experiments.md, 2026-12-22)
     outline_contour: bool = False
     cover_weight: float = 5.0  # 1 before 2026-12-22 (val: a coat's far mask pixels were left uncovered)
     keypoint_weight: float = 0.5
