@@ -38,7 +38,7 @@ The fit checks its own objective (habit 9): when the silhouette IoU against the 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -128,6 +128,16 @@ class FitOperators:
     mean_edge: float
     segment_weights: torch.Tensor | None = None  # (n, S + 1) limb-segment weights, column 0 the torso
     segment_parents: tuple = ()  # (S + 1,) parent column per segment (-1 for the torso), parents first
+    faces: np.ndarray | None = None  # (m, 3) the template's faces (hierarchy level 0)
+    _adjacency: tuple | None = field(default=None, repr=False)
+
+    def face_adjacency(self) -> tuple:
+        """((F, 2) faces sharing an edge, (F, 2) that edge) of the template (trimesh), built on first use."""
+        if self._adjacency is None:
+            import trimesh
+
+            self._adjacency = trimesh.graph.face_adjacency(faces=self.faces, return_edges=True)
+        return self._adjacency
 
 
 def fit_operators(hierarchy, fixed: np.ndarray | None, levels=(2, 1), segments=None) -> FitOperators:
@@ -155,7 +165,7 @@ def fit_operators(hierarchy, fixed: np.ndarray | None, levels=(2, 1), segments=N
         if seg_w.shape != (n, len(seg_p)) or any(not -1 <= q < k for k, q in enumerate(seg_p)):
             raise ValueError(f"segments: expected ({n}, S) weights and S parent columns (parents first)")
     return FitOperators(up=ups, laplacian=SparseMatrix(lap), rigid_edges=rigid, mean_edge=mean_edge,
-                        segment_weights=seg_w, segment_parents=seg_p)
+                        segment_weights=seg_w, segment_parents=seg_p, faces=hierarchy.faces[0])
 
 
 def template_fit_operators(body_model, ratios, cfg: ImageFitConfig | None = None) -> FitOperators:
@@ -221,20 +231,16 @@ def silhouette(vertices: np.ndarray, faces: np.ndarray, camera: Camera) -> tuple
     return face_id >= 0, face_id
 
 
-_FACE_PAIRS: dict = {}  # faces hash -> (F, 2) faces sharing an edge (trimesh's face adjacency), one per topology
-
-
-def occluding_contour(vertices: np.ndarray, faces: np.ndarray, camera: Camera) -> np.ndarray:
+def occluding_contour(vertices: np.ndarray, faces: np.ndarray, camera: Camera, adjacency=None) -> np.ndarray:
     """Sorted vertex ids (k,) on the mesh's occluding contour seen from ``camera``: the endpoints of every edge
-    shared by a face turned toward the camera centre and one turned away. ``vertices`` (n, 3), ``faces`` (m, 3)."""
-    import trimesh
+    shared by a face turned toward the camera centre and one turned away. ``vertices`` (n, 3), ``faces`` (m, 3);
+    ``adjacency``: ``trimesh.graph.face_adjacency(faces, return_edges=True)`` when known
+    (``FitOperators.face_adjacency``), else computed here."""
+    if adjacency is None:
+        import trimesh
 
-    from mesh_ops.topology import faces_hash
-
-    key = faces_hash(faces)
-    if key not in _FACE_PAIRS:
-        _FACE_PAIRS[key] = trimesh.graph.face_adjacency(faces=faces, return_edges=True)
-    pairs, edges = _FACE_PAIRS[key]
+        adjacency = trimesh.graph.face_adjacency(faces=faces, return_edges=True)
+    pairs, edges = adjacency
     tri = vertices[faces]
     normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
     centre = -camera.R.T @ camera.t
@@ -272,12 +278,13 @@ class _Diverged(Exception):
 class _Silhouette:
     """Targets of the silhouette terms for the current mesh: refreshed every few iterations."""
 
-    def __init__(self, mask: np.ndarray, cfg: ImageFitConfig, rng: np.random.Generator):
+    def __init__(self, mask: np.ndarray, cfg: ImageFitConfig, rng: np.random.Generator, adjacency=None):
         import cv2
 
         self.mask = mask
         self.cfg = cfg
         self.rng = rng
+        self.adjacency = adjacency  # the template's face adjacency (``outline_contour``; None: computed each time)
         outside = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, 5)  # 0 inside the mask
         inside = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, 5)  # 0 outside the mask
         self.dist_out = torch.from_numpy(outside.astype(np.float64))
@@ -301,7 +308,7 @@ class _Silhouette:
             px = np.clip(np.rint(uv[contour]).astype(np.int64), 0, [camera.width - 1, camera.height - 1])
             rim = contour[to_edge[px[:, 1], px[:, 0]] <= 1.0]
             if self.cfg.outline_contour:
-                on_contour = np.isin(rim, occluding_contour(vertices, faces, camera))
+                on_contour = np.isin(rim, occluding_contour(vertices, faces, camera, self.adjacency))
                 rim = rim[on_contour] if on_contour.any() else rim
             self.rim = torch.from_numpy(rim.astype(np.int64))
         else:
@@ -362,7 +369,8 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
         kp = torch.from_numpy(kp_arr[:, :2] * sxy + 0.5 * sxy - 0.5)  # to fit-resolution pixels
         conf = torch.from_numpy(kp_arr[:, 2])
         W = torch.from_numpy(np.asarray(regressor, dtype=np.float64))
-    sil_state = _Silhouette(m, cfg, np.random.default_rng(seed))
+    sil_state = _Silhouette(m, cfg, np.random.default_rng(seed),
+                            operators.face_adjacency() if cfg.outline_contour else None)
     robust = {"s": cfg.robust_px}
     h2 = operators.mean_edge ** 2
 
