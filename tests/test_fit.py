@@ -240,6 +240,27 @@ def test_adam_and_init(body, samples, fits):
         fit_body(s["keypoints"], s["camera"], body, init={"vertices": []})
 
 
+def test_a_known_phenotype_is_kept_and_gives_a_child_its_size(body, samples):
+    s = samples[0]
+    child = s["gt"].phenotype.clone()
+    child[0, 1] = 0.2  # Anny's age value of a ~4-year-old; a child's keypoints from the same pose and camera
+    gt = type(s["gt"])(phenotype=child, bone_rotations=s["gt"].bone_rotations, global_orient=s["gt"].global_orient,
+                       translation=s["gt"].translation)
+    kp = np.concatenate([_clean_2d(body, s["camera"], gt) + np.random.default_rng(0).normal(0, NOISE_PX, (17, 2)),
+                         np.ones((17, 1))], 1)
+    free, _ = fit_body(kp, s["camera"], body)
+    known, _ = fit_body(kp, s["camera"], body, phenotype=child[0].numpy(), cfg=FitConfig(fit_phenotype=False))
+    assert torch.equal(known.phenotype, child.to(known.phenotype.dtype))  # kept exactly
+    e_free, e_known = body_errors(body, free, gt)["mpjpe_cm"], body_errors(body, known, gt)["mpjpe_cm"]
+    assert e_known < 0.6 * e_free, (e_known, e_free)  # keypoints alone leave the size to the average adult prior
+    anchored, _ = fit_body(kp, s["camera"], body, phenotype=child[0].numpy())  # the start and the prior's anchor
+    assert abs(float(anchored.phenotype[0, 1]) - 0.2) < abs(float(free.phenotype[0, 1]) - 0.2)
+    for bad, match in (([0.5] * 5, "expected 6 finite values"), ([0.5] * 5 + [1.5], "in \\[0, 1\\]"),
+                       ([0.5] * 5 + [float("nan")], "finite"), ("tall", "phenotype")):
+        with pytest.raises(ValueError, match=match):
+            fit_body(kp, s["camera"], body, phenotype=bad)
+
+
 def test_sequence_is_smooth_and_bridges_missing_frames(body, samples):
     s = samples[1]
     gt = s["gt"]

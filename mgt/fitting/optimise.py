@@ -113,11 +113,26 @@ def _check_world(world, name: str) -> np.ndarray:
     return w
 
 
+def _check_phenotype(phenotype, body: BodyModel) -> torch.Tensor:
+    """(1, P) float64 phenotype from an array-like of P values in [0, 1] (``body.phenotype_labels`` order)."""
+    n = len(body.phenotype_labels)
+    try:
+        ph = np.asarray(phenotype.detach().cpu() if isinstance(phenotype, torch.Tensor) else phenotype, np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"phenotype: expected {n} numbers, got {phenotype!r}") from exc
+    if ph.size != n or not np.isfinite(ph).all() or ph.min() < 0.0 or ph.max() > 1.0:
+        raise ValueError(f"phenotype: expected {n} finite values in [0, 1] ({', '.join(body.phenotype_labels)}), "
+                         f"got {np.array2string(ph.ravel(), precision=4)}")
+    return torch.from_numpy(ph.reshape(1, n).copy())
+
+
 def _fit_one(keypoints: np.ndarray, camera: Camera, body: BodyModel, mask, init, cfg: FitConfig,
              temporal: _Temporal | None, name: str, warm: BodyParams | None = None,
-             world: np.ndarray | None = None) -> tuple[BodyParams, dict]:
+             world: np.ndarray | None = None, phenotype=None) -> tuple[BodyParams, dict]:
     t0 = time.perf_counter()
     init_p = _as_params(init, body)
+    if phenotype is not None:  # a known phenotype: the start and the prior's anchor
+        init_p.phenotype = _check_phenotype(phenotype, body)
     n_valid = int((keypoints[:, 2] >= cfg.min_confidence).sum())
     if n_valid < cfg.min_keypoints:
         raise ValueError(f"{name}: only {n_valid} keypoints with confidence >= {cfg.min_confidence} "
@@ -136,6 +151,8 @@ def _fit_one(keypoints: np.ndarray, camera: Camera, body: BodyModel, mask, init,
     # a sequence frame keeps its predecessor's phenotype exactly (one person, one shape), also when its warm start
     # fails and it is fitted afresh; the fit's logit parametrisation would otherwise round it off
     kept_phenotype = None if warm is None else warm.phenotype.detach().clone()
+    if kept_phenotype is None and phenotype is not None and not cfg.fit_phenotype:
+        kept_phenotype = init_p.phenotype.clone()  # a given phenotype that is not fitted comes back exactly
     if warm is not None:
         state = problem.state_from_params(warm)
         if state is None:  # the extrapolated body went behind the camera: a full fit instead
@@ -218,7 +235,7 @@ def _fit_one(keypoints: np.ndarray, camera: Camera, body: BodyModel, mask, init,
 
 
 def fit_body(keypoints, camera: Camera, body_model: BodyModel, mask=None, init=None, cfg: FitConfig | None = None,
-             name: str = "keypoints", world=None) -> tuple[BodyParams, dict]:
+             name: str = "keypoints", world=None, phenotype=None) -> tuple[BodyParams, dict]:
     """Fit the body model to one person's 2D keypoints.
 
     Args:
@@ -236,6 +253,9 @@ def fit_body(keypoints, camera: Camera, body_model: BodyModel, mask=None, init=N
             to the mid-hip (``mgt.detect.formats.coco17_world``: BlazePose's world landmarks); a robust 3D term
             (``cfg.w_world``) then resolves which limbs point toward the camera (not the body's size: the
             landmarks are about average-adult sized, docs/experiments.md).
+        phenotype: optional known phenotype, ``len(body_model.phenotype_labels)`` values in [0, 1] (e.g. a child's
+            age): the fit starts from it (instead of ``init``'s or the average) and its prior pulls toward it; with
+            ``cfg.fit_phenotype=False`` it is kept exactly.
     Returns:
         (``BodyParams`` of batch 1, float64; info dict: ``reprojection_px`` (confidence-weighted mean pixel error
         of the confident keypoints), ``per_keypoint_px``, ``projected_keypoints`` (17, 2), ``loss_terms``,
@@ -247,13 +267,15 @@ def fit_body(keypoints, camera: Camera, body_model: BodyModel, mask=None, init=N
     cfg.validate()
     kp = _check_inputs(keypoints, camera, body_model, name)
     world = None if world is None else _check_world(world, name)
-    params, info = _fit_one(kp, camera, body_model, mask, init, cfg, None, name, world=world)
+    ph = None if phenotype is None else _check_phenotype(phenotype, body_model)
+    params, info = _fit_one(kp, camera, body_model, mask, init, cfg, None, name, world=world, phenotype=ph)
     info["keypoints3d"] = info["keypoints3d"].tolist()
     return params, info
 
 
 def fit_sequence(keypoints, cameras, body_model: BodyModel, masks=None, init=None, cfg: FitConfig | None = None,
-                 progress: bool = False, name: str = "keypoints", world=None) -> tuple[list[BodyParams], dict]:
+                 progress: bool = False, name: str = "keypoints", world=None,
+                 phenotype=None) -> tuple[list[BodyParams], dict]:
     """Fit a body to every frame of a video, frames in order, with temporal smoothness.
 
     The first frame with at least ``cfg.min_keypoints`` confident keypoints gets a full ``fit_body``; every later
@@ -267,7 +289,8 @@ def fit_sequence(keypoints, cameras, body_model: BodyModel, masks=None, init=Non
         cameras: one ``Camera`` for all frames or a list of T.
         body_model: the body model.
         masks: optional list of T masks (or None entries).
-        init: optional start of the first fitted frame (as ``fit_body``).
+        init: optional start of the first fitted frame (as ``fit_body``); phenotype: a known phenotype (as
+            ``fit_body``), every frame keeps the first fitted frame's.
         world: optional list of T (17, 3) world keypoints (or None entries), as ``fit_body``'s ``world``.
         cfg: ``FitConfig``; ``progress``: a tqdm bar.
     Returns:
@@ -295,6 +318,7 @@ def fit_sequence(keypoints, cameras, body_model: BodyModel, masks=None, init=Non
         raise ValueError(f"world: {len(ws)} entries for {n} frames")
     for t in range(n):
         _check_inputs(kps[t], cams[t], body_model, f"{name}: frame {t}")
+    ph = None if phenotype is None else _check_phenotype(phenotype, body_model)
     good = [(kps[t, :, 2] >= cfg.min_confidence).sum() >= cfg.min_keypoints for t in range(n)]
     if not any(good):
         raise ValueError(f"{name}: no frame has {cfg.min_keypoints} keypoints with confidence >= "
@@ -307,7 +331,7 @@ def fit_sequence(keypoints, cameras, body_model: BodyModel, masks=None, init=Non
     copied = []
     bar = tqdm(total=n, unit="frame", desc="fit-body", disable=not progress)
     params, info = _fit_one(kps[first], cams[first], body_model, ms[first], init, cfg, None, f"{name}: frame {first}",
-                            world=ws[first])
+                            world=ws[first], phenotype=ph)
     out[first], kp3d[first] = params, torch.as_tensor(info["keypoints3d"])
     per_frame[first] = {"reprojection_px": info["reprojection_px"], "seconds": info["seconds"]}
     bar.update(1)
