@@ -381,6 +381,11 @@ def test_reconstruct_photo_errors(tmp_path, capsys, astronaut):
     assert main(["reconstruct", str(astronaut), "--body", "b.json", "--person-index", "0",
                  "--out", str(tmp_path / "o3")]) == 2
     assert "--person-index" in capsys.readouterr().err
+    assert main(["reconstruct", str(astronaut), "--body", "b.json", "--phenotype", "age=8y",
+                 "--out", str(tmp_path / "o4")]) == 2
+    assert "--phenotype: sets the body fitted from the photo" in capsys.readouterr().err
+    assert main(["reconstruct", str(astronaut), "--phenotype", "shoe=1", "--out", str(tmp_path / "o5")]) == 2
+    assert "--phenotype shoe: not a phenotype" in capsys.readouterr().err and not (tmp_path / "o5").exists()
 
 
 @pytest.mark.slow

@@ -356,6 +356,41 @@ def test_cli_image_and_video(body, samples, tmp_path, capsys):
     assert not (tmp_path / "x.json").exists()
 
 
+def test_cli_phenotype_is_kept_as_given(body, samples, tmp_path):
+    import cv2
+
+    from mgt.cli.args import phenotype_setting, phenotype_vector
+    from mgt.data.phenotypes import age_value
+
+    assert phenotype_setting("age=8y") == ("age", pytest.approx(float(age_value(8.0))))
+    assert phenotype_setting(" Gender = 0 ") == ("gender", 0.0)
+    for bad in ("age", "age=", "age=1.5", "height=8y", "age=0.5.1", "age=200y", "weight=nan"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            phenotype_setting(bad)
+    labels = body.phenotype_labels
+    assert phenotype_vector(None, labels) is None
+    with pytest.raises(ValueError, match="not a phenotype of this body model"):
+        phenotype_vector([("shoe_size", 0.5)], labels)
+    with pytest.raises(ValueError, match="given twice"):
+        phenotype_vector([("age", 0.2), ("age", 0.3)], labels)
+
+    s = samples[1]
+    image = tmp_path / "frame.png"
+    cv2.imwrite(str(image), s["arrays"]["image"][..., ::-1])
+    camera = tmp_path / "camera.json"
+    camera.write_text(json.dumps(s["camera"].to_dict()))
+    kp_json = tmp_path / "kp.json"
+    kp_json.write_text(json.dumps({"annotations": [{"keypoints": s["keypoints"].ravel().tolist()}]}))
+    out = tmp_path / "body.json"
+    assert _cli(["fit-body", str(image), "--keypoints", str(kp_json), "--camera", str(camera), "--out", str(out),
+                 "--iterations", "10", "--phenotype", "age=8y", "gender=0"]) == 0
+    ph = dict(zip(labels, json.loads(out.read_text())["phenotype"], strict=True))
+    assert ph["age"] == pytest.approx(float(age_value(8.0)), abs=1e-12) and ph["gender"] == 0.0
+    assert all(ph[k] == 0.5 for k in labels if k not in ("age", "gender"))  # the rest: the average, not fitted
+    with pytest.raises(SystemExit):
+        _cli(["fit-body", str(image), "--keypoints", str(kp_json), "--out", str(out), "--phenotype", "age=2"])
+
+
 def _gt_world(body, s, noise_m=0.0, seed=0):
     """The GT body's COCO keypoints in camera axes relative to the mid-hip (what a detector's world landmarks are)."""
     with torch.no_grad():

@@ -84,3 +84,46 @@ def weights_path(text: str) -> str:
     if Path(text).suffix.lower() != ".pt":
         raise argparse.ArgumentTypeError(f"{text!r}: the weights file name must end in .pt")
     return text
+
+
+def phenotype_setting(text: str) -> tuple[str, float]:
+    """``NAME=VALUE``: a phenotype value in [0, 1] (Anny: gender 0 male .. 1 female, age, muscle, weight, height,
+    proportions), or ``age=YEARS y`` (e.g. ``age=8y``: Anny's age calibration). Names are checked against the body
+    model when it is loaded."""
+    name, sep, value = text.partition("=")
+    name, value = name.strip().lower(), value.strip().lower()
+    if not sep or not name or not value:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE (e.g. age=0.3, age=8y, gender=0), got {text!r}")
+    if value.endswith("y"):
+        if name != "age":
+            raise argparse.ArgumentTypeError(f"{text!r}: only age takes years (e.g. age=8y)")
+        years = _finite(value[:-1].strip(), 0.0, strict=False)
+        if not 1.0 <= years <= 110.0:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected an age of 1 to 110 years")
+        from mgt.data.phenotypes import age_value
+
+        return name, float(age_value(years))
+    number = _finite(value, 0.0, strict=False)
+    if number > 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r}: phenotype values lie in [0, 1]" +
+                                         (" (or give years: age=8y)" if name == "age" else ""))
+    return name, number
+
+
+def phenotype_vector(settings, labels, base=None):
+    """(P,) float64 phenotype: ``base`` (default 0.5 everywhere) with the ``(name, value)`` settings applied, or None
+    when there are none. Raises ValueError naming an unknown name or one given twice."""
+    if not settings:
+        return None
+    import numpy as np
+
+    ph = np.full(len(labels), 0.5) if base is None else np.array(base, dtype=np.float64).reshape(len(labels))
+    seen = set()
+    for name, value in settings:
+        if name not in labels:
+            raise ValueError(f"--phenotype {name}: not a phenotype of this body model ({', '.join(labels)})")
+        if name in seen:
+            raise ValueError(f"--phenotype {name}: given twice")
+        seen.add(name)
+        ph[list(labels).index(name)] = value
+    return ph

@@ -13,6 +13,8 @@ import argparse
 import json
 from pathlib import Path
 
+from mgt.cli.args import phenotype_setting, phenotype_vector
+
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
 
 
@@ -89,6 +91,18 @@ def _config(args: argparse.Namespace):
     return cfg
 
 
+def _init_phenotype(init: dict, body, path: str):
+    """The phenotype of an ``--init`` body dict (checked), as the base of ``--phenotype``."""
+    from mgt.body.base import BodyParams
+
+    try:
+        params = BodyParams.from_dict(init)
+        body.check_params(params)
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from exc
+    return params.phenotype[0].detach().double().numpy()
+
+
 def run_fit_body(args: argparse.Namespace) -> int:
     """The ``fit-body`` handler: returns the exit code (errors are raised as ValueError / FileNotFoundError)."""
     import numpy as np
@@ -115,6 +129,10 @@ def run_fit_body(args: argparse.Namespace) -> int:
     init = read_json(args.init) if args.init else None
     if init is not None and init.get("body_model", body.name) != body.name:
         raise ValueError(f"{args.init}: body_model {init['body_model']!r}, but the fit uses {body.name!r}")
+    phenotype = phenotype_vector(args.phenotype, body.phenotype_labels,
+                                 base=_init_phenotype(init, body, args.init) if init is not None else None)
+    if phenotype is not None:
+        cfg.fit_phenotype = False  # what the user knows is kept as given
 
     if not video:
         doc = load_keypoint_file(kp_path)  # read once: the keypoints and, from `mgt detect`, world landmarks
@@ -126,7 +144,8 @@ def run_fit_body(args: argparse.Namespace) -> int:
                              f"{args.image}; are they for this image?")
         mask = read_mask(args.mask, (height, width)) if args.mask else None
         camera = _cameras(args.camera, width, height, None)
-        params, info = fit_body(kp, camera, body, mask=mask, init=init, cfg=cfg, name=str(kp_path), world=world)
+        params, info = fit_body(kp, camera, body, mask=mask, init=init, cfg=cfg, name=str(kp_path), world=world,
+                                phenotype=phenotype)
         path = _write_json(str(out), params_to_json(params, body))
         print(f"fitted {kp_path}: {info['keypoints_used']} keypoints" + (" + world landmarks" if world is not None
               else "") + f", reprojection error {info['reprojection_px']:.1f} px (confidence-weighted mean), depth "
@@ -142,7 +161,7 @@ def run_fit_body(args: argparse.Namespace) -> int:
         raise ValueError(f"{kp_path}: {len(kps)} keypoint frames, but the video {args.image} has {n_frames} frames")
     cameras = _cameras(args.camera, width, height, len(kps))
     bodies, info = fit_sequence(kps, cameras, body, init=init, cfg=cfg, progress=not args.no_progress,
-                                name=str(kp_path))
+                                name=str(kp_path), phenotype=phenotype)
     rows = [{"frame": t, **params_to_json(p, body)} for t, p in enumerate(bodies)]
     path = _write_jsonl(str(out), rows)
     errs = [f["reprojection_px"] for f in info["per_frame"] if f["reprojection_px"] is not None]
@@ -182,6 +201,10 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--iterations", type=int, default=None,
                    help="L-BFGS iterations of the pose stage (default 100; the other stages scale with it)")
     p.add_argument("--no-phenotype", action="store_true", help="keep the average phenotype (fit the pose only)")
+    p.add_argument("--phenotype", nargs="+", type=phenotype_setting, default=None, metavar="NAME=VALUE",
+                   help="what you know of the person, kept as given (the rest stays at the average, or --init's): "
+                   "Anny's gender (0 male .. 1 female), age (0..1, or years: age=8y), muscle, weight, height, "
+                   "proportions; e.g. --phenotype age=8y gender=0. Sets the body's size for a child (docs/detect.md)")
     p.add_argument("--allow-missing", action="store_true",
                    help="video: frames without a person copy a neighbouring frame instead of failing")
     p.add_argument("--no-progress", action="store_true", help="no progress bar for videos")

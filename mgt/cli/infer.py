@@ -4,7 +4,16 @@ from __future__ import annotations
 
 import argparse
 
-from mgt.cli.args import nonnegative_float, nonnegative_int, output_folder, positive_float, positive_int, size_px
+from mgt.cli.args import (
+    nonnegative_float,
+    nonnegative_int,
+    output_folder,
+    phenotype_setting,
+    phenotype_vector,
+    positive_float,
+    positive_int,
+    size_px,
+)
 
 
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
@@ -14,6 +23,8 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
         return _cmd_reconstruct_photo(args)
     if args.person_index is not None:
         raise ValueError("--person-index: picks a detected person; it needs no --body (photo-only reconstruction)")
+    if args.phenotype:
+        raise ValueError("--phenotype: sets the body fitted from the photo; with --body the body is given")
     if args.keypoints is not None and (args.mask is None or args.no_fit):
         raise ValueError("--keypoints: used by the fit to the mask; give --mask (and not --no-fit)")
     recon = Reconstructor.from_pretrained(args.weights, normal_weights=args.normal_weights)
@@ -36,10 +47,11 @@ def _cmd_reconstruct_photo(args: argparse.Namespace) -> int:
     from mgt.io import atomic_write
 
     recon = Reconstructor.from_pretrained(args.weights, normal_weights=args.normal_weights)
+    phenotype = phenotype_vector(args.phenotype, recon.body_model.phenotype_labels)
     image = read_image(args.image)
     out = recon.reconstruct_photo(image, camera=args.camera, person_index=args.person_index, mask=args.mask,
                                   keypoints=args.keypoints, fit=not args.no_fit, refine=args.refine,
-                                  normals=args.normals, name=args.image)
+                                  normals=args.normals, name=args.image, phenotype=phenotype)
     inputs = out.photo_inputs
     files = out.save(args.out, image=image, mask=inputs["mask"], overlay=not args.no_overlay)
     body = json.dumps(params_to_json(inputs["params"], recon.body_model), indent=1) + "\n"
@@ -128,6 +140,11 @@ def add_parsers(sub) -> None:
     rc.add_argument("--keypoints", default=None,
                     help="2D keypoints of the person (OpenPose / COCO / MediaPipe JSON) for the fit to the mask "
                     "(without --body: instead of the detected ones)")
+    rc.add_argument("--phenotype", nargs="+", type=phenotype_setting, default=None, metavar="NAME=VALUE",
+                    help="without --body: what you know of the person, kept as given by the body fit (the rest at "
+                    "the average): Anny's gender (0 male .. 1 female), age (0..1, or years: age=8y), muscle, weight, "
+                    "height, proportions; e.g. --phenotype age=8y for a child (the photo alone cannot tell a "
+                    "child's size, docs/detect.md)")
     rc.add_argument("--out", type=output_folder, required=True, help="output folder")
     rc.add_argument("--weights", default=None, help="weights or checkpoint (default: the shipped weights)")
     rc.add_argument("--no-overlay", action="store_true", help="skip the overlay PNG")

@@ -49,7 +49,7 @@ def mask_for_body(image: np.ndarray, camera, vertices: np.ndarray, detector=None
 
 def reconstruct_photo(recon, image, camera=None, person_index: int | None = None, mask=None, keypoints=None,
                       fit: bool = True, refine: bool = False, normals=None, detector=None, fit_body_cfg=None,
-                      fit_cfg=None, max_people: int = 4, name: str | None = None):
+                      fit_cfg=None, max_people: int = 4, name: str | None = None, phenotype=None):
     """Reconstruct the person in ``image`` without a body estimate.
 
     Args:
@@ -62,6 +62,9 @@ def reconstruct_photo(recon, image, camera=None, person_index: int | None = None
         detector: a loaded ``mgt.detect.PoseDetector`` (reused between calls); fit_body_cfg: ``FitConfig`` of the
             body fit; fit_cfg: ``ImageFitConfig`` of the fit to the image.
         name: how errors refer to the image (default: its path, or "image" for an array).
+        phenotype: what is known of the person's phenotype (``recon.body_model.phenotype_labels`` values in [0, 1],
+            e.g. a child's age): the body fit keeps it as given (``fit_body(phenotype=...)``, ``fit_phenotype``
+            off); the photo cannot tell a child's size (docs/experiments.md).
     Returns:
         the ``Reconstruction``; ``photo`` holds the front end's report, ``photo_inputs`` the detected ``people``,
         the fitted body ``params``, the ``keypoints`` (17, 3) and ``mask`` (H, W) used.
@@ -105,8 +108,9 @@ def reconstruct_photo(recon, image, camera=None, person_index: int | None = None
 
         # the last pose stage on keypoints alone (half the time; the fit to the image follows and handles the
         # silhouette; same MPJPE on 40 val renders, docs/experiments.md)
-        fit_body_cfg = FitConfig(refine_silhouette=False)
-    params, info = fit_body(kp, cam, recon.body_model, mask=m, cfg=fit_body_cfg, name=name, world=world)
+        fit_body_cfg = FitConfig(refine_silhouette=False, fit_phenotype=phenotype is None)
+    params, info = fit_body(kp, cam, recon.body_model, mask=m, cfg=fit_body_cfg, name=name, world=world,
+                            phenotype=phenotype)
     t_fit_body = time.perf_counter() - t0
 
     out = recon.reconstruct(img, params, camera=cam, mask=m, fit=fit, fit_cfg=fit_cfg, keypoints=kp,
