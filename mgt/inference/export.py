@@ -1,9 +1,11 @@
 """Mesh export for viewers: coloured static meshes (OBJ / PLY / GLB) and animated vertex sequences (GLB).
 
-* ``save_colored_mesh``: one mesh with optional per-vertex colours, written by trimesh (``process=False``, so the
-  vertex order and the faces are kept exactly). PLY and GLB store the colours as 8-bit RGBA vertex colours; OBJ has
-  no standard colour field, and trimesh writes them with the common ``v x y z r g b`` extension (floats in [0, 1],
-  8 decimals) that trimesh, MeshLab and Blender read back.
+* ``save_colored_mesh``: one mesh with optional per-vertex colours, vertex order and faces exactly as given. PLY
+  (binary little-endian, float32 positions) and GLB (``write_animated_glb`` with one frame) store the colours as
+  8-bit RGBA vertex colours; OBJ has no standard colour field and gets the common ``v x y z r g b`` extension
+  (floats in [0, 1], 8 decimals) that trimesh, MeshLab and Blender read back. The same layouts trimesh writes,
+  written here with numpy: importing trimesh costs a second of a photo's reconstruction (docs/experiments.md);
+  tests read every file back with trimesh.
 * ``write_animated_glb``: a sequence of frames in one topology (e.g. a reconstructed video) as a glTF 2.0 binary,
   written here with ``struct`` / ``json``: frame 0 is the base mesh and every later frame is a morph target holding
   its displacement from frame 0; an animation on the node's morph ``weights`` (STEP interpolation, keyframe ``k``
@@ -94,20 +96,55 @@ def save_colored_mesh(path: str | os.PathLike, vertices, faces, colors=None) -> 
         faces: (m, 3) int in [0, n). Vertex order and faces are written exactly as given (no merging).
         colors: ``None``, or (n, 3) per-vertex RGB as floats in [0, 1] or uint8. Stored as 8-bit vertex colours
             (floats are rounded to the nearest of 256 levels), alpha 255. PLY and GLB round-trip them exactly;
-            OBJ gets trimesh's ``v x y z r g b`` extension, which trimesh reads back to the same uint8 values.
+            OBJ gets the ``v x y z r g b`` extension (8 decimals), which trimesh reads back to the same uint8 values.
 
     Returns:
         The written path.
     """
-    import trimesh
-
     suffix = _suffix(path, _MESH_SUFFIXES)
     v, f = _check_mesh(vertices, faces)
     c = _check_colors(colors, len(v))
     if c is not None and c.dtype != np.uint8:
         c = np.rint(c * 255.0).astype(np.uint8)
-    mesh = trimesh.Trimesh(v, f, vertex_colors=c, process=False)
-    return atomic_write(path, lambda tmp: mesh.export(tmp, file_type=suffix))
+    with np.errstate(over="ignore"):
+        v32 = v.astype(np.float32)
+    if not np.isfinite(v32).all():
+        raise ValueError("vertices: values too large for float32")
+    if suffix == "glb":
+        return write_animated_glb(path, f, v[None], colors=c)
+    data = _ply_bytes(v32, f, c) if suffix == "ply" else _obj_bytes(v32, f, c)
+    return atomic_write(path, lambda tmp: Path(tmp).write_bytes(data))
+
+
+def _ply_bytes(v: np.ndarray, f: np.ndarray, c: np.ndarray | None) -> bytes:
+    """Binary little-endian PLY: float32 x y z (+ uchar red green blue alpha), faces as uchar-counted int32 lists."""
+    props = ["property float x", "property float y", "property float z"]
+    fields = [("xyz", "<f4", (3,))]
+    if c is not None:
+        props += [f"property uchar {k}" for k in ("red", "green", "blue", "alpha")]
+        fields.append(("rgba", "u1", (4,)))
+    header = "\n".join(["ply", "format binary_little_endian 1.0", "comment written by mgt",
+                        f"element vertex {len(v)}", *props, f"element face {len(f)}",
+                        "property list uchar int vertex_indices", "end_header"]) + "\n"
+    verts = np.empty(len(v), dtype=fields)
+    verts["xyz"] = v
+    if c is not None:
+        verts["rgba"] = np.concatenate([c, np.full((len(c), 1), 255, np.uint8)], axis=1)
+    tris = np.empty(len(f), dtype=[("n", "u1"), ("idx", "<i4", (3,))])
+    tris["n"] = 3
+    tris["idx"] = f
+    return header.encode("ascii") + verts.tobytes() + tris.tobytes()
+
+
+def _obj_bytes(v: np.ndarray, f: np.ndarray, c: np.ndarray | None) -> bytes:
+    """Wavefront OBJ: ``v x y z [r g b]`` (8 decimals; colours as floats in [0, 1]) and 1-based ``f a b c``."""
+    if c is None:
+        rows, fmt = v.astype(np.float64), "v %.8f %.8f %.8f"
+    else:
+        rows, fmt = np.concatenate([v.astype(np.float64), c / 255.0], axis=1), "v %.8f %.8f %.8f %.8f %.8f %.8f"
+    lines = "\n".join(fmt % tuple(r) for r in rows.tolist())
+    tris = "\n".join(f"f {a} {b} {c}" for a, b, c in (f + 1).tolist())
+    return ("# written by mgt\n" + lines + "\n" + tris + "\n").encode("ascii")
 
 
 # ---------------------------------------------------------------------------- animated GLB
