@@ -143,7 +143,7 @@ def _obj_bytes(v: np.ndarray, f: np.ndarray, c: np.ndarray | None) -> bytes:
     else:
         rows, fmt = np.concatenate([v.astype(np.float64), c / 255.0], axis=1), "v %.8f %.8f %.8f %.8f %.8f %.8f"
     lines = "\n".join(fmt % tuple(r) for r in rows.tolist())
-    tris = "\n".join(f"f {a} {b} {c}" for a, b, c in (f + 1).tolist())
+    tris = "\n".join(f"f {i} {j} {k}" for i, j, k in (f + 1).tolist())
     return ("# written by mgt\n" + lines + "\n" + tris + "\n").encode("ascii")
 
 
