@@ -63,8 +63,9 @@ def reconstruct_photo(recon, image, camera=None, person_index: int | None = None
             body fit; fit_cfg: ``ImageFitConfig`` of the fit to the image.
         name: how errors refer to the image (default: its path, or "image" for an array).
         phenotype: what is known of the person's phenotype (``recon.body_model.phenotype_labels`` values in [0, 1],
-            e.g. a child's age): the body fit keeps it as given (``fit_body(phenotype=...)``, ``fit_phenotype``
-            off); the photo cannot tell a child's size (docs/experiments.md).
+            e.g. a child's age): the body fit starts from it and, with the default ``fit_body_cfg``, keeps it as
+            given (``fit_body(phenotype=...)``, ``fit_phenotype`` off); the photo cannot tell a child's size
+            (docs/experiments.md).
     Returns:
         the ``Reconstruction``; ``photo`` holds the front end's report, ``photo_inputs`` the detected ``people``,
         the fitted body ``params``, the ``keypoints`` (17, 3) and ``mask`` (H, W) used.
