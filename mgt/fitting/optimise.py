@@ -128,11 +128,11 @@ def _check_phenotype(phenotype, body: BodyModel) -> torch.Tensor:
 
 def _fit_one(keypoints: np.ndarray, camera: Camera, body: BodyModel, mask, init, cfg: FitConfig,
              temporal: _Temporal | None, name: str, warm: BodyParams | None = None,
-             world: np.ndarray | None = None, phenotype=None) -> tuple[BodyParams, dict]:
+             world: np.ndarray | None = None, phenotype: torch.Tensor | None = None) -> tuple[BodyParams, dict]:
     t0 = time.perf_counter()
     init_p = _as_params(init, body)
-    if phenotype is not None:  # a known phenotype: the start and the prior's anchor
-        init_p.phenotype = _check_phenotype(phenotype, body)
+    if phenotype is not None:  # a known phenotype (checked by the caller): the start and the prior's anchor
+        init_p.phenotype = phenotype.clone()
     n_valid = int((keypoints[:, 2] >= cfg.min_confidence).sum())
     if n_valid < cfg.min_keypoints:
         raise ValueError(f"{name}: only {n_valid} keypoints with confidence >= {cfg.min_confidence} "

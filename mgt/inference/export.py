@@ -112,7 +112,7 @@ def save_colored_mesh(path: str | os.PathLike, vertices, faces, colors=None) -> 
         raise ValueError("vertices: values too large for float32")
     if suffix == "glb":
         return write_animated_glb(path, f, v[None], colors=c)
-    data = _ply_bytes(v32, f, c) if suffix == "ply" else _obj_bytes(v32, f, c)
+    data = _ply_bytes(v32, f, c) if suffix == "ply" else _obj_bytes(v, f, c)
     return atomic_write(path, lambda tmp: Path(tmp).write_bytes(data))
 
 
@@ -129,7 +129,7 @@ def _ply_bytes(v: np.ndarray, f: np.ndarray, c: np.ndarray | None) -> bytes:
     verts = np.empty(len(v), dtype=fields)
     verts["xyz"] = v
     if c is not None:
-        verts["rgba"] = np.concatenate([c, np.full((len(c), 1), 255, np.uint8)], axis=1)
+        verts["rgba"] = _rgba(c)
     tris = np.empty(len(f), dtype=[("n", "u1"), ("idx", "<i4", (3,))])
     tris["n"] = 3
     tris["idx"] = f
@@ -137,11 +137,12 @@ def _ply_bytes(v: np.ndarray, f: np.ndarray, c: np.ndarray | None) -> bytes:
 
 
 def _obj_bytes(v: np.ndarray, f: np.ndarray, c: np.ndarray | None) -> bytes:
-    """Wavefront OBJ: ``v x y z [r g b]`` (8 decimals; colours as floats in [0, 1]) and 1-based ``f a b c``."""
+    """Wavefront OBJ: ``v x y z [r g b]`` (float64 positions and colours as floats in [0, 1], 8 decimals) and
+    1-based ``f a b c``."""
     if c is None:
-        rows, fmt = v.astype(np.float64), "v %.8f %.8f %.8f"
+        rows, fmt = v, "v %.8f %.8f %.8f"
     else:
-        rows, fmt = np.concatenate([v.astype(np.float64), c / 255.0], axis=1), "v %.8f %.8f %.8f %.8f %.8f %.8f"
+        rows, fmt = np.concatenate([v, c / 255.0], axis=1), "v %.8f %.8f %.8f %.8f %.8f %.8f"
     lines = "\n".join(fmt % tuple(r) for r in rows.tolist())
     tris = "\n".join(f"f {i} {j} {k}" for i, j, k in (f + 1).tolist())
     return ("# written by mgt\n" + lines + "\n" + tris + "\n").encode("ascii")
@@ -259,10 +260,14 @@ def write_animated_glb(path: str | os.PathLike, faces, frames, fps: float = 30.0
     return atomic_write(path, write)
 
 
+def _rgba(c: np.ndarray) -> np.ndarray:
+    """(n, 3) uint8 colours -> (n, 4) with alpha 255."""
+    return np.concatenate([c, np.full((len(c), 1), 255, dtype=np.uint8)], axis=1)
+
+
 def _color_bytes(c: np.ndarray) -> bytes:
     if c.dtype == np.uint8:
-        rgba = np.concatenate([c, np.full((len(c), 1), 255, dtype=np.uint8)], axis=1)
-        return rgba.tobytes()
+        return _rgba(c).tobytes()
     return c.astype("<f4").tobytes()
 
 
