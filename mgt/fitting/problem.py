@@ -18,6 +18,7 @@ import torch
 from mesh_ops.projection import project
 from mesh_ops.rotations import exp_so3
 from mgt.body.base import BodyModel, BodyParams
+from mgt.body.pose_prior import load_pose_prior
 from mgt.body.skeleton import anatomical_angles, joint_limits
 from mgt.fitting.config import _NO_FIT_STEMS, MAJOR_BONES, FitConfig
 from mgt.fitting.keypoints import N_KEYPOINTS
@@ -221,6 +222,11 @@ class _Problem:
         self.t = torch.as_tensor(camera.t)
         self.idx = _bone_indices(body, cfg.bones)
         self.frames, self.lo, self.hi, self.scale = _limits(body, self.idx)
+        self.prior = load_pose_prior(body) if cfg.w_pose_prior > 0 else None
+        if self.prior is not None:  # the prior's bones: their rows in the full rotations, their anatomical frames
+            labels = list(body.bone_labels)
+            self.prior_idx = torch.as_tensor([labels.index(b) for b in self.prior.bones])
+            self.prior_frames = torch.as_tensor(_anatomical_frames(body)[self.prior_idx.numpy()])
         self.init = init
         self.ph0 = init.phenotype[0].clamp(0.0, 1.0)
         self.temporal = temporal
@@ -295,6 +301,9 @@ class _Problem:
             over = torch.relu(self.lo - a) + torch.relu(a - self.hi)
             out["limits"] = cfg.w_limits * over.pow(2).sum((-1, -2))
             out["pose"] = cfg.w_pose * (a / self.scale).pow(2).sum((-1, -2))
+            if self.prior is not None:
+                ap = torch.einsum("aij,baj->bai", self.prior_frames, self.bones(s)[:, self.prior_idx])
+                out["pose_prior"] = cfg.w_pose_prior * self.prior.nll(ap.reshape(len(ap), -1)) / self.prior.dim
             ph = self.phenotype(s)
             out["phenotype"] = cfg.w_phenotype * (ph - self.ph0).pow(2).sum(-1)
         if use_mask and verts is not None:
