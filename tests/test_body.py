@@ -161,3 +161,25 @@ def test_pose_vertices_equal_the_posed_mesh_rows(body, monkeypatch):
     for bad in ([body.n_vertices], [-1], [[0, 1]]):
         with pytest.raises(ValueError, match="index"):
             body.pose_vertices(p, bad)
+
+
+def test_pose_vertices_with_a_constant_phenotype_reuse_only_that_phenotype(body):
+    """A phenotype without gradient keeps its blend shapes between calls: repeated calls give the posed rows and
+    the rotations' gradients exactly, and another phenotype (or batch) is posed afresh, not from the kept one."""
+    rng = np.random.default_rng(5)
+    idx = np.unique(rng.integers(0, body.n_vertices, 500))
+    ph = [torch.as_tensor(rng.uniform(0.0, 1.0, (1, len(body.phenotype_labels)))) for _ in range(2)]
+    for k in (0, 0, 1, 0):  # the same phenotype twice, another, the first again
+        p = body.default_params(1)
+        p.phenotype = ph[k].clone()
+        p.bone_rotations = torch.as_tensor(rng.normal(0.0, 0.3, (1, len(body.bone_labels), 3))).requires_grad_(True)
+        want = body.pose(p)[:, idx]
+        got = body.pose_vertices(p, idx)
+        np.testing.assert_allclose(got.detach().numpy(), want.detach().numpy(), atol=1e-12)
+        g = torch.as_tensor(rng.normal(size=tuple(want.shape)))
+        (g_want,) = torch.autograd.grad((want * g).sum(), [p.bone_rotations])
+        (g_got,) = torch.autograd.grad((got * g).sum(), [p.bone_rotations])
+        np.testing.assert_allclose(g_got.numpy(), g_want.numpy(), atol=1e-10)
+    two = body.default_params(2)
+    two.phenotype = torch.cat(ph)
+    np.testing.assert_allclose(body.pose_vertices(two, idx).numpy(), body.pose(two)[:, idx].numpy(), atol=1e-12)

@@ -108,23 +108,37 @@ class AnnyBody(BodyModel):
         if getattr(self, "_subset_key", None) != key:
             full = self._index[index]
             self._subset_key = key
+            bones = m.vertex_bone_indices[full].to(torch.int64)
+            # Anny's sparse 9-bone weights as a dense (k, J) matrix: skinning is then one matrix product (and its
+            # backward another) instead of a gather of k x 9 transforms and its scatter-add
+            dense = torch.zeros(len(full), int(m.bone_heads_blendshapes.shape[1]), dtype=torch.float64)
+            dense.scatter_add_(1, bones, m.vertex_bone_weights[full].to(torch.float64))
             self._subset = (m.template_vertices[full].to(torch.float64), m.blendshapes[:, full].to(torch.float64),
-                            m.vertex_bone_indices[full].to(torch.int64), m.vertex_bone_weights[full].to(torch.float64))
-        template, shapes, bones, weights = self._subset
+                            dense)
+            self._subset_rest = None
+        template, shapes, weights = self._subset
         pose, phenotype, local, facial = m.get_tensor_inputs(pose_inputs(params.bone_rotations), params.phenotype,
                                                              None, None)
-        coeffs = m._get_phenotype_blendshape_coefficients(phenotype, local, facial)
-        # Anny's _get_cached_rest_model without its rest vertices
-        heads = apply_linear_blendshape(m.template_bone_heads, m.bone_heads_blendshapes, coeffs)
-        M = m.bone_template_orientation_matrices[None] + torch.einsum("ba,akij->bkij", coeffs,
-                                                                     m.bone_orientation_blendshapes)
-        rest_poses = roma.Rigid(linear=roma.special_procrustes(M), translation=heads).to_homogeneous()
-        if m.root_identity_orientation:
-            rest_poses[:, 0, :3, :3] = torch.eye(3, dtype=rest_poses.dtype)
+        # what depends on the phenotype alone (blend shapes, rest bone poses) is kept while a constant phenotype
+        # repeats (the fit's pose stages evaluate one phenotype a hundred times)
+        ph_key = None if params.phenotype.requires_grad else params.phenotype.detach().numpy().tobytes()
+        cached = getattr(self, "_subset_rest", None)
+        if ph_key is not None and cached is not None and cached[0] == ph_key:
+            rest_poses, rest = cached[1], cached[2]
+        else:
+            coeffs = m._get_phenotype_blendshape_coefficients(phenotype, local, facial)
+            # Anny's _get_cached_rest_model without its rest vertices
+            heads = apply_linear_blendshape(m.template_bone_heads, m.bone_heads_blendshapes, coeffs)
+            M = m.bone_template_orientation_matrices[None] + torch.einsum("ba,akij->bkij", coeffs,
+                                                                         m.bone_orientation_blendshapes)
+            rest_poses = roma.Rigid(linear=roma.special_procrustes(M), translation=heads).to_homogeneous()
+            if m.root_identity_orientation:
+                rest_poses[:, 0, :3, :3] = torch.eye(3, dtype=rest_poses.dtype)
+            rest = apply_linear_blendshape(template, shapes, coeffs.to(torch.float64))  # (B', k, 3)
+            self._subset_rest = None if ph_key is None else (ph_key, rest_poses, rest)
         bone_transforms, _ = m.get_bone_transforms(pose, rest_poses)
-        rest = apply_linear_blendshape(template, shapes, coeffs.to(torch.float64))  # (B', k, 3)
-        t = bone_transforms.to(torch.float64)[:, :, :3, :][:, bones]  # (B, k, 9, 3, 4)
-        blend = (weights[None, :, :, None, None] * t).sum(2)  # (B, k, 3, 4)
+        t = bone_transforms.to(torch.float64)[:, :, :3, :]  # (B, J, 3, 4)
+        blend = torch.einsum("kj,bjc->bkc", weights, t.reshape(*t.shape[:2], 12)).reshape(t.shape[0], -1, 3, 4)
         return (blend[..., :3] @ rest.unsqueeze(-1)).squeeze(-1) + blend[..., 3]
 
     def _pose(self, params: BodyParams, rest_offsets: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
