@@ -109,7 +109,7 @@ def test_a_broken_prior_file_is_a_clear_error(tmp_path, body):
 def test_the_fit_reports_the_prior_and_it_takes_the_pose_closer_in_3d(body):
     """Keypoints plus noisy 3D evidence (the GT joints with 4 cm noise, as a detector's world landmarks): the prior,
     fitted to the sampler the poses come from, takes the fit closer to the truth (PA-MPJPE) on most samples and on
-    average. (With 2D keypoints alone the prior does not reliably pick the right depth mode: measured, not pinned.)"""
+    average. With 2D keypoints alone it did not reliably pick the right depth mode, so there it is off by default."""
     from mgt.data.generate import GenerateConfig, synthesize
     from mgt.evaluation.fit_benchmark import body_errors, synthetic_keypoints
     from mgt.fitting.fit import FitConfig, body_keypoints, fit_body
@@ -133,3 +133,8 @@ def test_the_fit_reports_the_prior_and_it_takes_the_pose_closer_in_3d(body):
         errs.append((e_off, e_on))
     assert sum(wins) >= 4, errs
     assert np.mean([e[1] for e in errs]) < np.mean([e[0] for e in errs]), errs
+    # from 2D keypoints alone the prior is off by default (w_pose_prior_2d = 0), on when asked
+    _, info = fit_body(kp, camera, body)
+    assert "pose_prior" not in info["loss_terms"]
+    _, info = fit_body(kp, camera, body, cfg=FitConfig(w_pose_prior_2d=0.1))
+    assert info["loss_terms"]["pose_prior"] >= 0

@@ -6,7 +6,8 @@ Backends: ``anny`` (default, open) and ``smpl`` (SMPL from a user-supplied ``.pk
 
 Body knowledge beside the backends: ``mgt.body.skeleton`` (Anny's anatomical frames and joint limits:
 ``joint_limits``, ``anatomical_angles``, ``clip_to_limits``, ``within_limits``), ``mgt.body.collision`` (the
-self-intersection estimate ``self_intersection_depth``), ``mgt.body.anny_keypoints`` (Anny's COCO-17 regressor and
+self-intersection estimate ``self_intersection_depth``), ``mgt.body.pose_prior`` (the fit's pose prior over the
+major bones' anatomical angles, ``load_pose_prior``), ``mgt.body.anny_keypoints`` (Anny's COCO-17 regressor and
 its forward-kinematics fast path) and ``mgt.body.labels``. May import mesh_ops and third-party packages only.
 """
 

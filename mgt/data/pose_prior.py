@@ -2,9 +2,9 @@
 
 The fit's prior (``mgt.body.pose_prior.PosePrior``) is a Gaussian mixture over the anatomical angles (radians) of
 ``PRIOR_BONES``, fitted here to poses drawn by ``mgt.data.poses.sample_pose`` exactly as the generator draws them
-(uniform category, mirrored at random). ``build_pose_prior`` samples and fits (scikit-learn's ``GaussianMixture``,
-a development dependency: the shipped ``mgt/assets/pose_prior_anny.npz`` is read with numpy alone);
-``python scripts/build_pose_prior.py`` is the command that wrote the shipped file.
+(uniform category, mirrored at random): ``sample_prior_poses`` draws, ``fit_pose_prior`` fits (scikit-learn's
+``GaussianMixture``, a development dependency: the shipped ``mgt/assets/pose_prior_anny.npz`` is read with numpy
+alone); ``python scripts/build_pose_prior.py`` is the command that wrote the shipped file.
 """
 
 from __future__ import annotations
@@ -12,7 +12,6 @@ from __future__ import annotations
 import numpy as np
 
 from mgt.body.base import BodyModel
-from mgt.body.pose_prior import PRIOR_BONES, prior_angles
 from mgt.data.poses import sample_pose
 
 
@@ -62,13 +61,4 @@ def fit_pose_prior(angles: np.ndarray, components: int, seed: int, reg_covar_deg
             "log_likelihood": float(gm.score(x))}
 
 
-def build_pose_prior(body: BodyModel, count: int, components: int, seed: int, progress: bool = False) -> dict:
-    """Sample ``count`` poses (seed ``seed``) and fit the mixture: ``fit_pose_prior``'s dict plus ``bones``."""
-    rots, cats = sample_prior_poses(body, count, seed, progress=progress)
-    out = fit_pose_prior(prior_angles(body, rots), components, seed)
-    out["bones"] = np.array(PRIOR_BONES)
-    out["categories"] = np.array(sorted(set(cats)))
-    return out
-
-
-__all__ = ["build_pose_prior", "fit_pose_prior", "sample_prior_poses"]
+__all__ = ["fit_pose_prior", "sample_prior_poses"]

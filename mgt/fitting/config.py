@@ -33,8 +33,11 @@ class FitConfig:
     w_limits: float = 50.0  # per squared radian outside a joint limit
     w_pose: float = 0.01  # L2 of the anatomical angles divided by the half range of each joint
     w_pose_prior: float = 0.1  # negative log-density of the major bones' angles under the pose prior (a Gaussian
-    # mixture fitted to the project's pose sampler, mgt.body.pose_prior), per angle; 0 = off (chosen on 40 val
-    # renders among 0.01-1: 0.3 and above pull poses off their keypoints, docs/experiments.md)
+    # mixture fitted to the project's pose sampler, mgt.body.pose_prior), per angle, in fits with world landmarks
+    # (3D evidence, the photo chain); 0 = off (chosen on 40 val renders among 0.01-1: 0.3 and above pull poses off
+    # their keypoints, docs/experiments.md)
+    w_pose_prior_2d: float = 0.0  # the same in fits from 2D keypoints alone: off, as there the prior picked the
+    # wrong depth mode as often as the right one and moved the body off its keypoints (docs/experiments.md)
     w_phenotype: float = 0.02  # L2 of the phenotype change from its initial value
     w_silhouette: float = 1.0  # mean squared outside distance of the projected vertices, per (sigma_m)^2
     w_temporal: float = 0.3  # mean squared 3D keypoint velocity (m / frame), per (sigma_m)^2
@@ -60,8 +63,8 @@ class FitConfig:
         for key in ("sigma_m", "global_sigma_m", "pose_sigma_m", "adam_lr", "world_sigma_m"):
             if not float(getattr(self, key)) > 0:
                 raise ValueError(f"cfg.{key}: expected > 0, got {getattr(self, key)}")
-        for key in ("w_keypoints", "w_limits", "w_pose", "w_pose_prior", "w_phenotype", "w_silhouette", "w_temporal",
-                    "w_world"):
+        for key in ("w_keypoints", "w_limits", "w_pose", "w_pose_prior", "w_pose_prior_2d", "w_phenotype",
+                    "w_silhouette", "w_temporal", "w_world"):
             v = float(getattr(self, key))
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"cfg.{key}: expected a finite value >= 0, got {v}")

@@ -222,7 +222,8 @@ class _Problem:
         self.t = torch.as_tensor(camera.t)
         self.idx = _bone_indices(body, cfg.bones)
         self.frames, self.lo, self.hi, self.scale = _limits(body, self.idx)
-        self.prior = load_pose_prior(body) if cfg.w_pose_prior > 0 else None
+        self.w_prior = float(cfg.w_pose_prior if world is not None else cfg.w_pose_prior_2d)
+        self.prior = load_pose_prior(body) if self.w_prior > 0 else None
         if self.prior is not None:  # the prior's bones: their rows in the full rotations, their anatomical frames
             labels = list(body.bone_labels)
             self.prior_idx = torch.as_tensor([labels.index(b) for b in self.prior.bones])
@@ -303,7 +304,7 @@ class _Problem:
             out["pose"] = cfg.w_pose * (a / self.scale).pow(2).sum((-1, -2))
             if self.prior is not None:
                 ap = torch.einsum("aij,baj->bai", self.prior_frames, self.bones(s)[:, self.prior_idx])
-                out["pose_prior"] = cfg.w_pose_prior * self.prior.nll(ap.reshape(len(ap), -1)) / self.prior.dim
+                out["pose_prior"] = self.w_prior * self.prior.nll(ap.reshape(len(ap), -1)) / self.prior.dim
             ph = self.phenotype(s)
             out["phenotype"] = cfg.w_phenotype * (ph - self.ph0).pow(2).sum(-1)
         if use_mask and verts is not None:
