@@ -210,6 +210,28 @@ def test_mask_keeps_the_body_inside_the_silhouette(body, samples, fits):
         fit_body(s["keypoints"], s["camera"], body, mask=np.roll(mask, SIZE // 2, axis=1) & ~mask)
 
 
+def test_a_body_cut_off_by_the_frame_keeps_its_legs_below_it(body, samples):
+    """The image cut below the hips (the mask reaches the bottom border): the mask term leaves the legs beyond the
+    frame free - the visible keypoints fit as well as without the mask (before: 6.7 and 9.5 px against 2.0 and 1.0
+    px on these two samples). A mask that reaches no border keeps its terms (the other tests)."""
+    from mgt.render.camera import Camera
+
+    for s in samples[:2]:
+        cam = s["camera"]
+        kp = s["keypoints"].copy()
+        hips = kp[11:13, 1].mean()
+        cut = int(hips + 0.25 * (kp[13:15, 1].mean() - hips))  # a quarter of the way from the hips to the knees
+        top = Camera(K=cam.K, R=cam.R, t=cam.t, width=cam.width, height=cut)
+        kp[kp[:, 1] > cut - 1, 2] = 0.0  # what the frame cuts off is not seen
+        mask = (s["arrays"]["mask"] > 0).reshape(SIZE, SIZE)[:cut]
+        assert mask[-1].any() and not mask[0].any()  # the person reaches the bottom border only
+        _, free = fit_body(kp, top, body)
+        _, masked = fit_body(kp, top, body, mask=mask)
+        assert masked["reprojection_px"] < free["reprojection_px"] + 1.0, (masked["reprojection_px"],
+                                                                          free["reprojection_px"])
+        assert masked["loss_terms"]["silhouette"] < 0.02
+
+
 def test_bad_inputs(body, samples):
     s = samples[0]
     kp = s["keypoints"].copy()

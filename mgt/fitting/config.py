@@ -23,7 +23,8 @@ class FitConfig:
     pose_iters: int = 100  # stage 2: + bone rotations (cheap: keypoints by forward kinematics only; 150 -> 100:
     # -25 % time, +0.6 % MPJPE on 40 val renders, experiments.md)
     shape_iters: int = 20  # stage 3: + phenotype (+ silhouette with a mask); poses the whole mesh
-    refine_iters: int = 40  # stage 4: the pose again with the final phenotype (keypoint terms only by default)
+    refine_iters: int = 20  # stage 4: the pose again with the final phenotype (40 -> 20: -14 % time with a mask,
+    # +0.3 % MPJPE on 40 val renders, docs/experiments.md)
     sequence_iters: int = 60  # later frames of fit_sequence: one stage (pose, orientation, translation)
     adam_lr: float = 0.03  # Adam step on the (well-scaled) variables; Adam runs 4x the iterations above
     sigma_m: float = 0.08  # Geman-McClure scale of the reprojection residual, metres at the body's depth

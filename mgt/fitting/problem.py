@@ -234,6 +234,9 @@ class _Problem:
         self.dist = None
         if mask is not None:
             self.dist = torch.as_tensor(_mask_distance(mask, camera, name=f"{name}: mask"))
+            inside = self.dist == 0
+            # the image borders the person is cut off by (the mask reaches them): left, right, top, bottom
+            self.cut_borders = tuple(bool(x.any()) for x in (inside[:, 0], inside[:, -1], inside[0], inside[-1]))
             n = body.n_vertices
             k = min(int(cfg.silhouette_vertices), n)
             self.sil_idx = torch.as_tensor(np.linspace(0, n - 1, k).round().astype(np.int64))
@@ -330,7 +333,13 @@ class _Problem:
                                             padding_mode="border", align_corners=True)[:, 0, 0]
         beyond = torch.relu(-uv[..., 0]) + torch.relu(uv[..., 0] - (w - 1)) + torch.relu(-uv[..., 1]) + \
             torch.relu(uv[..., 1] - (h - 1))
-        return torch.relu(d + beyond - 0.5) / self.ppm  # half a pixel of slack for the mask's own edge
+        out = torch.relu(d + beyond - 0.5) / self.ppm  # half a pixel of slack for the mask's own edge
+        # beyond a border the mask reaches (a person cut off by the frame) the image says nothing: the legs below the
+        # frame are free; beyond a border the person does not reach, the distance keeps growing
+        left, right, top, bottom = self.cut_borders
+        free = ((uv[..., 0] < 0) & left) | ((uv[..., 0] > w - 1) & right) | ((uv[..., 1] < 0) & top) | \
+            ((uv[..., 1] > h - 1) & bottom)
+        return torch.where(free, torch.zeros_like(out), out)
 
     # ------------------------------------------------------------------ initialisation
     def initial_states(self, n_yaw: int) -> _State:
