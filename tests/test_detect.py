@@ -267,6 +267,72 @@ def test_mirror_check_keeps_agreeing_reads_and_takes_a_surer_disagreeing_one():
     assert mirror_checked(direct, []) == (direct, False)
 
 
+def test_upside_down_by_hand():
+    from mgt.detect.detector import upside_down
+
+    mask = np.zeros((100, 60), bool)
+    pts = np.zeros((33, 2))
+    pts[0:11, 1] = 10.0  # face at the top
+    pts[11:13, 1] = 25.0  # shoulders
+    pts[23:25, 1] = 55.0  # hips
+    pts[25:, 1] = 90.0
+    assert not upside_down(_person(pts, mask))
+    flipped = pts.copy()
+    flipped[:, 1] = 100.0 - flipped[:, 1]
+    assert upside_down(_person(flipped, mask))
+    bowing = pts.copy()
+    bowing[0:11, 1] = 60.0  # the head down below the hips, the shoulders still above (touching the toes)
+    assert not upside_down(_person(bowing, mask))
+
+
+class _TurnedDetector:
+    """A stand-in detector: one detection whose ROI is turned round; a turned ROI reads the person upside down, an
+    unturned one (the whole-image read) reads them upright."""
+
+    def __init__(self, whole_image_finds: bool):
+        self.whole_image_finds = whole_image_finds
+
+    def detections(self, image, min_score):
+        return [(np.array([10.0, 10.0, 50.0, 90.0]), np.array([[30.0, 55.0], [30.0, 100.0]]), 0.9)]
+
+    def person(self, image, roi, score=1.0, box=None, min_presence=0.5):
+        pts = np.zeros((33, 2))
+        pts[:, 0] = 30.0
+        pts[0:11, 1], pts[11:13, 1], pts[23:25, 1], pts[25:, 1] = 10.0, 25.0, 55.0, 90.0
+        turned = abs(roi[2]) > np.pi / 2
+        if turned:
+            pts[:, 1] = 100.0 - pts[:, 1]
+        p = _person(pts, np.ones(image.shape[:2], bool))
+        from dataclasses import replace
+
+        return replace(p, roi=roi, presence=1.0 if turned or self.whole_image_finds else 0.0)
+
+
+def test_an_upside_down_read_of_a_turned_roi_gives_way_to_an_upright_one():
+    """The detector's ROI turned round (raised arms, on the renders) reads the person upside down; the upright
+    whole-image read is taken instead, and the turned read only where nothing else finds the person."""
+    from mgt.detect.detector import detect_people, upside_down
+
+    image = np.zeros((100, 60, 3), np.uint8)
+    people = detect_people(image, _TurnedDetector(True), max_people=1, mirror_check=False)
+    assert len(people) == 1 and not upside_down(people[0]) and people[0].roi[2] == 0.0
+    people = detect_people(image, _TurnedDetector(False), max_people=1, mirror_check=False)
+    assert len(people) == 1 and upside_down(people[0])  # e.g. a photo turned upside down: still found
+
+
+def test_a_photo_turned_upside_down_still_gives_its_person(astronaut, detector):
+    import cv2
+
+    from mgt.detect.detector import detect_people
+
+    im = np.ascontiguousarray(cv2.imread(str(astronaut))[..., ::-1])
+    up = detect_people(im, detector, max_people=1)[0]
+    down = detect_people(np.ascontiguousarray(im[::-1, ::-1]), detector, max_people=1)
+    assert len(down) == 1
+    nose = 511.0 - down[0].landmarks[0, :2]  # back in the upright photo's pixels
+    assert np.linalg.norm(nose - up.landmarks[0, :2]) < 15, (nose, up.landmarks[0, :2])
+
+
 def test_a_mirrored_photo_reads_the_same_person(astronaut, detector):
     import cv2
 

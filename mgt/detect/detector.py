@@ -9,6 +9,7 @@ nothing new appears or ``max_people`` are found. People come out largest first (
 from __future__ import annotations
 
 import logging
+import math
 import os
 import sys
 from dataclasses import dataclass, field, replace
@@ -32,6 +33,12 @@ MIRROR_DISAGREE = 0.06
 # a mirrored read is the same person's when this much of the smaller of the two masks lies inside the other (a
 # failed read may hold only part of the person)
 MIRROR_SAME_PERSON = 0.5
+# The detector's ROI sometimes comes turned round (rotation near 180 deg) for a standing person with raised arms, and
+# the landmarks read from it are upside down; every such read on the 200 test and 400 training renders was wrong.
+# A detection whose ROI is turned more than TURNED_ROI_DEG from upright and whose read has the head and shoulders
+# below the hips is set aside: the other detections, the whole-image read and the mirror check then find the person,
+# and the set-aside read is used only where none does (a photo turned upside down, a handstand).
+TURNED_ROI_DEG = 90.0
 
 
 def _mirror_permutation() -> np.ndarray:
@@ -275,6 +282,14 @@ def mirror_checked(person: Person, mirrored: list[Person]) -> tuple[Person, bool
     return replace(q, score=person.score), True
 
 
+def upside_down(person: Person) -> bool:
+    """Whether the read's face (landmarks 0-10) and shoulders (11, 12) both lie below its hips (23, 24) in the
+    image (image y grows downward)."""
+    y = person.landmarks[:, 1]
+    hips = y[23:25].mean()
+    return bool(y[0:11].mean() > hips and y[11:13].mean() > hips)
+
+
 def detect_people(image, detector: PoseDetector | None = None, max_people: int = 4,
                   min_score: float = MIN_DETECTION_SCORE, min_presence: float = MIN_PRESENCE,
                   whole_image: bool = True, name: str = "image", mirror_check: bool = True) -> list[Person]:
@@ -297,6 +312,7 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
         raise ValueError(f"max_people: expected >= 1, got {max_people}")
     detector = detector or PoseDetector()
     people: list[Person] = []
+    turned: list[Person] = []  # upside-down reads of turned ROIs: used only where nothing else finds the person
     work = image
     for _ in range(int(max_people)):
         added = False
@@ -308,6 +324,11 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
             person = detector.person(image, bp.roi_from_points(kps[0], kps[1]), score=score, box=box,
                                      min_presence=min_presence)
             if person.presence < min_presence or _is_known(person.landmarks[23:25, :2].mean(0), people):
+                continue
+            if abs(math.degrees(person.roi[2])) > TURNED_ROI_DEG and upside_down(person):
+                log.debug("set aside an upside-down read from a turned detection ROI (%.0f deg)",
+                          math.degrees(person.roi[2]))
+                turned.append(person)
                 continue
             people.append(person)
             added = True
@@ -321,6 +342,9 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
         h, w = image.shape[:2]
         person = detector.person(image, bp.letterbox_roi(w, h), score=0.0, min_presence=min_presence)
         if person.presence >= min_presence and person.area() > 0:
+            people.append(person)
+    for person in turned:  # e.g. a photo turned upside down, or a handstand: nothing but the turned read sees them
+        if len(people) < max_people and not _is_known(person.landmarks[23:25, :2].mean(0), people):
             people.append(person)
     if mirror_check and people:
         w = image.shape[1]
