@@ -581,3 +581,33 @@ def test_fit_keypoints_drop_the_doubtful_joints_of_limbs_cut_off_or_unseen():
     kept = fit[:, 2] > 0
     np.testing.assert_array_equal(fit[kept], full[kept])
     np.testing.assert_array_equal(fit[:, :2], full[:, :2])  # positions unchanged
+
+
+def test_unseen_legs_stand_under_a_leaning_photographer(detector, body):
+    """scikit-image's camera.png: a man leaning over a camera, legs below the frame and under a coat (no knee or
+    ankle keypoint). Without the unseen-leg term his legs followed the leaning pelvis (a plank, thighs 43 deg from
+    the image's down direction); with it they stand (thighs within ~25 deg), the visible keypoints fit as well."""
+    skimage = pytest.importorskip("skimage")
+    from mgt.detect.detector import detect_people
+    from mgt.detect.formats import coco17_world, fit_keypoints
+    from mgt.fitting.fit import FitConfig, fit_body
+    from mgt.inference.inputs import read_camera, read_image
+
+    img = read_image(Path(skimage.__file__).parent / "data" / "camera.png")
+    cam = read_camera(None, img.shape[1], img.shape[0])
+    p = detect_people(img, detector, max_people=1)[0]
+    kp = fit_keypoints(p)
+    assert not (kp[13:17, 2] > 0).any()  # no knee, no ankle
+
+    def thigh_from_down(w):
+        _, info = fit_body(kp, cam, body, mask=p.binary_mask(), world=coco17_world(p),
+                           cfg=FitConfig(refine_silhouette=False, w_unseen_legs=w))
+        k = np.asarray(info["keypoints3d"])
+        t = (k[13:15] - k[11:13]) / np.linalg.norm(k[13:15] - k[11:13], axis=1, keepdims=True)
+        return np.degrees(np.arccos(np.clip(t @ cam.R[1], -1, 1))).max(), info
+
+    off, info_off = thigh_from_down(0.0)
+    on, info_on = thigh_from_down(FitConfig().w_unseen_legs)
+    assert on < 30.0 < off - 5.0, (on, off)
+    assert "unseen_legs" in info_on["loss_terms"] and "unseen_legs" not in info_off["loss_terms"]
+    assert info_on["reprojection_px"] < info_off["reprojection_px"] + 1.0

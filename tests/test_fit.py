@@ -210,6 +210,12 @@ def test_mask_keeps_the_body_inside_the_silhouette(body, samples, fits):
         fit_body(s["keypoints"], s["camera"], body, mask=np.roll(mask, SIZE // 2, axis=1) & ~mask)
 
 
+def test_seen_legs_get_no_unseen_leg_term(fits):
+    """The unseen-leg term (a leg with neither knee nor ankle keypoint stands) is absent where the legs are seen."""
+    for _, info in fits:
+        assert "unseen_legs" not in info["loss_terms"]
+
+
 def test_a_body_cut_off_by_the_frame_keeps_its_legs_below_it(body, samples):
     """The image cut below the hips (the mask reaches the bottom border): the mask term leaves the legs beyond the
     frame free - the visible keypoints fit as well as without the mask (before: 6.7 and 9.5 px against 2.0 and 1.0

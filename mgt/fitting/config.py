@@ -40,6 +40,9 @@ class FitConfig:
     w_pose_prior_2d: float = 0.0  # the same in fits from 2D keypoints alone: off, as there the prior picked the
     # wrong depth mode as often as the right one and moved the body off its keypoints (docs/experiments.md)
     w_phenotype: float = 0.02  # L2 of the phenotype change from its initial value
+    w_unseen_legs: float = 1.0  # a leg with neither knee nor ankle keypoint (cut off by the frame, hidden) stands:
+    # thigh and shin within unseen_leg_tol_deg of the image's down direction, squared cosine gap beyond it
+    unseen_leg_tol_deg: float = 25.0
     w_silhouette: float = 1.0  # mean squared outside distance of the projected vertices, per (sigma_m)^2
     w_temporal: float = 0.3  # mean squared 3D keypoint velocity (m / frame), per (sigma_m)^2
     w_world: float = 10.0  # Geman-McClure 3D error against a detector's world landmarks (when given)
@@ -65,7 +68,7 @@ class FitConfig:
             if not float(getattr(self, key)) > 0:
                 raise ValueError(f"cfg.{key}: expected > 0, got {getattr(self, key)}")
         for key in ("w_keypoints", "w_limits", "w_pose", "w_pose_prior", "w_pose_prior_2d", "w_phenotype",
-                    "w_silhouette", "w_temporal", "w_world"):
+                    "w_unseen_legs", "w_silhouette", "w_temporal", "w_world"):
             v = float(getattr(self, key))
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"cfg.{key}: expected a finite value >= 0, got {v}")
@@ -73,6 +76,8 @@ class FitConfig:
             raise ValueError("cfg.yaw_hypotheses and cfg.keep_hypotheses must be >= 1")
         if int(self.min_keypoints) < 2:
             raise ValueError(f"cfg.min_keypoints: expected >= 2, got {self.min_keypoints}")
+        if not 0.0 <= float(self.unseen_leg_tol_deg) < 180.0:
+            raise ValueError(f"cfg.unseen_leg_tol_deg: expected a value in [0, 180), got {self.unseen_leg_tol_deg}")
         if not 0.0 <= float(self.min_confidence) < 1.0:
             raise ValueError(f"cfg.min_confidence: expected a value in [0, 1), got {self.min_confidence}")
 

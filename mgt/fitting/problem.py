@@ -223,6 +223,10 @@ class _Problem:
         self.idx = _bone_indices(body, cfg.bones)
         self.frames, self.lo, self.hi, self.scale = _limits(body, self.idx)
         self.w_prior = float(cfg.w_pose_prior if world is not None else cfg.w_pose_prior_2d)
+        # legs with neither knee nor ankle seen, as (hip, knee, ankle) rows; the image's down direction in world axes
+        self.unseen_legs = [leg for leg in ((11, 13, 15), (12, 14, 16)) if not (self.valid[leg[1]] or
+                                                                                  self.valid[leg[2]])]
+        self.down = torch.as_tensor(np.asarray(camera.R, np.float64)[1])
         self.prior = load_pose_prior(body) if self.w_prior > 0 else None
         if self.prior is not None:  # the prior's bones: their rows in the full rotations, their anatomical frames
             labels = list(body.bone_labels)
@@ -310,6 +314,15 @@ class _Problem:
                 out["pose_prior"] = self.w_prior * self.prior.nll(ap.reshape(len(ap), -1)) / self.prior.dim
             ph = self.phenotype(s)
             out["phenotype"] = cfg.w_phenotype * (ph - self.ph0).pow(2).sum(-1)
+            if self.unseen_legs and cfg.w_unseen_legs > 0:
+                c_tol = math.cos(math.radians(cfg.unseen_leg_tol_deg))
+                gap = []
+                for hip, knee, ankle in self.unseen_legs:
+                    for a, b in ((hip, knee), (knee, ankle)):
+                        seg = kp_w[:, b] - kp_w[:, a]
+                        cos = (seg @ self.down) / seg.norm(dim=-1).clamp_min(1e-9)
+                        gap.append(torch.relu(c_tol - cos).pow(2))
+                out["unseen_legs"] = cfg.w_unseen_legs * torch.stack(gap, -1).sum(-1)
         if use_mask and verts is not None:
             vw = self.to_world(s, verts)
             vuv, _ = self.project(vw)
