@@ -19,6 +19,15 @@ def test_unique_edges_of_a_tetrahedron():
     assert e.tolist() == [[0, 1], [0, 2], [0, 3], [1, 2], [1, 3], [2, 3]]
 
 
+def test_unique_edges_match_a_row_unique_on_random_meshes():
+    rng = np.random.default_rng(0)
+    for n, m in [(5, 3), (50, 200), (3000, 8000)]:
+        faces = rng.integers(0, n, size=(m, 3))
+        e = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), axis=1)
+        assert np.array_equal(unique_edges(faces), np.unique(e, axis=0))
+    assert unique_edges(np.zeros((0, 3), dtype=np.int64)).shape == (0, 2)
+
+
 def test_faces_hash_is_stable_and_sensitive():
     h = faces_hash(TET)
     assert h == faces_hash(TET.astype(np.int32)) == faces_hash(np.asfortranarray(TET))
