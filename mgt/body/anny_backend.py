@@ -7,6 +7,8 @@ Owns ``AnnyBody``: the body-surface template, skinning weights, posing, and the 
 from __future__ import annotations
 
 import logging
+import sys
+import types
 
 import numpy as np
 import torch
@@ -18,13 +20,39 @@ from mgt.body.base import BodyModel, BodyParams
 log = logging.getLogger(__name__)
 
 
-def _import_anny():
-    try:
-        import warp
+def import_roma():
+    """``roma`` (the rotation library Anny uses) without the 1.3 s import of ``torch._dynamo`` it triggers.
 
-        warp.config.log_level = 40  # keep Warp's start-up banner off stdout
-    except ImportError:  # pragma: no cover - anny depends on warp
-        pass
+    roma's ``mappings`` module wraps two autograd functions in ``torch._dynamo.disable`` at import time, which
+    imports the whole compiler stack (half of a photo-only ``mgt reconstruct``'s start-up). The wrapper only acts
+    under ``torch.compile``, which the project never uses, so while roma is imported ``torch._dynamo`` is a
+    stand-in whose ``disable`` returns the function unchanged; it is removed again afterwards (a later ``import
+    torch._dynamo`` gets the real one). Where the compiler is already loaded, or the stand-in does not suffice for
+    the installed roma, roma is imported as usual.
+    """
+    if "roma" in sys.modules or "torch._dynamo" in sys.modules:
+        import roma
+
+        return roma
+    stand_in = types.ModuleType("torch._dynamo")
+    stand_in.disable = lambda fn=None, recursive=True, **_: fn
+    sys.modules["torch._dynamo"] = stand_in
+    try:
+        import roma
+    except Exception:  # a roma that needs more of the compiler: forget the partial import, import it for real
+        for name in [n for n in sys.modules if n == "roma" or n.startswith("roma.")]:
+            del sys.modules[name]
+        roma = None
+    finally:
+        del sys.modules["torch._dynamo"]
+        torch.__dict__.pop("_dynamo", None)
+    if roma is None:
+        import roma
+    return roma
+
+
+def _import_anny():
+    import_roma()
     import anny
 
     return anny
@@ -37,16 +65,17 @@ class AnnyBody(BodyModel):
     """Anny restricted to its body surface: the largest connected component (13348 vertices).
 
     Anny's eyes and mouth parts are separate components and are dropped; ``index_map`` maps template
-    vertex k to Anny vertex ``index_map[k]``. Z is up, units are metres. The first construction on a
-    machine compiles Anny's kernels (about a minute); later ones take well under a second.
+    vertex k to Anny vertex ``index_map[k]``. Z is up, units are metres.
     """
 
     name = "anny"
 
     def __init__(self):
         anny = _import_anny()
-        log.info("building the Anny body model (the first run on a machine compiles kernels)")
-        self._model = anny.Anny()
+        log.info("building the Anny body model")
+        # dense linear blend skinning in torch ("lbs"): the same posing as Anny's default Warp kernels (to round-off)
+        # without importing Warp (0.5 s of start-up) or compiling its kernels on a new machine
+        self._model = anny.Anny(skinning_method="lbs")
         full_faces = self._model.get_triangular_faces().cpu().numpy().astype(np.int64)
         full_verts = self._model.template_vertices.detach().cpu().numpy().astype(np.float64)
         _, faces, index_map = largest_component(full_verts, full_faces)
@@ -90,6 +119,93 @@ class AnnyBody(BodyModel):
         params.phenotype = phenotype.to(torch.float64)
         return self.pose(params)
 
+    def _cached_orientations(self) -> bool:
+        """Whether Anny's rest bone orientations are the set-up ``rest_model`` mirrors."""
+        m = self._model
+        return getattr(m, "bone_orientation", None) == "cached" and getattr(m, "rest_orientation_refiner", None) is None
+
+    def rest_model(self, coeffs: torch.Tensor, template: torch.Tensor | None = None,
+                   shapes: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Anny's rest model ("cached" bone orientations) for blend-shape coefficients (B, C).
+
+        The steps of Anny's ``_get_cached_rest_model``: bone heads and rest vertices are linear in the coefficients,
+        each bone's rest orientation the special Procrustes rotation of its precomputed cross-covariance; the
+        homogeneous matrices are assembled here rather than through ``roma.Rigid`` (whose shape broadcasting imports
+        torch's symbolic-shape machinery, 0.35 s of start-up).
+
+        Args:
+            coeffs: (B, C) blend-shape coefficients (``_get_phenotype_blendshape_coefficients``).
+            template / shapes: the rest vertices (k, 3) and their blend shapes (C, k, 3) to use; default: all of
+                Anny's vertices.
+        Returns:
+            rest bone poses (B, J, 4, 4) and rest vertices (B, k, 3).
+        """
+        m = self._model
+        if not self._cached_orientations():
+            if template is not None:
+                raise ValueError("rest_model: a vertex subset needs Anny's 'cached' bone orientations")
+            rest = m.get_rest_model(coeffs)
+            return rest["rest_bone_poses"], rest["rest_vertices"]
+        roma = import_roma()
+        template = m.template_vertices if template is None else template
+        shapes = m.blendshapes if shapes is None else shapes
+        rest = template[None] + torch.einsum("cpd,bc->bpd", shapes, coeffs.to(shapes.dtype))
+        heads = m.template_bone_heads[None] + torch.einsum("cpd,bc->bpd", m.bone_heads_blendshapes, coeffs)
+        M = m.bone_template_orientation_matrices[None] + torch.einsum("ba,akij->bkij", coeffs,
+                                                                     m.bone_orientation_blendshapes)
+        R = roma.special_procrustes(M)
+        if m.root_identity_orientation:
+            R = torch.cat([torch.eye(3, dtype=R.dtype).expand_as(R[:, :1]), R[:, 1:]], dim=1)
+        bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=R.dtype).expand(*R.shape[:2], 1, 4)
+        return torch.cat([torch.cat([R, heads.unsqueeze(-1)], dim=-1), bottom], dim=-2), rest
+
+    def bone_transforms(self, pose: torch.Tensor, rest_poses: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Anny's forward kinematics in its "local-ref" pose parameterization (else Anny's own).
+
+        With rest poses ``[R_c | h_c]``, reference orientations ``U_c`` (Anny's, or R), delta transforms
+        ``[D_c | d_c]`` and parent p: ``W_0 = [U_0^T D_0 U_0 | U_0^T d_0]``, ``W_c = W_p [U_p^T D_c U_c | U_p^T (d_c +
+        A_p (h_c - h_p))]`` with ``A_p = U_p R_p^T`` (``A_0 = I``), evaluated one depth level at a time; the skinning
+        transforms are ``T_c = W_c [R_c | h_c]^-1``. The same as Anny's ``forward_kinematic`` to round-off, without
+        its ``roma.Rigid`` (whose first use imports torch's symbolic-shape machinery, 0.4 s).
+
+        Args:
+            pose: (B, J, 4, 4) delta transforms (``pose_inputs``); rest_poses: (B or 1, J, 4, 4).
+        Returns:
+            transforms T (B, J, 4, 4) and posed bone poses W (B, J, 4, 4).
+        """
+        m = self._model
+        if getattr(m, "pose_parameterization", None) != "local-ref":
+            return m.get_bone_transforms(pose, rest_poses)
+        levels, (local, order, inverse, parent) = m.kinematic_chain_levels, m.kinematic_chain_indices
+        batch = max(pose.shape[0], rest_poses.shape[0])
+        pose, rest_poses = pose.expand(batch, -1, -1, -1), rest_poses.expand(batch, -1, -1, -1)
+        R, h = rest_poses[..., :3, :3], rest_poses[..., :3, 3:]
+        D, d = pose[..., :3, :3], pose[..., :3, 3:]
+        ref = m.reference_bone_orientations
+        if ref is None:
+            U, q = R, h - h[:, parent]
+        else:
+            U = ref.to(R.dtype).expand_as(R)
+            A = U @ R.transpose(-1, -2)
+            A = torch.cat([torch.eye(3, dtype=R.dtype).expand_as(A[:, :1]), A[:, 1:]], dim=1)
+            q = A[:, parent] @ (h - h[:, parent])
+        Upt = U[:, parent].transpose(-1, -2)
+        M = D @ U
+        K = torch.cat([Upt @ M, Upt @ (d + q)], dim=-1)  # (B, J, 3, 4)
+        U0t = U[:, 0].transpose(-1, -2)
+        W0 = torch.cat([U0t @ M[:, 0], U0t @ d[:, 0]], dim=-1)  # (B, 3, 4)
+        K = K[:, order]
+        W = [W0[:, None]]
+        for first, last in levels[1:]:
+            Wp = W[-1][:, local[first:last]]
+            W.append(torch.cat([Wp[..., :3] @ K[:, first:last, :, :3],
+                                Wp[..., :3] @ K[:, first:last, :, 3:] + Wp[..., 3:]], dim=-1))
+        W = torch.cat(W, dim=1)[:, inverse]
+        rot = W[..., :3] @ R.transpose(-1, -2)
+        bottom = torch.tensor([0.0, 0.0, 0.0, 1.0], dtype=W.dtype).expand(*W.shape[:2], 1, 4)
+        T = torch.cat([torch.cat([rot, W[..., 3:] - rot @ h], dim=-1), bottom], dim=-2)
+        return T, torch.cat([W, bottom], dim=-2)
+
     def _pose_subset(self, params: BodyParams, index: torch.Tensor) -> torch.Tensor | None:
         """``_pose``'s vertices at template rows ``index`` (k,) only, or None where Anny's set-up is not the one
         this mirrors (then the caller poses every vertex).
@@ -98,11 +214,8 @@ class AnnyBody(BodyModel):
         kinematics and linear blend skinning with its sparse weights), with the blend shapes and the skinning
         restricted to the k vertices: the fit's silhouette and keypoint vertices are a fifth of the mesh.
         """
-        import roma
-        from anny.skinning.skinning import apply_linear_blendshape
-
         m = self._model
-        if getattr(m, "bone_orientation", None) != "cached" or getattr(m, "rest_orientation_refiner", None) is not None:
+        if not self._cached_orientations():
             return None
         key = index.numpy().tobytes()
         if getattr(self, "_subset_key", None) != key:
@@ -127,29 +240,30 @@ class AnnyBody(BodyModel):
             rest_poses, rest = cached[1], cached[2]
         else:
             coeffs = m._get_phenotype_blendshape_coefficients(phenotype, local, facial)
-            # Anny's _get_cached_rest_model without its rest vertices
-            heads = apply_linear_blendshape(m.template_bone_heads, m.bone_heads_blendshapes, coeffs)
-            M = m.bone_template_orientation_matrices[None] + torch.einsum("ba,akij->bkij", coeffs,
-                                                                         m.bone_orientation_blendshapes)
-            rest_poses = roma.Rigid(linear=roma.special_procrustes(M), translation=heads).to_homogeneous()
-            if m.root_identity_orientation:
-                rest_poses[:, 0, :3, :3] = torch.eye(3, dtype=rest_poses.dtype)
-            rest = apply_linear_blendshape(template, shapes, coeffs.to(torch.float64))  # (B', k, 3)
+            rest_poses, rest = self.rest_model(coeffs, template, shapes)
+            rest = rest.to(torch.float64)  # (B', k, 3)
             self._subset_rest = None if ph_key is None else (ph_key, rest_poses, rest)
-        bone_transforms, _ = m.get_bone_transforms(pose, rest_poses)
+        bone_transforms, _ = self.bone_transforms(pose, rest_poses)
         t = bone_transforms.to(torch.float64)[:, :, :3, :]  # (B, J, 3, 4)
         blend = torch.einsum("kj,bjc->bkc", weights, t.reshape(*t.shape[:2], 12)).reshape(t.shape[0], -1, 3, 4)
         return (blend[..., :3] @ rest.unsqueeze(-1)).squeeze(-1) + blend[..., 3]
 
     def _pose(self, params: BodyParams, rest_offsets: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        verts, heads = self.pose_all_vertices(params, rest_offsets)
+        return verts[:, self._index], heads
+
+    def pose_all_vertices(self, params: BodyParams,
+                          rest_offsets: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """All of Anny's vertices, eyes and mouth parts included, (B, V_anny, 3), and the posed bone heads (B, J, 3)
+        (``rest_offsets`` (B, n, 3) on the template vertices are skinned with them)."""
         m = self._model
         # The steps of anny.Anny.forward, with the rest vertices exposed so offsets can be skinned too.
         pose, phenotype, local, facial = m.get_tensor_inputs(pose_inputs(params.bone_rotations), params.phenotype,
                                                              None, None)
-        rest = m.get_rest_model(m._get_phenotype_blendshape_coefficients(phenotype, local, facial))
-        bone_transforms, bone_poses = m.get_bone_transforms(pose, rest["rest_bone_poses"])
-        rest_vertices = rest["rest_vertices"].expand(bone_transforms.shape[0], -1, -1)
+        rest_poses, rest_vertices = self.rest_model(m._get_phenotype_blendshape_coefficients(phenotype, local, facial))
+        bone_transforms, bone_poses = self.bone_transforms(pose, rest_poses)
+        rest_vertices = rest_vertices.expand(bone_transforms.shape[0], -1, -1)
         if rest_offsets is not None:
             rest_vertices = rest_vertices.index_add(1, self._index, rest_offsets.to(rest_vertices.dtype))
         verts = m.get_skinned_vertices(rest_vertices=rest_vertices, bone_transforms=bone_transforms)
-        return verts[:, self._index], bone_poses[:, :, :3, 3]
+        return verts, bone_poses[:, :, :3, 3]

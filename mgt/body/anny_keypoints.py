@@ -59,7 +59,10 @@ def coco17_regressor(body: AnnyBody) -> np.ndarray:
         rot = np.zeros((n_samples, len(body.bone_labels), 3))
         head = [i for i, b in enumerate(body.bone_labels) if b.startswith(("neck", "head"))]
         rot[1:, head] = rng.uniform(-0.3, 0.3, (n_samples - 1, len(head), 3))
-        verts = anny_full_vertices(model, phen, rot)  # (S, V_full, 3)
+        params = body.default_params(n_samples)
+        params.phenotype, params.bone_rotations = torch.as_tensor(phen), torch.as_tensor(rot)
+        with torch.no_grad():
+            verts = body.pose_all_vertices(params)[0].numpy()  # (S, V_full, 3)
         target = np.einsum("kv,svd->skd", full, verts)  # (S, 17, 3)
         tv = verts[:, index_map]  # (S, n, 3)
         for k in np.nonzero(off_template)[0]:
@@ -100,7 +103,7 @@ class AnnyKeypoints:
     """
 
     def __init__(self, body: AnnyBody, w: np.ndarray):
-        self.m = body._model
+        self.body, self.m = body, body._model
         if getattr(self.m, "pose_parameterization", "local-ref") != "local-ref":
             raise ValueError(f"AnnyKeypoints: expected Anny's 'local-ref' pose parameterization, got "
                              f"{self.m.pose_parameterization!r}")
@@ -131,12 +134,12 @@ class AnnyKeypoints:
             with torch.no_grad():
                 eye = pose_inputs(torch.zeros(phenotype.shape[0], self.n_bones, 3, dtype=torch.float64))
                 _, phen, local, facial = m.get_tensor_inputs(eye, phenotype.detach(), None, None)
-                rest = m.get_rest_model(m._get_phenotype_blendshape_coefficients(phen, local, facial))
-                r = rest["rest_vertices"].to(torch.float64)[:, self.index][:, self.used]  # (B', U, 3)
+                P, r = self.body.rest_model(m._get_phenotype_blendshape_coefficients(phen, local, facial))
+                P = P.to(torch.float64)  # (B', J, 4, 4)
+                r = r.to(torch.float64)[:, self.index][:, self.used]  # (B', U, 3)
                 rh = torch.cat([r, torch.ones_like(r[..., :1])], dim=-1)
                 # q_kj = sum_u w_ku skin_uj rh_u, as one matrix product over u (a three-operand einsum is ~20x slower)
                 q = torch.einsum("bkud,uj->bkjd", self.w[None, :, :, None] * rh[:, None], self.skin)  # (B', 17, J, 4)
-                P = rest["rest_bone_poses"].to(torch.float64)  # (B', J, 4, 4)
                 R, h = P[..., :3, :3], P[..., :3, 3]
                 U = R if self.ref is None else self.ref.expand_as(R)
                 A = U @ R.transpose(-1, -2)
