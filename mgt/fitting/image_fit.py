@@ -1,7 +1,7 @@
 """Fit a reconstructed mesh to the image: its silhouette to the person mask (both ways) and, when given, its
 joints to 2D keypoints. The topology never changes; face and hands keep their shape.
 
-Unknowns, coarse to fine (each stage L-BFGS, ``torch.optim.LBFGS``):
+Unknowns, coarse to fine (each stage L-BFGS, ``mgt.fitting.lbfgs``):
 
 1. a global translation (3D: moving along the camera ray scales the projection);
 2. with ``pose_iters`` and limb segments in the operators (``mgt.body.groups.limb_segments``): a rotation of each
@@ -48,6 +48,7 @@ from mesh_ops.projection import project
 from mesh_ops.rotations import exp_so3
 from mesh_ops.sparse_solve import SparseMatrix
 from mesh_ops.topology import uniform_laplacian
+from mgt.fitting.lbfgs import lbfgs
 from mgt.fitting.problem import geman_mcclure
 from mgt.render.camera import Camera
 
@@ -503,25 +504,24 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
 
     def run(params: list, iters: int, with_shape: bool, name: str) -> None:
         done = 0
-        opt = torch.optim.LBFGS(params, lr=1.0, max_iter=cfg.refresh_every, history_size=cfg.history,
-                                line_search_fn="strong_wolfe", tolerance_grad=1e-10, tolerance_change=1e-12)
         state = stage_state(params, with_shape)
+
+        def closure():
+            for p in params:
+                p.grad = None
+            v, d, lap_d = state()
+            loss = total(terms(v, with_shape, d, lap_d))
+            loss.backward()
+            return loss
+
         while done < iters:
-            opt.param_groups[0]["max_iter"] = min(cfg.refresh_every, iters - done)
-
-            def closure():
-                opt.zero_grad()
-                v, d, lap_d = state()
-                loss = total(terms(v, with_shape, d, lap_d))
-                loss.backward()
-                return loss
-
-            opt.step(closure)
+            # each round starts a new L-BFGS memory: refresh() changes the targets
+            lbfgs(closure, params, max_iter=min(cfg.refresh_every, iters - done),
+                  max_eval=cfg.refresh_every * 5 // 4, history=cfg.history, tol_grad=1e-10, tol_change=1e-12)
             done += cfg.refresh_every
             if not all(bool(torch.isfinite(p).all()) for p in params):
                 raise _Diverged
             refresh()
-            opt.state.clear()  # the targets changed: restart the L-BFGS memory
         with torch.no_grad():
             stages.append({"stage": name, "iterations": iters,
                            **{k: float(v) for k, v in terms(current(), with_shape).items()}})

@@ -17,6 +17,7 @@ import torch
 from mgt.body.base import BodyModel, BodyParams
 from mgt.fitting.config import FitConfig
 from mgt.fitting.keypoints import N_KEYPOINTS, check_keypoints
+from mgt.fitting.lbfgs import lbfgs
 from mgt.fitting.problem import _as_params, _check_mask_overlap, _Problem, _State, _Temporal, body_keypoints
 from mgt.render.camera import Camera
 
@@ -53,11 +54,9 @@ def _optimise(problem: _Problem, s: _State, names: tuple[str, ...], iters: int, 
         return total
 
     if cfg.optimizer == "lbfgs":
-        opt = torch.optim.LBFGS(leaves, lr=1.0, max_iter=iters, max_eval=int(iters * 1.25) + 1, history_size=20,
-                                tolerance_grad=1e-9, tolerance_change=1e-12, line_search_fn="strong_wolfe")
-
         def closure():
-            opt.zero_grad()
+            for t in leaves:
+                t.grad = None
             total = evaluate()
             if torch.isfinite(total):
                 total.backward()
@@ -68,7 +67,8 @@ def _optimise(problem: _Problem, s: _State, names: tuple[str, ...], iters: int, 
             return total
 
         try:
-            opt.step(closure)
+            lbfgs(closure, leaves, max_iter=iters, max_eval=int(iters * 1.25) + 1, history=20, tol_grad=1e-9,
+                  tol_change=1e-12)
         except RuntimeError as exc:  # pragma: no cover - numerical trouble: fall back to the best state
             log.warning("%s: L-BFGS stopped early (%s)", problem.name, exc)
     else:

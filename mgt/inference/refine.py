@@ -1,7 +1,7 @@
 """Detail refinement with a normal map (paper Sec. V-D, eq. 4-7), without changing the topology.
 
 Minimises ``L_normal + lambda L_smooth + beta L_position`` over the positions of the free vertices (all but
-the face and hand vertices, which stay fixed as in the paper) with ``torch.optim.LBFGS``:
+the face and hand vertices, which stay fixed as in the paper) with L-BFGS (``mgt.fitting.lbfgs``):
 
 * ``L_normal``: mean squared difference between the mesh's rendered camera-space normal map and the target
   normal map over the pixels inside the mask whose visible triangle has no fixed vertex (eq. 5);
@@ -29,6 +29,7 @@ import torch
 from mesh_ops.checks import check_mesh
 from mesh_ops.normals import vertex_normals_torch
 from mgt.body.groups import vertex_groups
+from mgt.fitting.lbfgs import lbfgs
 from mgt.render.camera import Camera
 
 
@@ -217,25 +218,25 @@ def refine(vertices: np.ndarray, faces: np.ndarray, camera: Camera, target_norma
         before = {k: float(val) for k, val in terms(base, fid, bary, tgt).items()}
     pixels = int(len(fid))
     done = 0
-    opt = torch.optim.LBFGS([x, *coarse], lr=1.0, max_iter=cfg.refresh_every, history_size=cfg.history,
-                            line_search_fn="strong_wolfe", tolerance_grad=1e-9, tolerance_change=1e-12)
+    unknowns = [x, *coarse]
     while done < cfg.iterations and len(x) and pixels:
-        opt.param_groups[0]["max_iter"] = min(cfg.refresh_every, cfg.iterations - done)
 
         def closure(fid=fid, bary=bary, tgt=tgt):
-            opt.zero_grad()
+            for p in unknowns:
+                p.grad = None
             loss = terms(assemble(x), fid, bary, tgt)["total"]
             loss.backward()
             return loss
 
-        opt.step(closure)
+        # each round starts a new L-BFGS memory: the loss changes with the new rasterization
+        lbfgs(closure, unknowns, max_iter=min(cfg.refresh_every, cfg.iterations - done),
+              max_eval=cfg.refresh_every * 5 // 4, history=cfg.history, tol_grad=1e-9, tol_change=1e-12)
         done += cfg.refresh_every
         with torch.no_grad():
             current = assemble(x).numpy().copy()
         if not np.isfinite(current).all():
             raise ValueError("refine: the optimisation diverged (non-finite vertices); try larger weights")
         fid, bary, tgt = raster(current)
-        opt.state.clear()  # the loss changed with the new rasterization: restart the L-BFGS memory
     with torch.no_grad():
         out = assemble(x).double().numpy().copy()
         after = {k: float(val) for k, val in terms(assemble(x), fid, bary, tgt).items()}
