@@ -183,3 +183,77 @@ def test_pose_vertices_with_a_constant_phenotype_reuse_only_that_phenotype(body)
     two = body.default_params(2)
     two.phenotype = torch.cat(ph)
     np.testing.assert_allclose(body.pose_vertices(two, idx).numpy(), body.pose(two)[:, idx].numpy(), atol=1e-12)
+
+
+def test_rest_model_and_forward_kinematics_equal_annys(body):
+    """``AnnyBody.rest_model`` / ``bone_transforms`` against Anny's own ``get_rest_model`` / ``get_bone_transforms``
+    (values and gradients in phenotype, bone rotations and a root translation; a batch-1 rest model broadcast), and
+    ``pose_all_vertices`` against Anny's own forward pass."""
+    from mgt.body.anny_keypoints import pose_inputs
+
+    m = body._model
+    rng = np.random.default_rng(7)
+    phen = torch.as_tensor(rng.uniform(0.0, 1.0, (3, len(body.phenotype_labels)))).requires_grad_(True)
+    rot = torch.as_tensor(rng.normal(0.0, 0.4, (3, len(body.bone_labels), 3))).requires_grad_(True)
+    shift = torch.as_tensor(rng.normal(0.0, 0.5, (3, 3))).requires_grad_(True)
+
+    def inputs():
+        pose, ph, local, facial = m.get_tensor_inputs(pose_inputs(rot), phen, None, None)
+        pose = torch.cat([torch.cat([pose[:, :1, :3, :3], (pose[:, 0, :3, 3] + shift)[:, None, :, None]], -1),
+                          pose[:, :1, 3:]], -2)
+        return torch.cat([pose, pose_inputs(rot)[:, 1:]], 1), m._get_phenotype_blendshape_coefficients(ph, local,
+                                                                                                        facial)
+
+    pose, coeffs = inputs()
+    ours_p, ours_v = body.rest_model(coeffs)
+    theirs = m.get_rest_model(coeffs)
+    np.testing.assert_allclose(ours_p.detach().numpy(), theirs["rest_bone_poses"].detach().numpy(), atol=1e-14)
+    np.testing.assert_allclose(ours_v.detach().numpy(), theirs["rest_vertices"].detach().numpy(), atol=1e-14)
+    for rest in (ours_p, ours_p[:1]):
+        t_ours, w_ours = body.bone_transforms(pose, rest)
+        t_theirs, w_theirs = m.get_bone_transforms(pose, rest)
+        np.testing.assert_allclose(t_ours.detach().numpy(), t_theirs.detach().numpy(), atol=1e-12)
+        np.testing.assert_allclose(w_ours.detach().numpy(), w_theirs.detach().numpy(), atol=1e-12)
+    g = torch.as_tensor(rng.normal(size=tuple(t_ours.shape)))
+    leaves = [phen, rot, shift]
+    g_ours = torch.autograd.grad((body.bone_transforms(*inputs()[:1], body.rest_model(inputs()[1])[0])[0] * g).sum(),
+                                 leaves)
+    g_theirs = torch.autograd.grad((m.get_bone_transforms(inputs()[0], m.get_rest_model(inputs()[1])["rest_bone_poses"])
+                                    [0] * g).sum(), leaves)
+    for a, b in zip(g_ours, g_theirs, strict=True):
+        assert b.abs().max() > 0.01
+        np.testing.assert_allclose(a.numpy(), b.numpy(), atol=1e-10)
+    p = body.default_params(3)
+    p.phenotype, p.bone_rotations = phen.detach(), rot.detach()
+    with torch.no_grad():
+        want = m(pose_parameters=pose_inputs(rot.detach()), phenotype_kwargs=phen.detach())["vertices"]
+        got = body.pose_all_vertices(p)[0]
+    assert got.shape == want.shape == (3, 13718, 3)
+    np.testing.assert_allclose(got.numpy(), want.numpy(), atol=1e-12)
+
+
+def test_building_posing_and_fitting_import_no_compiler_stack():
+    """Start-up: building Anny, posing and a keypoint fit never import torch._dynamo (1.3 s), Warp (0.5 s) or sympy
+    (0.4 s) - roma's import, Anny's Warp skinning, roma.Rigid's broadcasting and torch.optim each would."""
+    import subprocess
+    import sys
+
+    code = """
+import sys, numpy as np, torch
+from mgt.body import get_body_model
+from mgt.fitting.fit import fit_body
+from mgt.fitting.problem import body_keypoints
+from mgt.render.camera import Camera
+body = get_body_model("anny")
+p = body.default_params(1)
+p.bone_rotations[0, body.bone_labels.index("upperarm01.L")] = torch.tensor([0.0, 0.0, 0.8])
+cam = Camera.look_at(eye=[0.0, -4.0, 1.0], target=[0.0, 0.0, 0.9], width=160, height=160, fov_deg=40)
+uv, _ = cam.project(body_keypoints(body, p)[0].numpy())
+kp = np.concatenate([uv, np.ones((17, 1))], axis=1)
+params, info = fit_body(kp, cam, body)
+assert info["reprojection_px"] < 3.0, info["reprojection_px"]
+print("LOADED", [m for m in ("torch._dynamo", "warp", "sympy") if m in sys.modules])
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert "LOADED []" in out.stdout, out.stdout
