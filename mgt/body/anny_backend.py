@@ -246,7 +246,9 @@ class AnnyBody(BodyModel):
         bone_transforms, _ = self.bone_transforms(pose, rest_poses)
         t = bone_transforms.to(torch.float64)[:, :, :3, :]  # (B, J, 3, 4)
         blend = torch.einsum("kj,bjc->bkc", weights, t.reshape(*t.shape[:2], 12)).reshape(t.shape[0], -1, 3, 4)
-        return (blend[..., :3] @ rest.unsqueeze(-1)).squeeze(-1) + blend[..., 3]
+        # each vertex's (3 x 4) on [r; 1] as one einsum (a batched matmul of k tiny matrices is ~7x slower)
+        rest_h = torch.cat([rest, torch.ones_like(rest[..., :1])], dim=-1).expand(blend.shape[0], -1, -1)
+        return torch.einsum("bkij,bkj->bki", blend, rest_h)
 
     def _pose(self, params: BodyParams, rest_offsets: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         verts, heads = self.pose_all_vertices(params, rest_offsets)
