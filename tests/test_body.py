@@ -115,6 +115,17 @@ def test_skinning_weights_and_regions(body):
     t = body.template_vertices
     assert t[regions["head"], 2].mean() > t[regions["torso"], 2].mean() > t[regions["foot"], 2].mean()
     assert t[regions["hand.L"], 0].mean() * t[regions["hand.R"], 0].mean() < 0  # opposite sides
+    # per vertex, by its dominant bone's name (a brute-force reference for the per-bone lookup)
+    from mgt.body.base import REGION_PREFIXES
+
+    rng = np.random.default_rng(0)
+    for i in rng.choice(len(t), 300, replace=False):
+        bone = str(body.bone_labels[int(w[i].argmax())])
+        part = [p for p, pre in REGION_PREFIXES.items() if bone.split(".")[0].rstrip("0123456789-") in pre]
+        assert [p for p in parts if regions[p][i]] == part, (i, bone)
+        for side in ("L", "R"):
+            if f"{part[0]}.{side}" in regions:
+                assert regions[f"{part[0]}.{side}"][i] == bone.endswith("." + side), (i, bone, side)
 
 
 def test_rest_offsets_are_skinned_and_joints_returned(body):

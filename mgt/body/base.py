@@ -214,14 +214,16 @@ class BodyModel(ABC):
             dict part name -> (n,) bool, for the parts in ``REGION_PREFIXES`` (left/right merged and also
             split with ``.L`` / ``.R`` suffixes where the bones are sided).
         """
-        w = self.skinning_weights()
-        dominant = np.asarray(self.bone_labels, dtype=object)[w.argmax(axis=1)]
+        dominant = self.skinning_weights().argmax(axis=1)  # (n,) bone index
+        labels = [str(b) for b in self.bone_labels]
+        stems = [b.split(".")[0].rstrip("0123456789-") for b in labels]
         out: dict[str, np.ndarray] = {}
         for part, prefixes in REGION_PREFIXES.items():
-            base = np.array([str(b).split(".")[0].rstrip("0123456789-") in prefixes for b in dominant])
+            bone_in = np.array([s in prefixes for s in stems], dtype=bool)  # per bone, then per vertex
+            base = bone_in[dominant]
             out[part] = base
             for side in ("L", "R"):
-                sided = base & np.array([str(b).endswith("." + side) for b in dominant])
+                sided = base & np.array([b.endswith("." + side) for b in labels], dtype=bool)[dominant]
                 if sided.any():
                     out[f"{part}.{side}"] = sided
         return out
