@@ -277,3 +277,37 @@ def test_outline_vertices_from_the_occluding_contour_sit_on_the_outline(setup, b
     fits = {on: fit_to_image(v, body.faces, cam, target, ops, cfg=replace(FAST, outline_contour=on))[1]
             for on in (False, True)}
     assert fits[True]["iou_after"] > fits[False]["iou_after"]
+
+
+def test_map_samples_are_bilinear_inside_and_grow_beyond_the_image():
+    """``_sample_map`` against the four-corner bilinear formula (values and gradients), exact at pixel centres,
+    and the distance to the image added beyond it where the border value is outside the mask (> 0)."""
+    from mgt.fitting.image_fit import _sample_map
+
+    g = torch.Generator().manual_seed(0)
+    dmap = torch.rand(23, 17, generator=g, dtype=torch.float64) * 5
+    dmap[:, :4] = 0.0  # the mask reaches the left border: nothing grows beyond it
+    h, w = dmap.shape
+
+    def reference(uv):
+        u, v = uv[:, 0].clamp(0, w - 1), uv[:, 1].clamp(0, h - 1)
+        u0, v0 = u.floor().clamp(0, w - 2), v.floor().clamp(0, h - 2)
+        fu, fv = u - u0, v - v0
+        i, j = v0.long(), u0.long()
+        d = (dmap[i, j] * (1 - fu) * (1 - fv) + dmap[i, j + 1] * fu * (1 - fv) + dmap[i + 1, j] * (1 - fu) * fv
+             + dmap[i + 1, j + 1] * fu * fv)
+        return d + (uv - torch.stack([u, v], 1)).norm(dim=1) * (d > 0)
+
+    uv = (torch.rand(500, 2, generator=g, dtype=torch.float64) * torch.tensor([w + 10.0, h + 10.0]) - 5)
+    uv.requires_grad_()
+    got, ref = _sample_map(dmap, uv), reference(uv)
+    torch.testing.assert_close(got, ref, rtol=0, atol=1e-12)
+    g_got, = torch.autograd.grad(got.sum(), uv)
+    g_ref, = torch.autograd.grad(reference(uv).sum(), uv)
+    torch.testing.assert_close(g_got, g_ref, rtol=0, atol=1e-12)
+    centres = torch.tensor([[3.0, 5.0], [16.0, 22.0], [0.0, 0.0]], dtype=torch.float64)
+    torch.testing.assert_close(_sample_map(dmap, centres), dmap[[5, 22, 0], [3, 16, 0]])
+    below = torch.tensor([[10.0, h - 1 + 3.0]], dtype=torch.float64)  # 3 px below the bottom row
+    torch.testing.assert_close(_sample_map(dmap, below), dmap[h - 1, 10:11] + 3.0)
+    left = torch.tensor([[-4.0, 7.0]], dtype=torch.float64)  # beyond the border the mask reaches: stays 0
+    assert float(_sample_map(dmap, left)) == 0.0
