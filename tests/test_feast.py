@@ -86,6 +86,18 @@ def test_neighbour_index_layout():
     assert torch.equal(idx, idx_t) and torch.equal(mask, mask_t)
 
 
+def test_neighbour_index_of_random_graphs_against_sets():
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 7, 300):
+        edges = rng.integers(0, n, (4 * n, 2))
+        idx, mask = neighbour_index(n, edges)
+        for i in range(n):
+            out = {int(b) for a, b in edges if a == i and b != i}
+            into = {int(a) for a, b in edges if b == i and a != i}
+            want = sorted(out | into)
+            assert idx[i][mask[i]].tolist() == [i, *want], i
+
+
 @pytest.mark.parametrize("bad", [np.zeros((3, 3), np.int64), np.array([[0, 5]]), np.array([[-1, 0]]), np.zeros((2, 2))])
 def test_neighbour_index_rejects_bad_edges(bad):
     with pytest.raises(ValueError, match="edges"):

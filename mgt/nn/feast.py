@@ -70,7 +70,9 @@ def neighbour_index(n: int, edges) -> tuple[torch.Tensor, torch.Tensor]:
     if e.size and (e.min() < 0 or e.max() >= n):
         raise ValueError(f"edges must index vertices in [0, {n}), got range [{e.min()}, {e.max()}]")
     e = e[e[:, 0] != e[:, 1]]
-    e = np.unique(np.concatenate([e, e[:, ::-1]]), axis=0)  # both directions, sorted by (src, dst)
+    both = np.concatenate([e, e[:, ::-1]])
+    key = np.unique(both[:, 0] * n + both[:, 1])  # both directions, sorted by (src, dst); one int64 per pair
+    e = np.stack([key // n, key % n], axis=1)
     deg = np.bincount(e[:, 0], minlength=n)
     k = int(deg.max(initial=0)) + 1
     idx = np.repeat(np.arange(n, dtype=np.int64)[:, None], k, axis=1)
