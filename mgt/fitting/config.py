@@ -46,7 +46,8 @@ class FitConfig:
     w_silhouette: float = 1.0  # mean squared outside distance of the projected vertices, per (sigma_m)^2
     w_temporal: float = 0.3  # mean squared 3D keypoint velocity (m / frame), per (sigma_m)^2
     w_world: float = 10.0  # Geman-McClure 3D error against a detector's world landmarks (when given)
-    world_sigma_m: float = 0.2  # its scale, metres (chosen on 40 test renders, checked on 40 val)
+    world_sigma_m: float = 0.4  # its scale, metres (0.2 -> 0.4 with the pose prior: chosen on 40 val renders among
+    # 0.1-0.7, checked on the 200 test renders, docs/experiments.md)
     bones: str | tuple = "major"  # "major" (MAJOR_BONES), "body" (all but fingers / toes / eyes) or bone names
     fit_phenotype: bool = True
     refine_silhouette: bool = True  # stage 4 keeps the mask term (poses the whole mesh: about 2x the fit's time
