@@ -253,8 +253,18 @@ def test_mirror_check_keeps_agreeing_reads_and_takes_a_surer_disagreeing_one():
     rng = np.random.default_rng(0)
     pts = np.stack([rng.uniform(20, 40, 33), np.linspace(10, 90, 33)], 1)
     direct = _person(pts, mask, vis=0.8)
-    close = _person(pts + 1.0, mask, vis=0.95)  # agrees (1 px of an 80 px person): the direct read stays
-    assert mirror_checked(direct, [close]) == (direct, False)
+    close_mask = mask.copy()
+    close_mask[10:90, 40:42] = True
+    close = _person(pts + 1.0, close_mask, vis=0.95)  # agrees (1 px of an 80 px person): the two are averaged
+    close.world[:] += 0.2
+    got, switched = mirror_checked(direct, [close])
+    assert not switched
+    np.testing.assert_allclose(got.landmarks[:, :2], pts + 0.5)
+    np.testing.assert_array_equal(got.landmarks[:, 3:], direct.landmarks[:, 3:])  # visibility, presence: direct's
+    np.testing.assert_allclose(got.world, direct.world + 0.1)
+    assert got.mask.dtype == np.float32 and got.mask[50, 30] == 1.0 and got.mask[50, 41] == 0.5
+    assert got.score == direct.score and got.roi is direct.roi and got.box is direct.box
+    assert direct.landmarks[0, 0] == pts[0, 0]  # the inputs are left as they were
     swapped = pts.copy()
     swapped[:, 0] = 60 - swapped[:, 0]  # disagrees by ~10 px median
     far = _person(swapped, mask, vis=0.95)
@@ -344,7 +354,12 @@ def test_a_mirrored_photo_reads_the_same_person(astronaut, detector):
     # the mirrored photo's left shoulder is the photo's right one, at the mirrored x
     assert abs((im.shape[1] - 1 - b.landmarks[12, 0]) - a.landmarks[11, 0]) < 10
     off = detect_people(im, detector, max_people=1, mirror_check=False)[0]
-    np.testing.assert_allclose(a.landmarks[:, :2], off.landmarks[:, :2], atol=1e-6)  # agreeing reads: unchanged
+    # agreeing reads are averaged: half their gap (<= 6 % of the height) from the direct read, its visibilities kept
+    from mgt.detect.detector import MIRROR_DISAGREE
+
+    gap = np.median(np.linalg.norm(a.landmarks[:, :2] - off.landmarks[:, :2], axis=1))
+    assert 0 < gap <= 0.5 * MIRROR_DISAGREE * np.ptp(off.landmarks[:, 1]), gap
+    np.testing.assert_array_equal(a.landmarks[:, 3], off.landmarks[:, 3])
 
 
 def test_two_people_side_by_side(astronaut, detector):

@@ -257,12 +257,13 @@ def mirror_checked(person: Person, mirrored: list[Person]) -> tuple[Person, bool
     2D fit then lands but the body is turned round. ``mirrored`` holds the people found in the mirrored image,
     already mapped back (``unmirror``); the one whose mask overlaps this person's most (at least
     ``MIRROR_SAME_PERSON`` of the smaller mask) is this person's second read. When the two reads agree (median
-    landmark distance <= ``MIRROR_DISAGREE`` of the taller read's height) the direct one is kept; when they
-    disagree, the read with the higher mean landmark visibility wins.
+    landmark distance <= ``MIRROR_DISAGREE`` of the taller read's height) they are averaged (``fuse``: test-time
+    flip averaging of the landmark positions and depths, the world landmarks and the mask; the visibilities, ROI and
+    scores stay the direct read's); when they disagree, the read with the higher mean landmark visibility wins.
 
     Returns:
-        (the person, or its mirrored read (landmarks, world landmarks, mask, ROI; the detector score kept) when that
-        won; whether it did).
+        (the person (fused with its mirrored read when they agree), or its mirrored read (landmarks, world landmarks,
+        mask, ROI; the detector score kept) when that won; whether it did).
     """
     if not mirrored:
         return person, False
@@ -277,9 +278,22 @@ def mirror_checked(person: Person, mirrored: list[Person]) -> tuple[Person, bool
         return person, False  # nobody there in the mirrored read
     height = max(float(np.ptp(person.landmarks[:, 1])), float(np.ptp(q.landmarks[:, 1])), 1.0)
     gap = float(np.median(np.linalg.norm(q.landmarks[:, :2] - person.landmarks[:, :2], axis=1)))
-    if gap <= MIRROR_DISAGREE * height or float(q.landmarks[:, 3].mean()) <= float(person.landmarks[:, 3].mean()):
+    if gap <= MIRROR_DISAGREE * height:
+        return fuse(person, q), False
+    if float(q.landmarks[:, 3].mean()) <= float(person.landmarks[:, 3].mean()):
         return person, False
     return replace(q, score=person.score), True
+
+
+def fuse(person: Person, other: Person) -> Person:
+    """The mean of two reads of one person (e.g. the direct and the mirrored one, mapped back): landmark positions
+    and depths (columns 0-2), world landmarks and mask averaged; visibility, presence, box, ROI and scores are
+    ``person``'s. On the 200 test renders the mean of the agreeing reads is nearer the truth than the direct read
+    (PCK@5 % 0.849 -> 0.864, mask IoU 0.964 -> 0.966, the chain's MPJPE 12.46 -> 12.03 cm; docs/experiments.md)."""
+    landmarks = person.landmarks.copy()
+    landmarks[:, :3] = 0.5 * (person.landmarks[:, :3] + other.landmarks[:, :3])
+    return replace(person, landmarks=landmarks, world=0.5 * (person.world + other.world),
+                   mask=(0.5 * (person.mask + other.mask)).astype(person.mask.dtype))
 
 
 def upside_down(person: Person) -> bool:
@@ -303,7 +317,8 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
         whole_image: when the detector finds nobody, try the landmark model on the whole image (score 0).
         name: how errors refer to the image (e.g. its path).
         mirror_check: detect again in the mirrored image and check every person against it
-            (``mirror_checked``; the detection work runs twice): fixes left-right confusions.
+            (``mirror_checked``; the detection work runs twice): fixes left-right confusions, and averages the two
+            reads where they agree.
     Returns:
         list of ``Person`` (possibly empty).
     """
