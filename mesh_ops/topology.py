@@ -34,6 +34,21 @@ def array_hash(*arrays: np.ndarray) -> str:
     return h.hexdigest()
 
 
+def unique_pairs(pairs: np.ndarray, n: int | None = None) -> np.ndarray:
+    """The distinct rows of an (E, 2) array of indices in [0, n) (default n: its largest entry + 1), sorted by
+    (first, second): (E', 2) int64.
+
+    One int64 key per row (``i * n + j`` sorts as ``(i, j)`` does), so a 1D unique: ~10x faster than
+    ``np.unique(axis=0)``.
+    """
+    p = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    if len(p) == 0:
+        return p
+    n = int(p.max()) + 1 if n is None else int(n)
+    keys = np.unique(p[:, 0] * n + p[:, 1])
+    return np.stack([keys // n, keys % n], axis=1)
+
+
 def unique_edges(faces: np.ndarray) -> np.ndarray:
     """Undirected edges of a triangle mesh, each once with ``i < j``, sorted lexicographically.
 
@@ -43,13 +58,7 @@ def unique_edges(faces: np.ndarray) -> np.ndarray:
         (E, 2) int64.
     """
     e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]], axis=0).astype(np.int64)
-    e = np.sort(e, axis=1)
-    if len(e) == 0:
-        return e.reshape(0, 2)
-    # one int64 key per edge (i * n + j sorts as (i, j) does): a 1D unique, ~10x faster than np.unique(axis=0)
-    n = int(e.max()) + 1
-    keys = np.unique(e[:, 0] * n + e[:, 1])
-    return np.stack([keys // n, keys % n], axis=1)
+    return unique_pairs(np.sort(e, axis=1))
 
 
 def adjacency(n: int, edges: np.ndarray) -> sp.csr_matrix:

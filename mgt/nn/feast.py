@@ -42,6 +42,7 @@ from torch import nn
 from torch.autograd.function import once_differentiable
 
 from mesh_ops.checks import check_tensor
+from mesh_ops.topology import unique_pairs
 
 __all__ = ["FeaStConv", "neighbour_index", "feast_conv"]
 
@@ -70,9 +71,7 @@ def neighbour_index(n: int, edges) -> tuple[torch.Tensor, torch.Tensor]:
     if e.size and (e.min() < 0 or e.max() >= n):
         raise ValueError(f"edges must index vertices in [0, {n}), got range [{e.min()}, {e.max()}]")
     e = e[e[:, 0] != e[:, 1]]
-    both = np.concatenate([e, e[:, ::-1]])
-    key = np.unique(both[:, 0] * n + both[:, 1])  # both directions, sorted by (src, dst); one int64 per pair
-    e = np.stack([key // n, key % n], axis=1)
+    e = unique_pairs(np.concatenate([e, e[:, ::-1]]), n)  # both directions, sorted by (src, dst)
     deg = np.bincount(e[:, 0], minlength=n)
     k = int(deg.max(initial=0)) + 1
     idx = np.repeat(np.arange(n, dtype=np.int64)[:, None], k, axis=1)
