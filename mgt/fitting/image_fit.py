@@ -49,7 +49,7 @@ from mesh_ops.rotations import exp_so3
 from mesh_ops.sparse_solve import SparseMatrix
 from mesh_ops.topology import uniform_laplacian
 from mgt.fitting.lbfgs import lbfgs
-from mgt.fitting.problem import geman_mcclure
+from mgt.fitting.problem import geman_mcclure, sample_map
 from mgt.render.camera import Camera
 
 
@@ -266,11 +266,9 @@ def _sample_map(dmap: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
     u = uv[:, 0].clamp(0, w - 1)
     v = uv[:, 1].clamp(0, h - 1)
     beyond = torch.stack([uv[:, 0] - u, uv[:, 1] - v], dim=1).norm(dim=1)
-    # one bilinear gather (pixel centres at -1 .. 1 with align_corners); 0.7x the time of four gathers, forward
-    # and backward, the same values (tests/test_image_fit.py)
-    grid = torch.stack([u * (2.0 / max(w - 1, 1)) - 1, v * (2.0 / max(h - 1, 1)) - 1], dim=-1)
-    d = torch.nn.functional.grid_sample(dmap[None, None], grid[None, None], mode="bilinear", padding_mode="border",
-                                        align_corners=True)[0, 0, 0]
+    # one bilinear gather: 0.7x the time of four gathers, forward and backward, the same values
+    # (tests/test_image_fit.py)
+    d = sample_map(dmap, torch.stack([u, v], dim=1)[None])[0]
     return d + beyond * (d > 0)
 
 

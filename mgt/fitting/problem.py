@@ -195,6 +195,15 @@ class _State:
                         ("rot_delta", "R0", "ab", "log_z", "theta", "z_ph", "base_rot")))
 
 
+def sample_map(dmap: torch.Tensor, uv: torch.Tensor) -> torch.Tensor:
+    """Bilinear samples (B, N) of an (H, W) map at pixel positions uv (B, N, 2) (pixel centres at integers, exact
+    there; beyond the image the border value, with no gradient)."""
+    h, w = dmap.shape
+    grid = torch.stack([uv[..., 0] / max(w - 1, 1) * 2 - 1, uv[..., 1] / max(h - 1, 1) * 2 - 1], dim=-1)
+    return torch.nn.functional.grid_sample(dmap.expand(uv.shape[0], 1, h, w), grid[:, None], mode="bilinear",
+                                           padding_mode="border", align_corners=True)[:, 0, 0]
+
+
 def geman_mcclure(d2: torch.Tensor, sigma: float) -> torch.Tensor:
     """Geman-McClure of squared residuals ``d2`` at scale ``sigma``: d2 / (d2 + sigma^2), in [0, 1)."""
     return d2 / (d2 + sigma * sigma)
@@ -340,10 +349,7 @@ class _Problem:
     def _outside(self, uv: torch.Tensor) -> torch.Tensor:
         """Distance outside the mask (metres at the body's depth) at pixel positions (B, N, 2): (B, N)."""
         h, w = self.dist.shape
-        b = uv.shape[0]
-        grid = torch.stack([uv[..., 0] / max(w - 1, 1) * 2 - 1, uv[..., 1] / max(h - 1, 1) * 2 - 1], dim=-1)
-        d = torch.nn.functional.grid_sample(self.dist.expand(b, 1, h, w), grid[:, None], mode="bilinear",
-                                            padding_mode="border", align_corners=True)[:, 0, 0]
+        d = sample_map(self.dist, uv)
         beyond = torch.relu(-uv[..., 0]) + torch.relu(uv[..., 0] - (w - 1)) + torch.relu(-uv[..., 1]) + \
             torch.relu(uv[..., 1] - (h - 1))
         out = torch.relu(d + beyond - 0.5) / self.ppm  # half a pixel of slack for the mask's own edge
