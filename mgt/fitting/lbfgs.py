@@ -147,15 +147,13 @@ def lbfgs(closure: Callable[[], torch.Tensor], params: Sequence[torch.Tensor], m
         return loss, flat_grad()
 
     sizes = [p.numel() for p in params]
+    starts = [sum(sizes[:i]) for i in range(len(params))]
 
-    def move(base: list[torch.Tensor], d: torch.Tensor | None = None, t: float = 0.0) -> None:
-        """params = base + t d (base itself without d)."""
+    def move(base: list[torch.Tensor], d: torch.Tensor, t: float) -> None:
+        """params = base + t d."""
         with torch.no_grad():
-            for i, (p, x) in enumerate(zip(params, base, strict=True)):
-                p.copy_(x)
-                if d is not None:
-                    lo = sum(sizes[:i])
-                    p.add_(d[lo:lo + sizes[i]].view_as(p), alpha=t)
+            for p, x, lo, size in zip(params, base, starts, sizes, strict=True):
+                p.copy_(x).add_(d[lo:lo + size].view_as(p), alpha=t)
 
     loss, g = evaluate()
     first, evals, iters = loss, 1, 0
@@ -195,10 +193,8 @@ def lbfgs(closure: Callable[[], torch.Tensor], params: Sequence[torch.Tensor], m
         base = [p.detach().clone() for p in params]
 
         def along(step: float, base=base, d=d) -> tuple[float, torch.Tensor]:
-            move(base, d, step)
-            out = evaluate()
-            move(base)
-            return out
+            move(base, d, step)  # every trial step starts from base; the accepted one is set after the search
+            return evaluate()
 
         best, used = _wolfe_search(along, _Point(0.0, loss, g, slope), d, t, max_eval - evals)
         t, loss, g = best.t, best.f, best.g
