@@ -17,14 +17,9 @@ import numpy as np
 import torch
 
 from mgt.body.base import BodyModel
-from mgt.body.skeleton import anatomical_angles
+from mgt.body.skeleton import MAJOR_BONES, anatomical_angles
 
-# The bones the prior covers (what COCO-17 keypoints can tell; the fit's default bone set).
-PRIOR_BONES = (
-    "spine05", "spine04", "spine03", "spine02", "spine01", "neck01", "neck02", "neck03", "head",
-    "clavicle.L", "clavicle.R", "upperarm01.L", "upperarm01.R", "lowerarm01.L", "lowerarm01.R",
-    "upperleg01.L", "upperleg01.R", "lowerleg01.L", "lowerleg01.R",
-)  # fmt: skip
+PRIOR_BONES = MAJOR_BONES  # the bones the prior covers: the fit's default bone set
 _ASSET = Path(__file__).resolve().parents[1] / "assets" / "pose_prior_anny.npz"
 
 

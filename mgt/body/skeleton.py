@@ -47,6 +47,14 @@ import numpy as np
 from mesh_ops.checks import to_float_array
 from mgt.body.base import BodyModel
 
+# Anny's major bones: what COCO-17 keypoints can tell (no hands, feet, twists or fingers); the body fit moves these
+# by default and its pose prior covers them.
+MAJOR_BONES = (
+    "spine05", "spine04", "spine03", "spine02", "spine01", "neck01", "neck02", "neck03", "head",
+    "clavicle.L", "clavicle.R", "upperarm01.L", "upperarm01.R", "lowerarm01.L", "lowerarm01.R",
+    "upperleg01.L", "upperleg01.R", "lowerleg01.L", "lowerleg01.R",
+)  # fmt: skip
+
 FORWARD = np.array([0.0, -1.0, 0.0])  # the direction the body faces
 LEFT = np.array([1.0, 0.0, 0.0])  # the body's left
 UP = np.array([0.0, 0.0, 1.0])
@@ -252,6 +260,7 @@ def check_phenotype(x, n: int, name: str) -> np.ndarray:
 
 
 __all__ = [
+    "MAJOR_BONES",
     "FORWARD",
     "LEFT",
     "UP",

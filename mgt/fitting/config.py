@@ -5,12 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-# The bones the fit moves by default: what COCO-17 keypoints can tell (no hands, feet, twists or fingers).
-MAJOR_BONES = (
-    "spine05", "spine04", "spine03", "spine02", "spine01", "neck01", "neck02", "neck03", "head",
-    "clavicle.L", "clavicle.R", "upperarm01.L", "upperarm01.R", "lowerarm01.L", "lowerarm01.R",
-    "upperleg01.L", "upperleg01.R", "lowerleg01.L", "lowerleg01.R",
-)  # fmt: skip
+from mgt.body.skeleton import MAJOR_BONES  # the bones the fit moves by default
+
 _NO_FIT_STEMS = ("finger", "metacarpal", "toe", "eye", "root", "pelvis")  # never moved by the "body" bone set
 
 
