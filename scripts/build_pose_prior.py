@@ -12,10 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
-from pathlib import Path
 
 import numpy as np
 
@@ -38,6 +35,7 @@ def main() -> None:
     from mgt.body import get_body_model
     from mgt.body.pose_prior import PRIOR_BONES, PosePrior, prior_angles
     from mgt.data.pose_prior import fit_pose_prior, sample_prior_poses
+    from mgt.io import atomic_write
 
     body = get_body_model("anny")
     if args.samples_in:
@@ -57,14 +55,13 @@ def main() -> None:
     meta = {"command": "python " + " ".join(sys.argv), "count": len(x), "components": args.components,
             "seed": args.seed, "reg_covar_deg": args.reg_covar_deg, "train_mean_log_likelihood": fit["log_likelihood"],
             "holdout_mean_shifted_log_density": held, "categories": sorted(set(cats))}
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, suffix=".npz")
-    os.close(fd)
-    np.savez(tmp, weights=fit["weights"].astype(np.float32), means=fit["means"].astype(np.float32),
-             precisions_chol=fit["precisions_chol"].astype(np.float32), bones=np.array(PRIOR_BONES),
-             meta=np.array(json.dumps(meta)))
-    os.replace(tmp, out)
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as fh:  # a file object: numpy adds no ".npz" to the name
+            np.savez(fh, weights=fit["weights"].astype(np.float32), means=fit["means"].astype(np.float32),
+                     precisions_chol=fit["precisions_chol"].astype(np.float32), bones=np.array(PRIOR_BONES),
+                     meta=np.array(json.dumps(meta)))
+
+    out = atomic_write(args.out, write)
     print(json.dumps(meta, indent=1))
     print(f"wrote {out} ({out.stat().st_size / 1024:.0f} KiB)")
 
