@@ -10,11 +10,20 @@ Modules:
     rotations     batched polar decomposition, SO(3) log / exp, symmetric packing
     sparse_solve  sparse Cholesky factor-once / solve-many, differentiable in torch
     sampling      mesh hierarchies (decimation, barycentric up/down-sampling operators)
+    cache         the on-disk cache folder (``$MGT_CACHE_DIR``)
     deformation   the 9D deformation representation: ``encode`` and ``Reconstructor``
 
-(``weights`` is a compatibility alias of ``cotangent`` and ``normals``.) Nothing here imports from ``mgt``.
+(``weights`` is a compatibility alias of ``cotangent`` and ``normals``.) Nothing here imports from ``mgt``. The
+package's own names (``encode``, ...) load ``deformation`` (and torch) on first use, so that the light modules
+(``checks``, ``cache``, ``topology``) import without it.
 """
 
-from mesh_ops.deformation import Reconstructor, encode, identity_dr
-
 __all__ = ["Reconstructor", "encode", "identity_dr"]
+
+
+def __getattr__(name: str):
+    if name in __all__:
+        from mesh_ops import deformation
+
+        return getattr(deformation, name)
+    raise AttributeError(f"module 'mesh_ops' has no attribute {name!r}")

@@ -28,6 +28,7 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
 
+from mesh_ops.cache import default_cache_dir
 from mesh_ops.checks import check_faces, check_points
 from mesh_ops.topology import adjacency, array_hash, connected_components, unique_edges
 
@@ -438,12 +439,6 @@ def _build(v: np.ndarray, f: np.ndarray, ratios: tuple[float, ...]) -> Hierarchy
         faces_l.append(coarse_faces)
         ups.append(_upsampler(verts[l], coarse, coarse_faces, keep))
     return _assemble(ratios, verts, faces_l, kept, ups)
-
-
-def default_cache_dir() -> Path:
-    """``$MGT_CACHE_DIR`` if set, else ``~/.cache/mgt``."""
-    env = os.environ.get("MGT_CACHE_DIR")
-    return Path(env).expanduser() if env else Path.home() / ".cache" / "mgt"
 
 
 def _cache_key(v: np.ndarray, f: np.ndarray, ratios: tuple[float, ...]) -> str:

@@ -213,6 +213,18 @@ def decode_mask(data: bytes, where: str):
     return (arr > 0).any(axis=2) if arr.ndim == 3 else arr > 0
 
 
+def imread(path: str | os.PathLike, color: bool = True, what: str = "image"):
+    """Read an image file: (H, W, 3) uint8 RGB (``color``) or (H, W) uint8 grey, with errors naming the file.
+
+    The bytes are read here and decoded in memory (OpenCV never sees the path, so any file name works); the
+    header is checked against ``mgt.io.MAX_IMAGE_PIXELS`` before anything is decoded.
+    """
+    path = Path(path)
+    if not path.is_file() and not path.is_dir():
+        raise FileNotFoundError(f"{path}: no such {what} file")
+    return decode_image(read_bytes(path, f"{what} file"), str(path), color=color)[0]
+
+
 def as_rgb_image(image, name: str = "image"):
     """An image array as (H, W, 3) uint8 RGB: grey (H, W) repeated, RGBA's alpha dropped, floats in [0, 1] scaled.
 

@@ -450,6 +450,32 @@ def test_reconstruct_from_the_photo_alone(astronaut, tmp_path, capsys):
                  "--no-overlay", "--no-fit"]) == 0
 
 
+@pytest.mark.slow
+def test_a_fresh_photo_command_fits_the_body_in_a_child_process(astronaut, tmp_path):
+    """A fresh `mgt reconstruct photo` process forks (mgt.inference.forked): the child fits the body while the parent
+    loads the network; the outputs are complete, and the child's errors reach the user as one line."""
+    import os
+    import subprocess
+    import sys
+
+    from mgt.inference.inputs import read_json
+
+    env = {**os.environ, "MGT_FORK": "1"}
+    run = lambda *a: subprocess.run([sys.executable, "-m", "mgt.cli.main", "reconstruct", str(astronaut), *a],  # noqa: E731
+                                    capture_output=True, text=True, env=env, timeout=300)
+    out = tmp_path / "out"
+    res = run("--out", str(out), "--no-overlay")
+    assert res.returncode == 0, res.stderr
+    rep = read_json(out / "reconstruction.json")
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    assert rep["photo"]["front_end"] == ("child process" if cores >= 2 else "this process")
+    assert rep["fit"]["accepted"] and rep["fit"]["iou_after"] > 0.95 and rep["photo"]["body_fit"]["reprojection_px"] < 8
+    assert read_json(out / "body.json")["body_model"] == "anny" and (out / "detect" / "keypoints.json").is_file()
+    res = run("--phenotype", "shoe=1", "--out", str(tmp_path / "bad"))  # raised in the child, said by the parent
+    assert res.returncode == 2 and "--phenotype shoe: not a phenotype" in res.stderr and "Traceback" not in res.stderr
+    assert not (tmp_path / "bad").exists()
+
+
 def test_reconstruct_photo_errors(tmp_path, capsys, astronaut):
     from mgt.cli import main
     from mgt.io import write_image

@@ -9,10 +9,9 @@ from mgt.cli.args import output_folder, positive_int
 
 
 def _cmd_detect(args: argparse.Namespace) -> int:
-    from mgt.detect.detector import PoseDetector, detect_people
+    from mgt.detect.detector import NO_PERSON, PoseDetector, detect_people
     from mgt.detect.formats import missing_parts, write_detections
     from mgt.inference.inputs import read_image
-    from mgt.inference.photo import NO_PERSON
 
     t0 = time.perf_counter()
     image = read_image(args.image)

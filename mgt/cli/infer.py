@@ -17,10 +17,10 @@ from mgt.cli.args import (
 
 
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
-    from mgt.inference.api import Reconstructor
-
     if args.body is None:
         return _cmd_reconstruct_photo(args)
+    from mgt.inference.api import Reconstructor
+
     if args.person_index is not None:
         raise ValueError("--person-index: picks a detected person; it needs no --body (photo-only reconstruction)")
     if args.phenotype:
@@ -36,22 +36,69 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     return 0
 
 
+def photo_body_job(receive, camera, person_index, mask, keypoints, phenotype_settings, threads: int = 0):
+    """The body fit of a photo-only ``mgt reconstruct`` (``mgt.inference.photo.photo_body`` on the front end's body
+    model), given ``receive() -> (image, people, seconds)`` from the detection: the job a forked child runs while
+    the parent loads the network. ``threads``: torch's intra-op threads (0: unchanged)."""
+    import torch
+
+    if threads:
+        torch.set_num_threads(threads)
+    from mgt.body import get_body_model
+    from mgt.inference.photo import PHOTO_BODY_MODEL, photo_body
+
+    body = get_body_model(PHOTO_BODY_MODEL)
+    body.keypoint_regressor()  # built while the detection runs elsewhere
+    image, name, people, seconds = receive()
+    return photo_body(body, image, camera=camera, person_index=person_index, mask=mask, keypoints=keypoints,
+                      name=name, phenotype=phenotype_vector(phenotype_settings, body.phenotype_labels),
+                      detected=(people, seconds))
+
+
 def _cmd_reconstruct_photo(args: argparse.Namespace) -> int:
     import json
     from pathlib import Path
 
+    from mgt.inference import forked
+
+    # a child process imports torch and fits the body (one core) while this one detects the person (before its own
+    # torch import), hands the detection over and loads the network (the other core); one process where it cannot
+    # fork (mgt.inference.forked)
+    fork = forked.can_fork()
+    with forked.start(photo_body_job, args.camera, args.person_index, args.mask, args.keypoints, args.phenotype,
+                      threads=1 if fork else 0, inbox=True) as job:
+        from mgt.detect.detector import PHOTO_HINT, detect_photo, pick_person
+        from mgt.io import imread
+
+        image = imread(args.image)
+        people, seconds = detect_photo(image, args.person_index, name=args.image)
+        pick_person(people, args.person_index, args.image, PHOTO_HINT)  # nobody there: stop before loading more
+        job.send((image, args.image, people, seconds))
+        import torch
+
+        threads = torch.get_num_threads()
+        if job.forked:
+            torch.set_num_threads(1)  # the child has the other core
+        try:
+            from mgt.inference.api import Reconstructor
+
+            recon = Reconstructor.from_pretrained(args.weights, normal_weights=args.normal_weights)
+            if not args.no_fit:
+                recon.warm_up()
+            front = job.result()
+        finally:
+            torch.set_num_threads(threads)
     from mgt.detect.formats import write_detections
     from mgt.fitting.fit import params_to_json
-    from mgt.inference.api import Reconstructor
-    from mgt.inference.inputs import read_image
     from mgt.io import atomic_write
 
-    recon = Reconstructor.from_pretrained(args.weights, normal_weights=args.normal_weights)
-    phenotype = phenotype_vector(args.phenotype, recon.body_model.phenotype_labels)
-    image = read_image(args.image)
+    if front.body_model != recon.body_model.name:  # weights of another body model: fitted here, or its error
+        front = None
     out = recon.reconstruct_photo(image, camera=args.camera, person_index=args.person_index, mask=args.mask,
                                   keypoints=args.keypoints, fit=not args.no_fit, refine=args.refine,
-                                  normals=args.normals, name=args.image, phenotype=phenotype)
+                                  normals=args.normals, name=args.image, front=front,
+                                  phenotype=phenotype_vector(args.phenotype, recon.body_model.phenotype_labels))
+    out.photo["front_end"] = "child process" if job.forked else "this process"
     inputs = out.photo_inputs
     files = out.save(args.out, image=image, mask=inputs["mask"], overlay=not args.no_overlay)
     body = json.dumps(params_to_json(inputs["params"], recon.body_model), indent=1) + "\n"

@@ -12,6 +12,7 @@ import logging
 import math
 import os
 import sys
+import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -302,6 +303,33 @@ def upside_down(person: Person) -> bool:
     y = person.landmarks[:, 1]
     hips = y[23:25].mean()
     return bool(y[0:11].mean() > hips and y[11:13].mean() > hips)
+
+
+NO_PERSON = "no person found (the detector needs a person at least ~1/8 of the image height, mostly in view)"
+PHOTO_HINT = "; give --body to reconstruct from your own body estimate"  # what a photo-only run can do instead
+
+
+def detect_photo(image, person_index: int | None = None, detector=None, max_people: int = 4,
+                 name: str = "image") -> tuple[list, float]:
+    """The people in ``image`` (H, W, 3) uint8, largest first, at least ``person_index + 1`` of them looked for:
+    (people, seconds). Imports no torch (``mgt reconstruct`` runs it while torch loads in another process)."""
+    t0 = time.perf_counter()
+    detector = detector or PoseDetector()
+    wanted = max(int(max_people), 1 if person_index is None else int(person_index) + 1)
+    people = detect_people(image, detector, max_people=wanted, name=name)
+    return people, time.perf_counter() - t0
+
+
+def pick_person(people: list, index: int | None, name: str = "image", hint: str = "") -> int:
+    """The index (default 0) of the person to use among ``people`` (largest first); ValueError naming ``name`` when
+    there is nobody (``NO_PERSON`` + ``hint``) or ``index`` is out of range."""
+    if not people:
+        raise ValueError(f"{name}: {NO_PERSON}{hint}")
+    k = 0 if index is None else int(index)
+    if k >= len(people):
+        raise ValueError(f"person_index {k}: only {len(people)} {'person' if len(people) == 1 else 'people'} found "
+                         f"in {name} (largest first, from 0)")
+    return k
 
 
 def detect_people(image, detector: PoseDetector | None = None, max_people: int = 4,

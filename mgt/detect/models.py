@@ -61,7 +61,7 @@ class ModelFetchError(MgtError, RuntimeError):
 
 def model_dir(cache_dir: str | os.PathLike | None = None) -> Path:
     """Folder of the cached model files: ``cache_dir`` or ``$MGT_CACHE_DIR`` or ``~/.cache/mgt``, + models/..."""
-    from mesh_ops.sampling import default_cache_dir
+    from mesh_ops.cache import default_cache_dir
 
     return Path(cache_dir if cache_dir is not None else default_cache_dir()) / "models" / "mediapipe-0.10.21"
 

@@ -242,6 +242,17 @@ class Reconstructor:
 
         return reconstruct_photo(self, image, **kwargs)
 
+    def warm_up(self, fit_cfg=None) -> None:
+        """Build now what the first reconstruction would build on the way: the exact DR encoder's factorisation and
+        the fit-to-image operators for ``fit_cfg`` (default ``ImageFitConfig()``), and import the later stages'
+        code; e.g. while another process detects and fits the body (``mgt reconstruct`` from a photo)."""
+        import mgt.fitting.image_fit
+        import mgt.render.raster  # noqa: F401 - imported here, not on the way
+        from mesh_ops.deformation import get_system
+
+        get_system(self.body_model.template_vertices, self.faces).correction_solver()
+        self.fit_operators(fit_cfg if fit_cfg is not None else mgt.fitting.image_fit.ImageFitConfig())
+
     def fit_operators(self, cfg):
         """The fit-to-image operators of this template for ``cfg`` (built once, cached)."""
         from mgt.fitting.image_fit import template_fit_operators

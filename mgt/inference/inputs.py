@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from mesh_ops.checks import check_array
-from mgt.io import as_rgb_image, decode_image, decode_mask, read_bytes
+from mgt.io import as_rgb_image, decode_mask, imread, read_bytes
 from mgt.render.camera import Camera, centered_K, focal_from_fov
 from mgt.schemas import MAX_JSON_BYTES, parse_json_object, validate_body, validate_camera
 
@@ -30,18 +30,6 @@ MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".off", ".stl")
 
 
 # ---------------------------------------------------------------------------------------------- images
-def imread(path: str | Path, color: bool = True, what: str = "image") -> np.ndarray:
-    """Read an image file: (H, W, 3) uint8 RGB (``color``) or (H, W) uint8 grey, with errors naming the file.
-
-    The bytes are read here and decoded in memory (OpenCV never sees the path, so any file name works); the
-    header is checked against ``mgt.io.MAX_IMAGE_PIXELS`` before anything is decoded.
-    """
-    path = Path(path)
-    if not path.is_file() and not path.is_dir():
-        raise FileNotFoundError(f"{path}: no such {what} file")
-    return decode_image(read_bytes(path, f"{what} file"), str(path), color=color)[0]
-
-
 def read_image(image, name: str = "image") -> np.ndarray:
     """An RGB image as (H, W, 3) uint8 from a path or an array ((H, W), (H, W, 3|4), uint8 or float in [0, 1])."""
     if isinstance(image, (str, Path)):

@@ -13,14 +13,13 @@ from __future__ import annotations
 import json
 import shutil
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 
+from mgt.detect.detector import NO_PERSON, PHOTO_HINT
 from mgt.inference.inputs import read_camera, read_image, read_mask
-
-NO_PERSON = "no person found (the detector needs a person at least ~1/8 of the image height, mostly in view)"
 
 
 def mask_for_body(image: np.ndarray, camera, vertices: np.ndarray, detector=None, name: str = "image") -> np.ndarray:
@@ -47,9 +46,84 @@ def mask_for_body(image: np.ndarray, camera, vertices: np.ndarray, detector=None
     return masks[best]
 
 
+PHOTO_BODY_MODEL = "anny"  # the body model the photo front end fits (the one with COCO-17 keypoints)
+
+
+@dataclass
+class PhotoBody:
+    """What the photo front end found and fitted (``photo_body``): the inputs of the network and the report."""
+
+    image: np.ndarray  # (H, W, 3) uint8 RGB
+    camera: object  # the image's ``Camera``
+    people: list  # every detected ``mgt.detect`` person, largest first
+    person_index: int
+    keypoints: np.ndarray  # (17, 3) COCO-17 pixels + confidence used by the fits
+    mask: np.ndarray  # (H, W) bool person mask used by the fits
+    params: object  # the fitted ``BodyParams`` (batch 1)
+    report: dict  # people_found, person_index, scores, cut_off, mask / keypoint source, body_fit
+    seconds: dict  # {"detect": s, "fit_body": s}
+    body_model: str  # the fitted body model's name
+
+
+def photo_body(body_model, image, camera=None, person_index: int | None = None, mask=None, keypoints=None,
+               detector=None, fit_body_cfg=None, max_people: int = 4, name: str | None = None,
+               phenotype=None, detected: tuple | None = None) -> PhotoBody:
+    """The front end of ``reconstruct_photo``: detect the people, pick one, fit ``body_model`` to it.
+
+    Arguments as ``reconstruct_photo``; ``detected``: ``mgt.detect.detector.detect_photo``'s (people, seconds)
+    of this image when already known (e.g. detected in another process). Returns a ``PhotoBody``. Raises
+    ValueError: no person found, ``person_index`` out of range, too few usable keypoints.
+    """
+    from mgt.detect.detector import detect_photo, pick_person
+    from mgt.detect.formats import coco17_world, fit_keypoints, missing_parts
+    from mgt.fitting.fit import fit_body
+    from mgt.fitting.keypoints import read_keypoints
+
+    if name is None:
+        name = str(image) if not isinstance(image, np.ndarray) else "image"
+    img = read_image(image, name=name)
+    h, w = img.shape[:2]
+    cam = read_camera(camera, w, h)
+    if person_index is not None and (isinstance(person_index, bool) or int(person_index) < 0):
+        raise ValueError(f"person_index: expected an integer >= 0, got {person_index!r}")
+    if detected is None:
+        people, t_detect = detect_photo(img, person_index, detector=detector, max_people=max_people, name=name)
+    else:
+        people, t_detect = detected
+    k = pick_person(people, person_index, name, PHOTO_HINT)
+    person = people[k]
+    # the detected keypoints without the guessed joints of limbs cut off or not visible (fit_keypoints)
+    kp = (read_keypoints(keypoints, image_size=(w, h)) if keypoints is not None else fit_keypoints(person))
+    m = read_mask(mask, (h, w)) if mask is not None else person.binary_mask()
+
+    t0 = time.perf_counter()
+    world = coco17_world(person) if keypoints is None else None  # 3D evidence only for the detected keypoints
+    if fit_body_cfg is None:
+        from mgt.fitting.config import FitConfig
+
+        # the last pose stage on keypoints alone (half the time; the fit to the image follows and handles the
+        # silhouette; same MPJPE on 40 val renders, docs/experiments.md)
+        fit_body_cfg = FitConfig(refine_silhouette=False, fit_phenotype=phenotype is None)
+    params, info = fit_body(kp, cam, body_model, mask=m, cfg=fit_body_cfg, name=name, world=world,
+                            phenotype=phenotype)
+    t_fit_body = time.perf_counter() - t0
+    report = {
+        "people_found": len(people), "person_index": k, "detection_score": person.score,
+        "pose_presence": person.presence, "cut_off": missing_parts(person), "mask_area_px": int(m.sum()),
+        "mask_source": "given" if mask is not None else "detected",
+        "keypoint_source": "given" if keypoints is not None else "detected",
+        "body_fit": {"keypoints_used": info.get("keypoints_used"), "reprojection_px": info.get("reprojection_px"),
+                     "depth_m": info.get("depth_m")},
+    }
+    return PhotoBody(image=img, camera=cam, people=people, person_index=k, keypoints=kp, mask=m, params=params,
+                     report=report, seconds={"detect": t_detect, "fit_body": t_fit_body},
+                     body_model=body_model.name)
+
+
 def reconstruct_photo(recon, image, camera=None, person_index: int | None = None, mask=None, keypoints=None,
                       fit: bool = True, refine: bool = False, normals=None, detector=None, fit_body_cfg=None,
-                      fit_cfg=None, max_people: int = 4, name: str | None = None, phenotype=None):
+                      fit_cfg=None, max_people: int = 4, name: str | None = None, phenotype=None,
+                      front: PhotoBody | None = None):
     """Reconstruct the person in ``image`` without a body estimate.
 
     Args:
@@ -66,68 +140,31 @@ def reconstruct_photo(recon, image, camera=None, person_index: int | None = None
             e.g. a child's age): the body fit starts from it and, with the default ``fit_body_cfg``, keeps it as
             given (``fit_body(phenotype=...)``, ``fit_phenotype`` off); the photo cannot tell a child's size
             (docs/experiments.md).
+        front: the front end's result (``photo_body`` of the same image and arguments, e.g. computed in another
+            process while the weights load): then detection and body fit are not run again.
     Returns:
         the ``Reconstruction``; ``photo`` holds the front end's report, ``photo_inputs`` the detected ``people``,
         the fitted body ``params``, the ``keypoints`` (17, 3) and ``mask`` (H, W) used.
     Raises:
         ValueError: no person found, ``person_index`` out of range, or too few usable keypoints.
     """
-    from mgt.detect.detector import PoseDetector, detect_people
-    from mgt.detect.formats import coco17_world, fit_keypoints, missing_parts
-    from mgt.fitting.fit import fit_body
-    from mgt.fitting.keypoints import read_keypoints
-
     t_start = time.perf_counter()
-    if name is None:
-        name = str(image) if not isinstance(image, np.ndarray) else "image"
-    img = read_image(image, name=name)
-    h, w = img.shape[:2]
-    cam = read_camera(camera, w, h)
-    if person_index is not None and (isinstance(person_index, bool) or int(person_index) < 0):
-        raise ValueError(f"person_index: expected an integer >= 0, got {person_index!r}")
-    t0 = time.perf_counter()
-    detector = detector or PoseDetector()
-    wanted = max(int(max_people), 1 if person_index is None else int(person_index) + 1)
-    people = detect_people(img, detector, max_people=wanted, name=name)
-    t_detect = time.perf_counter() - t0
-    if not people:
-        raise ValueError(f"{name}: {NO_PERSON}; give --body to reconstruct from your own body estimate")
-    k = 0 if person_index is None else int(person_index)
-    if k >= len(people):
-        raise ValueError(f"person_index {k}: only {len(people)} {'person' if len(people) == 1 else 'people'} found "
-                         f"in {name} (largest first, from 0)")
-    person = people[k]
-    # the detected keypoints without the guessed joints of limbs cut off or not visible (fit_keypoints)
-    kp = (read_keypoints(keypoints, image_size=(w, h)) if keypoints is not None else fit_keypoints(person))
-    m = read_mask(mask, (h, w)) if mask is not None else person.binary_mask()
-    cut = missing_parts(person)
-
-    t0 = time.perf_counter()
-    world = coco17_world(person) if keypoints is None else None  # 3D evidence only for the detected keypoints
-    if fit_body_cfg is None:
-        from mgt.fitting.config import FitConfig
-
-        # the last pose stage on keypoints alone (half the time; the fit to the image follows and handles the
-        # silhouette; same MPJPE on 40 val renders, docs/experiments.md)
-        fit_body_cfg = FitConfig(refine_silhouette=False, fit_phenotype=phenotype is None)
-    params, info = fit_body(kp, cam, recon.body_model, mask=m, cfg=fit_body_cfg, name=name, world=world,
-                            phenotype=phenotype)
-    t_fit_body = time.perf_counter() - t0
-
-    out = recon.reconstruct(img, params, camera=cam, mask=m, fit=fit, fit_cfg=fit_cfg, keypoints=kp,
-                            refine=refine, normals=normals)
-    timings = {**out.timings, "detect": t_detect, "fit_body": t_fit_body, "total": time.perf_counter() - t_start}
-    report = {
-        "people_found": len(people), "person_index": k, "detection_score": person.score,
-        "pose_presence": person.presence, "cut_off": cut, "mask_area_px": int(m.sum()),
-        "mask_source": "given" if mask is not None else "detected",
-        "keypoint_source": "given" if keypoints is not None else "detected",
-        "body_fit": {"keypoints_used": info.get("keypoints_used"), "reprojection_px": info.get("reprojection_px"),
-                     "depth_m": info.get("depth_m")},
-        "stages_s": {f"{stage}_s": seconds for stage, seconds in timings.items()},
-    }
+    if front is None:
+        front = photo_body(recon.body_model, image, camera=camera, person_index=person_index, mask=mask,
+                           keypoints=keypoints, detector=detector, fit_body_cfg=fit_body_cfg, max_people=max_people,
+                           name=name, phenotype=phenotype)
+        spent = 0.0
+    else:
+        if front.body_model != recon.body_model.name:
+            raise ValueError(f"front: a {front.body_model!r} body fit for a {recon.body_model.name!r} network")
+        spent = sum(front.seconds.values())  # already spent elsewhere, counted in the total
+    out = recon.reconstruct(front.image, front.params, camera=front.camera, mask=front.mask, fit=fit,
+                            fit_cfg=fit_cfg, keypoints=front.keypoints, refine=refine, normals=normals)
+    timings = {**out.timings, **front.seconds, "total": time.perf_counter() - t_start + spent}
+    report = {**front.report, "stages_s": {f"{stage}_s": seconds for stage, seconds in timings.items()}}
     return replace(out, timings=timings, photo=report,
-                   photo_inputs={"people": people, "params": params, "keypoints": kp, "mask": m})
+                   photo_inputs={"people": front.people, "params": front.params, "keypoints": front.keypoints,
+                                 "mask": front.mask})
 
 
 class _MaskFiles:
