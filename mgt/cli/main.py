@@ -25,8 +25,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from mgt.cli import lean_torch
     from mgt.errors import MgtError
 
+    lean_torch.install()  # a command's own process: torch without its compiler-only modules (no-op if imported)
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="[mgt] %(message)s")
     try:

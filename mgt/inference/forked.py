@@ -58,11 +58,13 @@ def _unwrap(outcome: tuple[str, Any]) -> Any:
     return value
 
 
-def _write(conn, data: bytes) -> None:
-    try:
-        conn.send_bytes(data)
-    except OSError:  # the child is gone (stopped, or failed before reading): result() says why
-        pass
+def _write(conn, queue) -> None:
+    """Send the queued values until ``None`` comes."""
+    while (data := queue.get()) is not None:
+        try:
+            conn.send_bytes(data)
+        except OSError:  # the child is gone (stopped, or failed before reading): result() says why
+            return
 
 
 def _child(conn, inbox, fn: Callable, args: tuple, kwargs: dict) -> None:
@@ -88,7 +90,7 @@ class Job:
         self._call = (fn, args, kwargs)
         self._outcome: tuple[str, Any] | None = None
         self._sent: list = []
-        self._writers: list = []
+        self._writer = self._queue = None
         self._inbox_wanted = inbox
         self._process = self._conn = self._inbox = None
         if fork:
@@ -130,15 +132,17 @@ class Job:
         if not self._inbox_wanted:
             raise RuntimeError(f"{self.name}: started without an inbox")
         if self._inbox is not None:
-            # written by a thread: the child reads when it gets there, and a large value fills the pipe's buffer
-            # long before; blocked on the pipe the thread holds no interpreter lock
-            import threading
+            # written by one thread, in order: the child reads when it gets there, and a large value fills the
+            # pipe's buffer long before; blocked on the pipe the thread holds no interpreter lock
+            if self._writer is None:
+                import queue
+                import threading
 
-            data = _dumps(("value", value), self.name)
-            writer = threading.Thread(target=_write, args=(self._inbox, data), daemon=True,
-                                      name=f"mgt-{self.name}-send")
-            writer.start()
-            self._writers.append(writer)
+                self._queue = queue.SimpleQueue()
+                self._writer = threading.Thread(target=_write, args=(self._inbox, self._queue), daemon=True,
+                                                name=f"mgt-{self.name}-send")
+                self._writer.start()
+            self._queue.put(_dumps(("value", value), self.name))
         else:
             self._sent.append(value)
 
@@ -170,9 +174,10 @@ class Job:
                 self._process.terminate()
             self._process.join()
             self._process = None
-        for writer in self._writers:
-            writer.join()
-        self._writers = []
+        if self._writer is not None:
+            self._queue.put(None)
+            self._writer.join()
+            self._writer = None
         for conn in (self._conn, self._inbox):
             if conn is not None:
                 conn.close()

@@ -1,0 +1,81 @@
+"""Start-up of ``mgt`` commands: torch imported without the two modules only its compiler and exporter use.
+
+``import torch`` spends about a third of its ~1.3 s in ``torch._meta_registrations`` (Python meta kernels and
+decompositions for meta / fake tensors: ``torch.compile``, ``torch.export``) and ``torch.export``. A command
+process never compiles, exports or makes meta tensors (nothing in the project does), so ``install()`` defers both:
+while torch's own ``__init__`` runs, the two names resolve to stand-in modules, which are taken out of
+``sys.modules`` as soon as torch is imported. A later ``import torch.export`` / ``import torch._meta_registrations``
+(or an attribute of a stand-in, e.g. ``torch.export.export``) then loads the real module, registrations included:
+deferred, not removed.
+
+Only the ``mgt`` entry point calls ``install()`` (a library user's process is left as it is), and only before torch
+is imported; it hooks the first ``import torch`` wherever that happens (the forked photo child included).
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.abc
+import importlib.util
+import sys
+import types
+
+DEFERRED = ("torch._meta_registrations", "torch.export")
+
+
+class _StandIn(types.ModuleType):
+    """A deferred module: the first attribute read imports the real one (once the stand-in left sys.modules)."""
+
+    def __getattr__(self, name: str):
+        if name.startswith("__") and name.endswith("__"):  # introspection (copy, pickle, help): not a reason to load
+            raise AttributeError(name)
+        if sys.modules.get(self.__name__) is self:  # still inside torch's own import
+            raise AttributeError(f"{self.__name__} is deferred while torch imports ({name})")
+        return getattr(importlib.import_module(self.__name__), name)
+
+
+class _TorchFinder(importlib.abc.MetaPathFinder):
+    """Finds ``torch`` once, as the normal finders do, and wraps its module execution with the stand-ins."""
+
+    def find_spec(self, fullname, path, target=None):
+        if fullname != "torch":
+            return None
+        uninstall()
+        spec = importlib.util.find_spec("torch")
+        if spec is None or spec.loader is None or not hasattr(spec.loader, "exec_module"):
+            return spec
+        run = spec.loader.exec_module
+
+        def exec_module(module):
+            stand_ins = {name: _StandIn(name) for name in DEFERRED if name not in sys.modules}
+            sys.modules.update(stand_ins)
+            try:
+                run(module)
+            finally:
+                for name, mod in stand_ins.items():
+                    if sys.modules.get(name) is mod:
+                        del sys.modules[name]
+
+        spec.loader.exec_module = exec_module
+        return spec
+
+
+_FINDER = _TorchFinder()
+
+
+def install() -> bool:
+    """Defer the two modules in this process's coming ``import torch``; False when torch is already imported."""
+    if "torch" in sys.modules:
+        return False
+    if _FINDER not in sys.meta_path:
+        sys.meta_path.insert(0, _FINDER)
+    return True
+
+
+def uninstall() -> None:
+    """Remove the hook (torch's next import, if any, is the plain one)."""
+    if _FINDER in sys.meta_path:
+        sys.meta_path.remove(_FINDER)
+
+
+__all__ = ["DEFERRED", "install", "uninstall"]
