@@ -84,6 +84,25 @@ def test_regressor_matches_annys_coco_regressor(body):
     assert np.delete(err, [1, 2], axis=1).max() < 1e-6  # the ears carry ~1e-7 of weight off the template
 
 
+def test_the_regressor_is_cached_on_disk_and_a_bad_cache_file_is_rebuilt(body, tmp_path):
+    """Built once and kept in the cache folder; a later call reads the same weights; a damaged file or an unwritable
+    folder costs only the rebuild."""
+    from mgt.body.anny_keypoints import coco17_regressor
+
+    first = coco17_regressor(body, cache_dir=tmp_path)
+    files = list((tmp_path / "anny").glob("coco17_regressor_*.npy"))
+    assert len(files) == 1
+    np.testing.assert_array_equal(coco17_regressor(body, cache_dir=tmp_path), first)
+    np.save(files[0], np.zeros((17, body.n_vertices)))  # rows no longer sum to 1: not used, rebuilt
+    np.testing.assert_array_equal(coco17_regressor(body, cache_dir=tmp_path), first)
+    files[0].write_bytes(b"not a numpy file")
+    np.testing.assert_array_equal(coco17_regressor(body, cache_dir=tmp_path), first)
+    np.testing.assert_array_equal(np.load(files[0]), first)  # and written again
+    blocked = tmp_path / "a_file"  # a cache folder that cannot be made (also for root)
+    blocked.write_text("")
+    np.testing.assert_array_equal(coco17_regressor(body, cache_dir=blocked / "sub"), first)
+
+
 def test_keypoint_regressor_is_the_body_models(body):
     """The fit reads the regressor and the fast path through the body model's public methods (built once)."""
     assert keypoint_regressor(body) is body.keypoint_regressor()

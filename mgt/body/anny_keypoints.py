@@ -30,8 +30,15 @@ def anny_full_vertices(model, phenotype: np.ndarray, rotations: np.ndarray) -> n
     return out["vertices"].detach().double().cpu().numpy()
 
 
-def coco17_regressor(body: AnnyBody) -> np.ndarray:
+_REGRESSOR_VERSION = 1  # bump when coco17_regressor's construction changes: older cache files are then unused
+
+
+def coco17_regressor(body: AnnyBody, cache_dir=None) -> np.ndarray:
     """Anny's COCO regressor moved onto the template vertices (Anny's own vertex set includes the eyeballs): (17, n).
+
+    Built once per Anny data set and kept in the cache folder (``cache_dir``, default ``mesh_ops.cache``:
+    ``$MGT_CACHE_DIR`` or ``~/.cache/mgt``), keyed by a hash of Anny's version and regressor, the template and this
+    construction's version; an unwritable folder only costs the rebuild (~0.1-0.2 s) next time.
 
     Anny ships ``data/keypoints/coco.pth`` (``anny.KeypointsRegressor.coco``): per COCO joint, weights over its
     vertices that sum to 1. All of them lie on the body surface (the template) except for the two eyes, whose weights
@@ -49,6 +56,51 @@ def coco17_regressor(body: AnnyBody) -> np.ndarray:
         raise ValueError(f"body: Anny's COCO regressor lacks {missing}")
     full = reg.regression_weights.detach().double().cpu().numpy()[[labels.index(n) for n in COCO17_NAMES]]
     index_map = np.asarray(body.index_map)
+    path = _regressor_cache_path(body, full, index_map, cache_dir)
+    cached = _read_cached(path, (len(COCO17_NAMES), len(index_map)))
+    if cached is not None:
+        return cached
+    out = _build_regressor(body, full, index_map)
+    try:
+        from mgt.io import atomic_write
+
+        atomic_write(path, lambda tmp: np.save(tmp, out))
+    except OSError:  # a read-only cache folder: built again next time
+        pass
+    return out
+
+
+def _regressor_cache_path(body: AnnyBody, full: np.ndarray, index_map: np.ndarray, cache_dir):
+    """Cache file of the regressor: keyed by Anny's version, its regressor, the template and this construction."""
+    from pathlib import Path
+
+    import anny
+
+    from mesh_ops.cache import default_cache_dir
+    from mesh_ops.topology import array_hash
+
+    version = np.frombuffer(str(getattr(anny, "__version__", "?")).encode(), np.uint8)
+    key = array_hash(np.array([_REGRESSOR_VERSION], np.int64), version, np.ascontiguousarray(full),
+                     np.ascontiguousarray(index_map, np.int64), np.asarray(body.template_vertices, np.float64),
+                     np.array([_EYE_RADIUS]))
+    root = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
+    return root / "anny" / f"coco17_regressor_{key[:24]}.npy"
+
+
+def _read_cached(path, shape: tuple[int, int]) -> np.ndarray | None:
+    """The cached regressor, or None when absent, unreadable or not a finite float64 array of ``shape`` whose rows
+    sum to 1."""
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except (OSError, ValueError):
+        return None
+    if arr.shape != shape or arr.dtype != np.float64 or not np.isfinite(arr).all() or \
+            not np.allclose(arr.sum(axis=1), 1.0, atol=1e-6):
+        return None
+    return arr
+
+
+def _build_regressor(body: AnnyBody, full: np.ndarray, index_map: np.ndarray) -> np.ndarray:
     out = full[:, index_map].copy()
     off_template = np.abs(out.sum(axis=1) - 1.0) > 1e-3
     if off_template.any():
