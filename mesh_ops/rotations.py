@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from scipy.spatial.transform import Rotation
 
 # Upper-triangle order of the 6 stretch entries in the 9D representation.
 SYM_INDEX = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
@@ -85,6 +84,8 @@ def log_so3(r: np.ndarray) -> np.ndarray:
     Returns:
         (N, 3) float64.
     """
+    from scipy.spatial.transform import Rotation  # here: scipy.spatial costs 0.15 s of import, few callers need it
+
     return Rotation.from_matrix(r, assume_valid=True).as_rotvec()
 
 

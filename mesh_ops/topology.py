@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import hashlib
+from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
-from scipy.sparse import csgraph
+
+if TYPE_CHECKING:  # scipy.sparse is imported where it is used: ~0.2 s that hashing and edges do not need
+    import scipy.sparse as sp
 
 
 def faces_hash(faces: np.ndarray) -> str:
@@ -63,6 +65,8 @@ def unique_edges(faces: np.ndarray) -> np.ndarray:
 
 def adjacency(n: int, edges: np.ndarray) -> sp.csr_matrix:
     """Symmetric 0/1 vertex adjacency matrix (n, n) from undirected edges (E, 2)."""
+    import scipy.sparse as sp
+
     ones = np.ones(len(edges), dtype=np.float64)
     a = sp.coo_matrix((ones, (edges[:, 0], edges[:, 1])), shape=(n, n))
     return (a + a.T).tocsr()
@@ -71,6 +75,8 @@ def adjacency(n: int, edges: np.ndarray) -> sp.csr_matrix:
 def uniform_laplacian(n: int, edges: np.ndarray) -> sp.csr_matrix:
     """(n, n) uniform Laplacian ``I - D^-1 A`` from undirected edges (E, 2): each vertex minus the mean of its
     neighbours (an isolated vertex keeps itself)."""
+    import scipy.sparse as sp
+
     a = adjacency(n, edges)
     deg = np.asarray(a.sum(1)).ravel()
     return (sp.identity(n, format="csr") - sp.diags(1.0 / np.maximum(deg, 1.0)) @ a).tocsr()
@@ -82,6 +88,8 @@ def connected_components(n: int, faces: np.ndarray) -> tuple[int, np.ndarray]:
     Returns:
         (count, labels (n,) int64); vertices in no face form their own components.
     """
+    from scipy.sparse import csgraph
+
     count, labels = csgraph.connected_components(adjacency(n, unique_edges(faces)), directed=False)
     return int(count), labels.astype(np.int64)
 
@@ -113,6 +121,8 @@ def bfs_levels(n: int, edges: np.ndarray, roots: np.ndarray) -> tuple[list[np.nd
         (levels, parent): ``levels[0]`` holds the roots, ``levels[d]`` the vertices at graph distance d
         from their root; ``parent`` (n,) int64 is the BFS-tree parent (-1 for roots).
     """
+    from scipy.sparse import csgraph
+
     adj = adjacency(n, edges)
     parent = np.full(n, -1, dtype=np.int64)
     depth = np.full(n, -1, dtype=np.int64)

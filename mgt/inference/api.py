@@ -246,8 +246,13 @@ class Reconstructor:
         """Build now what the first reconstruction would build on the way: the exact DR encoder's factorisation and
         the fit-to-image operators for ``fit_cfg`` (default ``ImageFitConfig()``), and import the later stages'
         code; e.g. while another process detects and fits the body (``mgt reconstruct`` from a photo)."""
+        import scipy.spatial.transform  # noqa: F401 - the DR encoding's rotation log
+
         import mgt.fitting.image_fit
-        import mgt.render.raster  # noqa: F401 - imported here, not on the way
+        import mgt.inference.export
+        import mgt.render.raster
+        import mgt.render.raycast
+        import mgt.render.views  # noqa: F401 - imported here, not on the way
         from mesh_ops.deformation import get_system
 
         get_system(self.body_model.template_vertices, self.faces).correction_solver()

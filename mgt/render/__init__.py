@@ -4,10 +4,15 @@ Depends on mesh_ops and ``mgt.body`` (surface labels) only; never on ``mgt.data`
 (import-linter contract), so the generator, evaluation and inference can all use it.
 """
 
-from mgt.render.camera import Camera, sample_camera
-from mgt.render.lighting import constant_sh, default_sh, directional_sh, random_sh, sh_irradiance
-from mgt.render.materials import random_background, surface_albedo
-from mgt.render.raycast import RenderOutput, rasterize_ids, render
+import importlib
+
+_WHERE = {  # the package's names, each loaded from its module on first use (the camera alone imports no scipy)
+    "Camera": "camera", "sample_camera": "camera",
+    "constant_sh": "lighting", "default_sh": "lighting", "directional_sh": "lighting", "random_sh": "lighting",
+    "sh_irradiance": "lighting",
+    "random_background": "materials", "surface_albedo": "materials",
+    "RenderOutput": "raycast", "rasterize_ids": "raycast", "render": "raycast",
+}
 
 __all__ = [
     "Camera",
@@ -23,3 +28,9 @@ __all__ = [
     "sh_irradiance",
     "surface_albedo",
 ]
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        return getattr(importlib.import_module(f"mgt.render.{_WHERE[name]}"), name)
+    raise AttributeError(f"module 'mgt.render' has no attribute {name!r}")
