@@ -78,6 +78,23 @@ def test_a_vertex_behind_the_camera_falls_back_to_the_ray_caster():
     v = np.concatenate([_at([[2, 2], [13, 2], [2, 13]], [2.0] * 3, cam), [[0.0, 0.0, -1.0]]])
     faces = np.array([[0, 1, 2], [0, 1, 3]])
     np.testing.assert_array_equal(face_ids(v, faces, cam), rasterize_ids(v, faces, cam)[0])
+    ids, depth = face_ids(v, faces, cam, depth=True)
+    np.testing.assert_array_equal(depth, rasterize_ids(v, faces, cam)[2])
+
+
+def test_the_depth_of_a_tilted_quad_by_hand():
+    """Two triangles of one tilted plane (its two pixel columns at depths 2.1 and 3.4 m): the z-buffer's depth at
+    each covered pixel centre is where that pixel's ray meets the plane."""
+    cam = _camera(16)
+    corners = np.array([[1.0, 1.0], [14.0, 1.0], [1.0, 14.0], [14.0, 14.0]])
+    v = _at(corners, 2.0 + 0.1 * corners[:, 0], cam)  # both edges of the quad at one depth each: a plane
+    ids, depth = face_ids(v, np.array([[0, 1, 2], [1, 3, 2]]), cam, depth=True)
+    rows, cols = np.nonzero(ids >= 0)
+    assert len(rows) > 100 and (depth[ids < 0] == 0).all()
+    n = np.cross(v[1] - v[0], v[2] - v[0])
+    ray = np.stack([(cols - cam.K[0, 2]) / cam.K[0, 0], (rows - cam.K[1, 2]) / cam.K[1, 1], np.ones(len(rows))], 1)
+    np.testing.assert_allclose(depth[rows, cols], (n @ v[0]) / (ray @ n), rtol=1e-5)  # ray z = 1: depth = t
+    assert abs(np.linalg.det(np.stack([v[1] - v[0], v[2] - v[0], v[3] - v[0]]))) < 1e-12  # coplanar indeed
 
 
 @pytest.mark.parametrize("size", [96, 256])
@@ -92,6 +109,13 @@ def test_equals_the_ray_caster_on_the_body(body, size, monkeypatch):
         assert ((got >= 0) != (want >= 0)).sum() <= 2  # pixel centres on an outline edge may go either way
         both = (got >= 0) & (want >= 0)
         assert (got[both] == want[both]).mean() > 0.999
+        # the depth of the winning face equals the ray caster's camera depth at the same pixel centres
+        ids, depth = face_ids(V, F, cam, depth=True)
+        np.testing.assert_array_equal(ids, got)
+        want_d = rasterize_ids(V, F, cam)[2]
+        same = both & (got == want)
+        np.testing.assert_allclose(depth[same], want_d[same], rtol=1e-4, atol=1e-5)
+        assert (depth[got < 0] == 0).all()
     # the per-candidate path for large boxes gives the same ids as the dense grids
     monkeypatch.setattr(raster, "SMALL_BOXES", ())
     per_candidate = face_ids(V, F, cams[0])
@@ -112,3 +136,22 @@ def test_bad_inputs_are_named():
         face_ids(np.zeros((3, 3)), np.array([[0, 1, 2]]), "camera")
     with pytest.raises(ValueError):
         face_ids(np.zeros((3, 3)), np.array([[0, 1, 5]]), cam)
+
+
+def test_vertex_visibility_from_the_z_buffer_equals_the_ray_casters(body):
+    """The colour sampling's visibility test (mgt.inference.colors.visible_vertices, z-buffer depth) against the same
+    rule on the ray caster's depth image."""
+    from mgt.inference.colors import visible_vertices
+
+    V, F = body.template_vertices, body.faces
+    for seed in (3, 4):
+        cam = sample_camera(np.random.default_rng(seed), V, 256, 256)
+        got = visible_vertices(V, F, cam)
+        _, _, d = rasterize_ids(V, F, cam)
+        uv, z = cam.project(V)
+        px = np.rint(uv).astype(np.int64)
+        want = np.zeros(len(V), bool)
+        inside = (px[:, 0] >= 0) & (px[:, 0] < 256) & (px[:, 1] >= 0) & (px[:, 1] < 256) & (z > 0)
+        dd = d[px[inside, 1], px[inside, 0]]
+        want[inside] = (dd > 0) & (z[inside] <= dd + 0.02)
+        assert 0.2 < got.mean() < 0.8 and (got != want).sum() <= 3  # outline pixels may go either way

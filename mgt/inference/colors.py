@@ -17,14 +17,15 @@ def visible_vertices(vertices: np.ndarray, faces: np.ndarray, camera: Camera, to
     """(n,) bool: vertices in front of the camera, inside the image, and not hidden by the mesh.
 
     A vertex is visible when the nearest surface at its pixel is no more than ``tol`` (scene units, metres)
-    in front of it (the depth of the ray-cast surface at the pixel centre). The depth image is ray cast at the
-    camera's resolution reduced to ``max_side`` pixels at most (memory and time stay bounded for huge images).
+    in front of it (the depth of the front-most face at the pixel centre, ``mgt.render.raster.face_ids``: the ray
+    caster's answer by z-buffer). The depth image is made at the camera's resolution reduced to ``max_side`` pixels
+    at most (memory and time stay bounded for huge images).
     """
-    from mgt.render.raycast import rasterize_ids
+    from mgt.render.raster import face_ids
 
     camera = camera.resized(max_side)
 
-    _, _, depth = rasterize_ids(vertices, faces, camera)
+    _, depth = face_ids(vertices, faces, camera, depth=True)
     uv, z = camera.project(vertices)
     px = np.rint(np.nan_to_num(uv, nan=-1.0, posinf=-1.0, neginf=-1.0)).astype(np.int64)
     inside = (z > 0) & (px[:, 0] >= 0) & (px[:, 0] < camera.width) & (px[:, 1] >= 0) & (px[:, 1] < camera.height)

@@ -57,13 +57,15 @@ def _hits(coef: np.ndarray, faces_idx: np.ndarray, px: np.ndarray, py: np.ndarra
     return (py[rows, cols] * W + px[rows, cols]), faces_idx[rows], lam[2][rows, cols]
 
 
-def face_ids(vertices, faces, camera: Camera) -> np.ndarray:
+def face_ids(vertices, faces, camera: Camera, depth: bool = False):
     """(H, W) int32 index of the front-most face whose projected triangle contains each pixel centre (-1: none).
 
     Args:
         vertices: (n, 3) world positions; faces: (m, 3) int; camera: the ``Camera``.
+        depth: also return that face's camera depth at the pixel centre.
     Returns:
-        face_id (H, W) int32. A pixel centre exactly on an edge shared by two faces goes to either of them.
+        face_id (H, W) int32, and with ``depth`` (face_id, depth (H, W) float32: camera z, 0 where no face), as
+        ``mgt.render.raycast.rasterize_ids``. A pixel centre exactly on an edge shared by two faces goes to either.
     """
     from mgt.render.raycast import _check_camera, _check_mesh, rasterize_ids
 
@@ -71,11 +73,14 @@ def face_ids(vertices, faces, camera: Camera) -> np.ndarray:
     camera = _check_camera(camera)
     H, W = camera.height, camera.width
     out = np.full(H * W, -1, np.int32)
+    z_out = np.zeros(H * W, np.float32) if depth else None
+    done = (lambda: (out.reshape(H, W), z_out.reshape(H, W))) if depth else (lambda: out.reshape(H, W))  # noqa: E731
     if len(f) == 0:
-        return out.reshape(H, W)
+        return done()
     uv, z = camera.project(v)
     if not (z > _NEAR).all():
-        return rasterize_ids(v, f, camera)[0]
+        ids, _, d = rasterize_ids(v, f, camera)
+        return (ids, d) if depth else ids
     tri = uv[f]  # (m, 3, 2)
     lo = np.ceil(np.minimum(np.minimum(tri[:, 0], tri[:, 1]), tri[:, 2])).astype(np.int64)
     hi = np.floor(np.maximum(np.maximum(tri[:, 0], tri[:, 1]), tri[:, 2])).astype(np.int64)
@@ -99,7 +104,8 @@ def face_ids(vertices, faces, camera: Camera) -> np.ndarray:
     big = np.nonzero(live & ~dense)[0]
     count = size[big, 0] * size[big, 1]
     if int(count.sum()) > MAX_CANDIDATES:
-        return rasterize_ids(v, f, camera)[0]
+        ids, _, d = rasterize_ids(v, f, camera)
+        return (ids, d) if depth else ids
     if len(big):  # every pixel centre of the larger boxes, one row per candidate
         face = np.repeat(big, count)
         local = np.arange(int(count.sum()), dtype=np.int64) - np.repeat(np.cumsum(count) - count, count)
@@ -109,7 +115,7 @@ def face_ids(vertices, faces, camera: Camera) -> np.ndarray:
         parts.append(_hits(coef, face, px, py, np.ones_like(px, bool), W))
     pix = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int64)
     if len(pix) == 0:
-        return out.reshape(H, W)
+        return done()
     face = np.concatenate([p[1] for p in parts])
     inv_depth = np.concatenate([p[2] for p in parts])
     order = np.lexsort((-inv_depth, pix))  # by pixel, nearest (largest 1 / z) first
@@ -117,7 +123,9 @@ def face_ids(vertices, faces, camera: Camera) -> np.ndarray:
     first = np.ones(len(ps), bool)
     first[1:] = ps[1:] != ps[:-1]
     out[ps[first]] = face[order[first]]
-    return out.reshape(H, W)
+    if depth:
+        z_out[ps[first]] = 1.0 / inv_depth[order[first]]
+    return done()
 
 
 __all__ = ["MAX_CANDIDATES", "face_ids"]
