@@ -8,7 +8,7 @@ Per sample (the render's own camera; the detected mask and keypoints, as ``Recon
 a body): the final mesh's silhouette IoU against the GT mask, GT->prediction / prediction->GT / Chamfer (cm, after ICP:
 the shape; and without: the placement) against the GT clothed mesh, the fitted body's MPJPE / PA-MPJPE (cm, mid-hip
 aligned), and the seconds of the body fit and of the fit to the image. ``--body-set`` overrides the photo chain's
-``FitConfig`` (``refine_silhouette=False``), ``--fit-set`` its ``ImageFitConfig``.
+``FitConfig`` (``refine_silhouette=False``), ``--fit-set`` its ``ImageFitConfig`` (``photo_fit_config()``).
 """
 
 from __future__ import annotations
@@ -62,13 +62,14 @@ def main() -> None:
     from mgt.evaluation.fit_benchmark import body_errors
     from mgt.evaluation.metrics import icp_align, surface_distances
     from mgt.fitting.config import FitConfig
-    from mgt.fitting.image_fit import ImageFitConfig, iou, silhouette
+    from mgt.fitting.image_fit import iou, silhouette
     from mgt.inference.api import Reconstructor
+    from mgt.inference.photo import photo_fit_config
     from mgt.render.camera import Camera
 
     torch.set_num_threads(args.threads)
     body_cfg = _set(FitConfig(refine_silhouette=False), args.body_set)
-    fit_cfg = _set(ImageFitConfig(), args.fit_set)
+    fit_cfg = _set(photo_fit_config(), args.fit_set)
     recon = Reconstructor.from_pretrained()
     body = recon.body_model
     detector = PoseDetector()

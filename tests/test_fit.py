@@ -459,6 +459,30 @@ def test_world_keypoints_improve_the_3d_pose(body, samples, fits):
     assert sum(wins) >= 3, wins
 
 
+def test_preconditioned_world_fits_reach_the_plain_loss_in_fewer_iterations(body, samples, monkeypatch):
+    """With world landmarks the image-position variables are optimised in metres (``_Problem.variable_scales``):
+    the pose stage's 60 iterations end at least as low as 100 plain ones, and 2D-only fits keep plain variables."""
+    from mgt.fitting.problem import _Problem
+
+    world = [_gt_world(body, s, 0.03) for s in samples[:3]]
+    fitted = [fit_body(s["keypoints"], s["camera"], body, world=w)[1] for s, w in zip(samples, world)]
+    monkeypatch.setattr(_Problem, "variable_scales", lambda self, st, names: dict.fromkeys(names, 1.0))
+    plain = [fit_body(s["keypoints"], s["camera"], body, world=w, cfg=FitConfig(world_pose_iters=100))[1]
+             for s, w in zip(samples, world)]
+    for a, b in zip(fitted, plain, strict=True):
+        pose_a, pose_b = (next(st for st in x["stages"] if st["stage"] == "pose") for x in (a, b))
+        assert pose_a["evaluations"] < 0.75 * pose_b["evaluations"]
+        assert min(pose_a["loss"]) <= 1.02 * min(pose_b["loss"]), (pose_a, pose_b)
+    monkeypatch.undo()
+    s = samples[0]
+    problem = _Problem(body, s["keypoints"], s["camera"], FitConfig(), None, body.default_params(), None, "x")
+    state = problem.initial_states(2)
+    assert problem.variable_scales(state, ("ab", "theta")) == {"ab": 1.0, "theta": 1.0}  # 2D only: plain
+    problem.world = torch.as_tensor(world[0])
+    sc = problem.variable_scales(state, ("ab", "log_z"))
+    assert torch.allclose(sc["ab"], state.log_z.exp()) and sc["log_z"] == 1.0  # ab in metres at the depth
+
+
 def test_world_keypoints_are_checked(body, samples):
     s = samples[0]
     with pytest.raises(ValueError, match="world keypoints"):

@@ -84,6 +84,7 @@ def _config(args: argparse.Namespace):
             raise ValueError(f"--iterations: expected >= 1, got {args.iterations}")
         scale = args.iterations / cfg.pose_iters
         cfg.pose_iters = int(args.iterations)
+        cfg.world_pose_iters = max(1, round(cfg.world_pose_iters * scale))
         cfg.shape_iters = max(1, round(cfg.shape_iters * scale))
         cfg.refine_iters = max(1, round(cfg.refine_iters * scale))
         cfg.sequence_iters = max(1, round(cfg.sequence_iters * scale))

@@ -18,6 +18,10 @@ class FitConfig:
     global_iters: int = 40  # stage 1: rigid fit (cheap: the initial pose's keypoints are fixed)
     pose_iters: int = 100  # stage 2: + bone rotations (cheap: keypoints by forward kinematics only; 150 -> 100:
     # -25 % time, +0.6 % MPJPE on 40 val renders, experiments.md)
+    world_pose_iters: int = 60  # stage 2 in fits with world landmarks, whose image-position variables are then
+    # preconditioned (_Problem.variable_scales): the loss of 100 plain iterations in 60, MPJPE 11.09 -> 11.04 on 40
+    # val renders, -0.25 s (2D-only fits keep the plain variables: preconditioned they found worse minima,
+    # docs/experiments.md)
     shape_iters: int = 20  # stage 3: + phenotype (+ silhouette with a mask); poses the whole mesh
     refine_iters: int = 20  # stage 4: the pose again with the final phenotype (40 -> 20: -14 % time with a mask,
     # +0.3 % MPJPE on 40 val renders, docs/experiments.md)
@@ -58,7 +62,7 @@ class FitConfig:
     def validate(self) -> None:
         if self.optimizer not in ("lbfgs", "adam"):
             raise ValueError(f"cfg.optimizer: expected 'lbfgs' or 'adam', got {self.optimizer!r}")
-        for key in ("global_iters", "pose_iters", "shape_iters", "refine_iters", "sequence_iters"):
+        for key in ("global_iters", "pose_iters", "world_pose_iters", "shape_iters", "refine_iters", "sequence_iters"):
             if int(getattr(self, key)) < 0:
                 raise ValueError(f"cfg.{key}: expected >= 0, got {getattr(self, key)}")
         for key in ("sigma_m", "global_sigma_m", "pose_sigma_m", "adam_lr", "world_sigma_m"):

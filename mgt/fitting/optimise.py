@@ -35,15 +35,15 @@ def _optimise(problem: _Problem, s: _State, names: tuple[str, ...], iters: int, 
     if iters <= 0:
         with torch.no_grad():
             return loss_fn(s), 0
-    leaves = []
-    for n in names:
-        t = getattr(s, n).detach().clone().requires_grad_(True)
-        setattr(s, n, t)
-        leaves.append(t)
+    # the optimiser's variables are the fields times their scales (``_Problem.variable_scales``)
+    scales = problem.variable_scales(s, names)
+    leaves = [(getattr(s, n).detach() * scales[n]).clone().requires_grad_(True) for n in names]
     best = {"loss": math.inf, "values": [t.detach().clone() for t in leaves]}
     evals = [0]
 
     def evaluate():
+        for n, t in zip(names, leaves, strict=True):
+            setattr(s, n, t / scales[n])
         per = loss_fn(s)
         total = per.sum()
         evals[0] += 1
@@ -81,11 +81,8 @@ def _optimise(problem: _Problem, s: _State, names: tuple[str, ...], iters: int, 
             total.backward()
             opt.step()
         evaluate()
-    with torch.no_grad():
-        for t, v in zip(leaves, best["values"], strict=True):
-            t.copy_(v)
-    for n, t in zip(names, leaves, strict=True):
-        setattr(s, n, t.detach())
+    for n, v in zip(names, best["values"], strict=True):
+        setattr(s, n, (v / scales[n]).detach())
     with torch.no_grad():
         return loss_fn(s), evals[0]
 
@@ -180,7 +177,8 @@ def _fit_one(keypoints: np.ndarray, camera: Camera, body: BodyModel, mask, init,
         state = state.select(order)
         yaw = [extra["yaw_deg"][i] for i in order]
         # stage 2: + bone rotations
-        per, n = _optimise(problem, state, ("rot_delta", "ab", "log_z", "theta"), int(cfg.pose_iters),
+        pose_iters = cfg.world_pose_iters if problem.world is not None and cfg.w_world > 0 else cfg.pose_iters
+        per, n = _optimise(problem, state, ("rot_delta", "ab", "log_z", "theta"), int(pose_iters),
                            lambda s: _sum_terms(problem.losses(s, cfg.pose_sigma_m)))
         stages.append({"stage": "pose", "loss": [float(x) for x in per], "evaluations": n})
         best = int(torch.argmin(per))

@@ -261,6 +261,19 @@ class _Problem:
         self.ppm = 1.0  # pixels per metre at the body's depth, set by the initialisation
         self.fast = body.keypoint_kinematics()  # keypoints by forward kinematics (fixed phenotype), or None
 
+    def variable_scales(self, s: _State, names: tuple[str, ...]) -> dict:
+        """Factor per state field: the optimiser works on ``field * factor`` (a diagonal preconditioner).
+
+        A unit of ``ab`` (normalised image coordinates of the model origin) moves the body by its depth, 2-10 m,
+        while a unit of the other fields (radians, log depth, logits) moves keypoints by ~0.3-0.5 m; L-BFGS starts
+        from a scalar Hessian. With world landmarks (3D evidence) ``ab`` is optimised in metres (times the depth at
+        the stage's start, per hypothesis): the pose stage reaches in 60 iterations the loss of 100
+        (``FitConfig.world_pose_iters``). 2D-only fits keep every factor at 1: preconditioned, they settled in
+        worse minima of their depth-ambiguous loss (docs/experiments.md).
+        """
+        scaled = self.world is not None and self.cfg.w_world > 0
+        return {n: (s.log_z.detach().exp() if n == "ab" and scaled else 1.0) for n in names}
+
     # ------------------------------------------------------------------ geometry
     def project(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """World points (B, N, 3) -> pixels (B, N, 2), depth (B, N) (divides by max(depth, 1 mm))."""

@@ -120,6 +120,16 @@ def photo_body(body_model, image, camera=None, person_index: int | None = None, 
                      body_model=body_model.name)
 
 
+def photo_fit_config():
+    """The fit to the image after a body fit to the same mask: ``ImageFitConfig`` with 10 translation iterations
+    (the body already sits on the mask; the default 20 also bring back a body estimate 15 cm off) and a silhouette
+    refresh every 15 iterations (8 instead of 12). On 40 validation renders: final-mesh IoU 0.935 -> 0.937, Chamfer
+    after ICP 3.67 -> 3.67 cm, without 18.8 -> 18.6 cm (``scripts/eval_photo.py``, docs/experiments.md)."""
+    from mgt.fitting.image_fit import ImageFitConfig
+
+    return ImageFitConfig(translation_iters=10, refresh_every=15)
+
+
 def reconstruct_photo(recon, image, camera=None, person_index: int | None = None, mask=None, keypoints=None,
                       fit: bool = True, refine: bool = False, normals=None, detector=None, fit_body_cfg=None,
                       fit_cfg=None, max_people: int = 4, name: str | None = None, phenotype=None,
@@ -134,7 +144,7 @@ def reconstruct_photo(recon, image, camera=None, person_index: int | None = None
         mask / keypoints: your own person mask / COCO-17 keypoints (file or array) instead of the detected ones.
         fit: fit the network's output to the mask (and keypoints); refine / normals: the normal-map stage.
         detector: a loaded ``mgt.detect.PoseDetector`` (reused between calls); fit_body_cfg: ``FitConfig`` of the
-            body fit; fit_cfg: ``ImageFitConfig`` of the fit to the image.
+            body fit; fit_cfg: ``ImageFitConfig`` of the fit to the image (default ``photo_fit_config()``).
         name: how errors refer to the image (default: its path, or "image" for an array).
         phenotype: what is known of the person's phenotype (``recon.body_model.phenotype_labels`` values in [0, 1],
             e.g. a child's age): the body fit starts from it and, with the default ``fit_body_cfg``, keeps it as
@@ -158,6 +168,8 @@ def reconstruct_photo(recon, image, camera=None, person_index: int | None = None
         if front.body_model != recon.body_model.name:
             raise ValueError(f"front: a {front.body_model!r} body fit for a {recon.body_model.name!r} network")
         spent = sum(front.seconds.values())  # already spent elsewhere, counted in the total
+    if fit_cfg is None:
+        fit_cfg = photo_fit_config()
     out = recon.reconstruct(front.image, front.params, camera=front.camera, mask=front.mask, fit=fit,
                             fit_cfg=fit_cfg, keypoints=front.keypoints, refine=refine, normals=normals)
     timings = {**out.timings, **front.seconds, "total": time.perf_counter() - t_start + spent}
