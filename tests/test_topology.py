@@ -7,6 +7,7 @@ from mesh_ops.topology import (
     bfs_levels,
     connected_components,
     faces_hash,
+    graph_components,
     largest_component,
     unique_edges,
 )
@@ -46,6 +47,31 @@ def test_components_and_largest_component():
     assert index_map.tolist() == [12, 13, 14, 15, 16]
     np.testing.assert_array_equal(v, verts[index_map])
     np.testing.assert_array_equal(index_map[f], faces[-5:])
+
+
+def test_components_equal_scipys_on_random_graphs_meshes_and_a_long_path():
+    """The scipy-free components (hooking + pointer jumping) against scipy.sparse.csgraph: count and labels."""
+    from scipy.sparse import coo_matrix, csgraph
+
+    rng = np.random.default_rng(1)
+    for _ in range(150):
+        n = int(rng.integers(1, 400))
+        e = rng.integers(0, n, (int(rng.integers(0, 2 * n)), 2))  # self-loops and repeats included
+        want = csgraph.connected_components(coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n, n)),
+                                            directed=False)
+        count, labels = graph_components(n, e)
+        assert count == want[0] and np.array_equal(labels, want[1])
+    for n, m in [(60, 20), (3000, 2000)]:  # meshes with many components and lone vertices
+        faces = rng.integers(0, n, (m, 3))
+        want = csgraph.connected_components(adjacency(n, unique_edges(faces)), directed=False)
+        count, labels = connected_components(n, faces)
+        assert count == want[0] and np.array_equal(labels, want[1])
+    n = 50_000  # one long path in a random order: the worst case of plain label propagation
+    perm = rng.permutation(n)
+    path = perm[np.stack([np.arange(n - 1), np.arange(1, n)], axis=1)][rng.permutation(n - 1)]
+    assert graph_components(n, path)[0] == 1
+    assert graph_components(3, np.zeros((0, 2), np.int64))[0] == 3
+    assert connected_components(4, np.zeros((0, 3), np.int64))[0] == 4
 
 
 def test_bfs_levels_parents_are_adjacent_and_one_level_up():
