@@ -81,6 +81,8 @@ class Reconstruction:
 
         Each file is written atomically; returns {kind: path}.
         """
+        from concurrent.futures import ThreadPoolExecutor
+
         from mgt.inference.export import save_colored_mesh
         from mgt.io import atomic_write, remove_stale_temporaries, write_image
         from mgt.render.views import overlay_image
@@ -92,13 +94,16 @@ class Reconstruction:
         img = read_image(image) if image is not None else None
         remove_stale_temporaries(out_dir)
         t0 = time.perf_counter()
-        colors = self.vertex_colors(img, mask) if img is not None else None
-        files = {fmt: save_colored_mesh(out_dir / f"{stem}.{fmt}", self.vertices, self.faces, colors)
-                 for fmt in formats}
-        files["body"] = save_colored_mesh(out_dir / "body_estimate.obj", self.body_vertices, self.faces)
-        if overlay and img is not None:
-            over = overlay_image(img, self.vertices, self.faces, self.camera, max_side=OVERLAY_MAX_SIDE)
-            files["overlay"] = write_image(out_dir / f"{stem}_overlay.png", over)
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            # the overlay's ray casting releases the interpreter lock: rendered beside the colours and mesh files
+            over = (pool.submit(overlay_image, img, self.vertices, self.faces, self.camera, max_side=OVERLAY_MAX_SIDE)
+                    if overlay and img is not None else None)
+            colors = self.vertex_colors(img, mask) if img is not None else None
+            files = {fmt: save_colored_mesh(out_dir / f"{stem}.{fmt}", self.vertices, self.faces, colors)
+                     for fmt in formats}
+            files["body"] = save_colored_mesh(out_dir / "body_estimate.obj", self.body_vertices, self.faces)
+            if over is not None:
+                files["overlay"] = write_image(out_dir / f"{stem}_overlay.png", over.result())
         t_save = time.perf_counter() - t0
         report = {"vertices": len(self.vertices), "faces": len(self.faces), "timings_s": {**self.timings,
                   "save": t_save}, "camera": self.camera.to_dict(), "files": {k: str(v) for k, v in files.items()}}
