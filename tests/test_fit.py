@@ -465,10 +465,10 @@ def test_preconditioned_world_fits_reach_the_plain_loss_in_fewer_iterations(body
     from mgt.fitting.problem import _Problem
 
     world = [_gt_world(body, s, 0.03) for s in samples[:3]]
-    fitted = [fit_body(s["keypoints"], s["camera"], body, world=w)[1] for s, w in zip(samples, world)]
+    fitted = [fit_body(s["keypoints"], s["camera"], body, world=w)[1] for s, w in zip(samples[:3], world, strict=True)]
     monkeypatch.setattr(_Problem, "variable_scales", lambda self, st, names: dict.fromkeys(names, 1.0))
     plain = [fit_body(s["keypoints"], s["camera"], body, world=w, cfg=FitConfig(world_pose_iters=100))[1]
-             for s, w in zip(samples, world)]
+             for s, w in zip(samples[:3], world, strict=True)]
     for a, b in zip(fitted, plain, strict=True):
         pose_a, pose_b = (next(st for st in x["stages"] if st["stage"] == "pose") for x in (a, b))
         assert pose_a["evaluations"] < 0.75 * pose_b["evaluations"]
