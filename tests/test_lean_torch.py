@@ -30,6 +30,19 @@ def test_torch_imports_without_the_deferred_modules_and_loads_them_when_asked():
     assert out.stdout.strip() == "[] export ['torch._meta_registrations', 'torch.export'] module False", out.stderr
 
 
+def test_the_compiler_stack_loads_them_first():
+    """torch.optim imports torch._dynamo on first use, whose modules need the deferred ones imported first (else a
+    circular import inside torch._prims): the first such import loads them, and training runs."""
+    code = ("import sys\nfrom mgt.cli import lean_torch\nlean_torch.install()\nimport torch\n"
+            "before = [n for n in lean_torch.DEFERRED if n in sys.modules]\n"
+            "w = torch.nn.Parameter(torch.ones(3))\nopt = torch.optim.Adam([w], lr=0.1)\n"
+            "(w ** 2).sum().backward()\nopt.step()\n"
+            "print(before, [n for n in lean_torch.DEFERRED if n in sys.modules], bool((w < 1).all()))\n")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert res.stdout.strip() == "[] ['torch._meta_registrations', 'torch.export'] True"
+
+
 def test_a_command_process_never_loads_them():
     code = ("import sys\nfrom mgt.cli import lean_torch\nlean_torch.install()\n"
             "from mgt.body import get_body_model\nfrom mgt.inference.api import Reconstructor\n"

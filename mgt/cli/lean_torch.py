@@ -1,12 +1,13 @@
 """Start-up of ``mgt`` commands: torch imported without the two modules only its compiler and exporter use.
 
 ``import torch`` spends about a third of its ~1.3 s in ``torch._meta_registrations`` (Python meta kernels and
-decompositions for meta / fake tensors: ``torch.compile``, ``torch.export``) and ``torch.export``. A command
-process never compiles, exports or makes meta tensors (nothing in the project does), so ``install()`` defers both:
+decompositions for meta / fake tensors: ``torch.compile``, ``torch.export``) and ``torch.export``. Inference
+never compiles, exports or makes meta tensors (nothing in the project does), so ``install()`` defers both:
 while torch's own ``__init__`` runs, the two names resolve to stand-in modules, which are taken out of
 ``sys.modules`` as soon as torch is imported. A later ``import torch.export`` / ``import torch._meta_registrations``
 (or an attribute of a stand-in, e.g. ``torch.export.export``) then loads the real module, registrations included:
-deferred, not removed.
+deferred, not removed; the first import of the compiler stack (``TRIGGERS``: ``torch.optim`` imports
+``torch._dynamo`` when it is first used) loads both first, in torch's own order.
 
 Only the ``mgt`` entry point calls ``install()`` (a library user's process is left as it is), and only before torch
 is imported; it hooks the first ``import torch`` wherever that happens (the forked photo child included).
@@ -34,6 +35,33 @@ class _StandIn(types.ModuleType):
         return getattr(importlib.import_module(self.__name__), name)
 
 
+# the compiler stack (``torch.optim`` imports ``torch._dynamo`` on first use): its modules expect the deferred ones,
+# imported first as in torch's own order, else they hit a circular import between torch._prims and its helpers
+TRIGGERS = ("torch._dynamo", "torch._inductor", "torch._subclasses", "torch._export", "torch._prims", "torch._refs",
+            "torch._decomp", "torch._functorch.aot_autograd", "torch.fx.experimental.proxy_tensor",
+            "torch.utils._content_store", "torch.onnx")
+
+
+class _Loader(importlib.abc.MetaPathFinder):
+    """After torch's import: the first import of the compiler stack loads the deferred modules first."""
+
+    def find_spec(self, fullname, path, target=None):
+        if fullname in TRIGGERS:
+            load_deferred()
+        return None
+
+
+def load_deferred() -> None:
+    """Import the deferred modules now (in torch's order) and stop watching; idempotent."""
+    if _LOADER in sys.meta_path:
+        sys.meta_path.remove(_LOADER)
+    for name in DEFERRED:
+        importlib.import_module(name)
+
+
+_LOADER = _Loader()
+
+
 class _TorchFinder(importlib.abc.MetaPathFinder):
     """Finds ``torch`` once, as the normal finders do, and wraps its module execution with the stand-ins."""
 
@@ -55,6 +83,7 @@ class _TorchFinder(importlib.abc.MetaPathFinder):
                 for name, mod in stand_ins.items():
                     if sys.modules.get(name) is mod:
                         del sys.modules[name]
+            sys.meta_path.insert(0, _LOADER)
 
         spec.loader.exec_module = exec_module
         return spec
