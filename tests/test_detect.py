@@ -466,6 +466,7 @@ def test_a_fresh_photo_command_fits_the_body_in_a_child_process(astronaut, tmp_p
     out = tmp_path / "out"
     res = run("--out", str(out), "--no-overlay")
     assert res.returncode == 0, res.stderr
+    assert "reconstructed" in res.stdout and "wrote" in res.stdout  # printed before the process ended itself
     rep = read_json(out / "reconstruction.json")
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     assert rep["photo"]["front_end"] == ("child process" if cores >= 2 else "this process")

@@ -24,13 +24,45 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# commands that end a short run, whose process (called as the program) skips the interpreter's teardown
+QUICK_EXIT = ("reconstruct", "fit-body", "detect", "video")
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; returns its exit code. Called as the program (``argv`` None: the ``mgt`` script,
+    ``python -m mgt.cli``), a ``QUICK_EXIT`` command ends the process itself (``exit_now``)."""
     from mgt.cli import lean_torch
-    from mgt.errors import MgtError
 
     lean_torch.install()  # a command's own process: torch without its compiler-only modules (no-op if imported)
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="[mgt] %(message)s")
+    code = _run(args)
+    if argv is None and args.command in QUICK_EXIT:
+        exit_now(code)
+    return code
+
+
+def exit_now(code: int) -> None:
+    """End the process with ``code`` after the atexit handlers (logging, multiprocessing, thread pools, weakref
+    finalizers) and flushing the standard streams, without the interpreter's teardown of every module and object:
+    ~0.3 s once torch is loaded, and nothing of it writes a file (every output is written and closed by then)."""
+    import atexit
+    import os
+
+    try:
+        atexit._run_exitfuncs()
+    finally:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):  # a closed or broken pipe: nothing more to say
+                pass
+        os._exit(code)
+
+
+def _run(args) -> int:
+    from mgt.errors import MgtError
+
     try:
         return args.func(args)
     except KeyboardInterrupt:
