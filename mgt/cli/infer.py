@@ -67,11 +67,13 @@ def _cmd_reconstruct_photo(args: argparse.Namespace) -> int:
     fork = forked.can_fork()
     with forked.start(photo_body_job, args.camera, args.person_index, args.mask, args.keypoints, args.phenotype,
                       threads=1 if fork else 0, inbox=True) as job:
-        from mgt.detect.detector import PHOTO_HINT, detect_photo, pick_person
+        from mgt.detect.detector import PHOTO_HINT, PoseDetector, detect_photo, pick_person
         from mgt.io import imread
 
         image = imread(args.image)
-        people, seconds = detect_photo(image, args.person_index, name=args.image)
+        # one interpreter thread when forked: the other core imports torch for the child meanwhile
+        people, seconds = detect_photo(image, args.person_index, name=args.image,
+                                       detector=PoseDetector(threads=1) if job.forked else None)
         pick_person(people, args.person_index, args.image, PHOTO_HINT)  # nobody there: stop before loading more
         job.send((image, args.image, people, seconds))
         import torch
