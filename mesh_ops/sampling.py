@@ -17,8 +17,6 @@ the input is). ``load_or_build_hierarchy`` caches the result as an ``.npz`` keye
 from __future__ import annotations
 
 import logging
-import os
-import tempfile
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,7 +26,7 @@ import scipy.sparse as sp
 from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
 
-from mesh_ops.cache import default_cache_dir
+from mesh_ops.cache import atomic_save_npz, default_cache_dir
 from mesh_ops.checks import check_faces, check_points
 from mesh_ops.topology import adjacency, array_hash, connected_components, unique_edges
 
@@ -510,23 +508,6 @@ def _from_arrays(z, key: str, v: np.ndarray, f: np.ndarray, ratios: tuple[float,
     return _assemble(ratios, verts, faces, kept, ups)
 
 
-def _atomic_save(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-
-
 def load_or_build_hierarchy(vertices, faces, ratios=(4, 4), cache_dir=None) -> Hierarchy:
     """``build_hierarchy`` with an on-disk cache.
 
@@ -551,7 +532,7 @@ def load_or_build_hierarchy(vertices, faces, ratios=(4, 4), cache_dir=None) -> H
             log.warning("rebuilding hierarchy cache %s (%s: %s)", path, type(exc).__name__, exc)
     h = _build(v, f, ratios)
     try:
-        _atomic_save(path, _to_arrays(h, key))
+        atomic_save_npz(path, _to_arrays(h, key))
     except OSError as exc:  # a read-only cache folder must not break the caller
         log.warning("could not write hierarchy cache %s (%s)", path, exc)
     return h

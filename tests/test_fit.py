@@ -90,17 +90,40 @@ def test_the_regressor_is_cached_on_disk_and_a_bad_cache_file_is_rebuilt(body, t
     from mgt.body.anny_keypoints import coco17_regressor
 
     first = coco17_regressor(body, cache_dir=tmp_path)
-    files = list((tmp_path / "anny").glob("coco17_regressor_*.npy"))
+    files = list((tmp_path / "anny").glob("coco17_regressor_*.npz"))
     assert len(files) == 1
     np.testing.assert_array_equal(coco17_regressor(body, cache_dir=tmp_path), first)
-    np.save(files[0], np.zeros((17, body.n_vertices)))  # rows no longer sum to 1: not used, rebuilt
+    np.savez(files[0], weights=np.zeros((17, body.n_vertices)))  # rows no longer sum to 1: not used, rebuilt
     np.testing.assert_array_equal(coco17_regressor(body, cache_dir=tmp_path), first)
     files[0].write_bytes(b"not a numpy file")
     np.testing.assert_array_equal(coco17_regressor(body, cache_dir=tmp_path), first)
-    np.testing.assert_array_equal(np.load(files[0]), first)  # and written again
+    np.testing.assert_array_equal(np.load(files[0])["weights"], first)  # and written again
     blocked = tmp_path / "a_file"  # a cache folder that cannot be made (also for root)
     blocked.write_text("")
     np.testing.assert_array_equal(coco17_regressor(body, cache_dir=blocked / "sub"), first)
+
+
+def test_the_template_topology_is_cached_and_equals_annys_triangulation(body, tmp_path, monkeypatch):
+    """The cached triangles and vertex map equal a fresh triangulation of Anny's mesh, its largest component; a
+    damaged cache file is rebuilt (mgt.body.anny_backend._template_topology through mesh_ops.cache.cached_arrays)."""
+    import anny
+
+    from mesh_ops.topology import largest_component
+    from mgt.body.anny_backend import _template_topology
+
+    model = body._model
+    full = model.get_triangular_faces().cpu().numpy().astype(np.int64)
+    _, faces, index_map = largest_component(model.template_vertices.detach().numpy().astype(np.float64), full)
+    np.testing.assert_array_equal(body.faces, faces)
+    np.testing.assert_array_equal(body.index_map, index_map)
+    monkeypatch.setenv("MGT_CACHE_DIR", str(tmp_path))
+    a = _template_topology(anny, model)
+    (path,) = (tmp_path / "anny").glob("template_*.npz")
+    np.savez(path, faces=a["faces"][:, :2], index_map=a["index_map"])  # damaged: not used, rebuilt
+    b = _template_topology(anny, model)
+    np.testing.assert_array_equal(a["faces"], faces)
+    np.testing.assert_array_equal(b["faces"], faces)
+    np.testing.assert_array_equal(np.load(path)["faces"], faces)
 
 
 def test_keypoint_regressor_is_the_body_models(body):

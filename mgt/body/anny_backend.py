@@ -61,6 +61,33 @@ def _import_anny():
 TEMPLATE_DECIMALS = 6  # template vertex precision (metres), see AnnyBody.__init__
 
 
+def _template_topology(anny, model) -> dict:
+    """The template's triangles and vertex map: Anny's mesh triangulated (its quads split as Anny splits them), its
+    largest component kept (the body without the eyeballs). Kept in the cache folder, keyed by Anny's version, faces
+    and vertices: Anny's triangulation runs in Python lists (~0.1 s of every start)."""
+    from mesh_ops.cache import cached_arrays
+    from mesh_ops.topology import array_hash
+
+    verts = model.template_vertices.detach().cpu().numpy().astype(np.float64)
+    quads = model.faces.detach().cpu().numpy()
+    n = len(verts)
+
+    def build() -> dict:
+        full = model.get_triangular_faces().cpu().numpy().astype(np.int64)
+        _, faces, index_map = largest_component(verts, full)
+        return {"faces": faces, "index_map": index_map}
+
+    def usable(a: dict) -> bool:
+        f, m = a.get("faces"), a.get("index_map")
+        return (f is not None and m is not None and f.ndim == 2 and f.shape[1] == 3 and f.dtype == np.int64
+                and m.ndim == 1 and m.dtype == np.int64 and len(f) > 0 and 0 <= f.min() and f.max() < len(m)
+                and len(m) > 0 and 0 <= m.min() and m.max() < n and bool((np.diff(m) > 0).all()))
+
+    version = np.frombuffer(str(getattr(anny, "__version__", "?")).encode(), np.uint8)
+    key = array_hash(np.array([1], np.int64), version, np.ascontiguousarray(quads), verts)
+    return cached_arrays("anny/template", key, build, usable)
+
+
 class AnnyBody(BodyModel):
     """Anny restricted to its body surface: the largest connected component (13348 vertices).
 
@@ -76,11 +103,9 @@ class AnnyBody(BodyModel):
         # dense linear blend skinning in torch ("lbs"): the same posing as Anny's default Warp kernels (to round-off)
         # without importing Warp (0.5 s of start-up) or compiling its kernels on a new machine
         self._model = anny.Anny(skinning_method="lbs")
-        full_faces = self._model.get_triangular_faces().cpu().numpy().astype(np.int64)
-        full_verts = self._model.template_vertices.detach().cpu().numpy().astype(np.float64)
-        _, faces, index_map = largest_component(full_verts, full_faces)
-        self.faces = faces
-        self.index_map = index_map
+        topo = _template_topology(anny, self._model)
+        self.faces = topo["faces"]
+        self.index_map = index_map = topo["index_map"]
         self._index = torch.from_numpy(index_map)
         self.phenotype_labels = tuple(self._model.phenotype_labels)
         self.bone_labels = tuple(self._model.bone_labels)

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
+from mesh_ops.cache import cached_arrays
 from mgt.body.base import COCO17_NAMES
 
 if TYPE_CHECKING:
@@ -56,48 +57,28 @@ def coco17_regressor(body: AnnyBody, cache_dir=None) -> np.ndarray:
         raise ValueError(f"body: Anny's COCO regressor lacks {missing}")
     full = reg.regression_weights.detach().double().cpu().numpy()[[labels.index(n) for n in COCO17_NAMES]]
     index_map = np.asarray(body.index_map)
-    path = _regressor_cache_path(body, full, index_map, cache_dir)
-    cached = _read_cached(path, (len(COCO17_NAMES), len(index_map)))
-    if cached is not None:
-        return cached
-    out = _build_regressor(body, full, index_map)
-    try:
-        from mgt.io import atomic_write
-
-        atomic_write(path, lambda tmp: np.save(tmp, out))
-    except OSError:  # a read-only cache folder: built again next time
-        pass
-    return out
+    rows = (len(COCO17_NAMES), len(index_map))
+    return cached_arrays("anny/coco17_regressor", _regressor_key(body, full, index_map),
+                         lambda: {"weights": _build_regressor(body, full, index_map)},
+                         lambda a: _is_regressor(a.get("weights"), rows), cache_dir)["weights"]
 
 
-def _regressor_cache_path(body: AnnyBody, full: np.ndarray, index_map: np.ndarray, cache_dir):
-    """Cache file of the regressor: keyed by Anny's version, its regressor, the template and this construction."""
-    from pathlib import Path
-
+def _regressor_key(body: AnnyBody, full: np.ndarray, index_map: np.ndarray) -> str:
+    """Cache key of the regressor: Anny's version, its regressor, the template and this construction's version."""
     import anny
 
-    from mesh_ops.cache import default_cache_dir
     from mesh_ops.topology import array_hash
 
     version = np.frombuffer(str(getattr(anny, "__version__", "?")).encode(), np.uint8)
-    key = array_hash(np.array([_REGRESSOR_VERSION], np.int64), version, np.ascontiguousarray(full),
-                     np.ascontiguousarray(index_map, np.int64), np.asarray(body.template_vertices, np.float64),
-                     np.array([_EYE_RADIUS]))
-    root = Path(cache_dir).expanduser() if cache_dir is not None else default_cache_dir()
-    return root / "anny" / f"coco17_regressor_{key[:24]}.npy"
+    return array_hash(np.array([_REGRESSOR_VERSION], np.int64), version, np.ascontiguousarray(full),
+                      np.ascontiguousarray(index_map, np.int64), np.asarray(body.template_vertices, np.float64),
+                      np.array([_EYE_RADIUS]))
 
 
-def _read_cached(path, shape: tuple[int, int]) -> np.ndarray | None:
-    """The cached regressor, or None when absent, unreadable or not a finite float64 array of ``shape`` whose rows
-    sum to 1."""
-    try:
-        arr = np.load(path, allow_pickle=False)
-    except (OSError, ValueError):
-        return None
-    if arr.shape != shape or arr.dtype != np.float64 or not np.isfinite(arr).all() or \
-            not np.allclose(arr.sum(axis=1), 1.0, atol=1e-6):
-        return None
-    return arr
+def _is_regressor(arr, shape: tuple[int, int]) -> bool:
+    """A finite float64 array of ``shape`` whose rows sum to 1."""
+    return (arr is not None and arr.shape == shape and arr.dtype == np.float64 and bool(np.isfinite(arr).all())
+            and bool(np.allclose(arr.sum(axis=1), 1.0, atol=1e-6)))
 
 
 def _build_regressor(body: AnnyBody, full: np.ndarray, index_map: np.ndarray) -> np.ndarray:
