@@ -54,7 +54,7 @@ def cached_arrays(name: str, key: str, build: Callable[[], dict[str, np.ndarray]
             arrays = {k: z[k] for k in z.files}
         if check(arrays):
             return arrays
-    except (OSError, ValueError, KeyError, EOFError):
+    except Exception:  # noqa: BLE001 - any unreadable file (truncated zip, bad CRC, another format): rebuilt
         pass
     arrays = build()
     try:

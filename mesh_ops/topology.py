@@ -103,6 +103,8 @@ def graph_components(n: int, edges: np.ndarray) -> tuple[int, np.ndarray]:
     """
     parent = np.arange(n, dtype=np.int64)
     e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    if len(e) and (e.min() < 0 or e.max() >= n):
+        raise ValueError(f"edges: vertex indices must lie in [0, {n}), got {e.min()} .. {e.max()}")
     while len(e):
         ru, rv = parent[e[:, 0]], parent[e[:, 1]]
         hi, lo = np.maximum(ru, rv), np.minimum(ru, rv)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -95,3 +96,54 @@ def test_start_forks_only_in_a_fresh_process():
     env["MGT_FORK"] = "0"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True).stdout
     assert out.split("\n")[:2] == ["False False", "False False"]
+
+
+def test_a_result_asked_for_before_anything_is_sent_is_an_error_not_a_hang():
+    with forked.Job(_adds, (0,), {}, True, inbox=True) as job, pytest.raises(RuntimeError, match="sent nothing"):
+        job.result()
+    with forked.Job(_adds, (0,), {}, True, inbox=True) as job:
+        job.send(1)  # the second receive() finds the inbox closed
+        with pytest.raises(RuntimeError, match="sent nothing"):
+            job.result()
+        with pytest.raises(RuntimeError, match="inbox is closed"):
+            job.send(2)
+
+
+def _exits(code):
+    raise SystemExit(code)
+
+
+def test_system_exit_in_the_child_is_reported_not_re_enacted():
+    with forked.Job(_exits, (4,), {}, True) as job, pytest.raises(RuntimeError, match="SystemExit: 4"):
+        job.result()
+
+
+def test_a_killed_parent_does_not_leave_its_child_waiting():
+    """The child holds no copy of the parent's pipe ends: the parent's death ends the child's wait for a value."""
+    import signal
+    import time
+
+    code = ("import os, sys, time\nfrom mgt.inference import forked\n"
+            "def waits(receive):\n    return receive()\n"
+            "job = forked.Job(waits, (), {}, True, inbox=True)\nprint(job._process.pid, flush=True)\n"
+            "time.sleep(0.5)\nos.kill(os.getpid(), 9)\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == -signal.SIGKILL
+    child = int(proc.stdout.split()[0])
+    def gone() -> bool:  # exited: no such process, or a zombie no init process has reaped yet
+        try:
+            os.kill(child, 0)
+        except ProcessLookupError:
+            return True
+        try:
+            return Path(f"/proc/{child}/stat").read_text().rsplit(")", 1)[1].split()[0] == "Z"
+        except OSError:
+            return True
+
+    for _ in range(50):
+        if gone():
+            break
+        time.sleep(0.1)
+    else:
+        os.kill(child, signal.SIGKILL)
+        raise AssertionError("the child outlived its parent, waiting on the inbox")

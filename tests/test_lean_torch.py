@@ -50,3 +50,16 @@ def test_a_command_process_never_loads_them():
             "print([n for n in lean_torch.DEFERRED if n in sys.modules])\n")
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0 and res.stdout.strip() == "[]", res.stderr
+
+
+def test_compiler_modules_imported_first_in_any_order_load_once():
+    """A trigger that the deferred modules import themselves (torch._prims, torch._refs) is not executed twice (a
+    second execution registers its operators again and fails), and torch.func's transforms work."""
+    for first in ("torch._prims", "torch._refs", "torch._decomp", "torch._dynamo"):
+        code = ("import sys\nfrom mgt.cli import lean_torch\nlean_torch.install()\nimport torch\n"
+                f"import {first}\nmod = sys.modules['{first}']\nimport {first} as again\nassert again is mod\n"
+                "x = torch.tensor([1.0, 2.0], dtype=torch.float64)\n"
+                "j = torch.func.jacrev(lambda v: (v ** 3).sum())(x)\nassert torch.allclose(j, 3 * x ** 2)\n"
+                "print('ok', mod.__spec__.name)\n")
+        res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+        assert res.returncode == 0 and res.stdout.strip() == f"ok {first}", (first, res.stderr[-2000:])

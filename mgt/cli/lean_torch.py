@@ -46,9 +46,33 @@ class _Loader(importlib.abc.MetaPathFinder):
     """After torch's import: the first import of the compiler stack loads the deferred modules first."""
 
     def find_spec(self, fullname, path, target=None):
-        if fullname in TRIGGERS:
-            load_deferred()
-        return None
+        if fullname not in TRIGGERS:
+            return None
+        load_deferred()
+        module = sys.modules.get(fullname)
+        if module is None:  # not among what the deferred modules import: the normal finders load it
+            return None
+        # loaded just now by the deferred modules (torch._prims, torch._refs, ...): the import machinery, which had
+        # not found it, must take that module instead of executing it a second time. It would swap a returned spec
+        # for the module's own (and execute that), so the module's spec is set aside until _Loaded puts it back
+        loaded = _Loaded(module, module.__spec__)
+        module.__spec__ = None
+        return importlib.util.spec_from_loader(fullname, loaded)
+
+
+class _Loaded(importlib.abc.Loader):
+    """A loader that hands back an already executed module and puts its own spec back on it."""
+
+    def __init__(self, module, spec):
+        self.module, self.spec = module, spec
+
+    def create_module(self, spec):
+        return self.module
+
+    def exec_module(self, module):
+        if self.spec is not None:
+            module.__spec__ = self.spec
+            module.__loader__ = self.spec.loader
 
 
 def load_deferred() -> None:

@@ -43,13 +43,18 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def exit_now(code: int) -> None:
-    """End the process with ``code`` after the atexit handlers (logging, multiprocessing, thread pools, weakref
-    finalizers) and flushing the standard streams, without the interpreter's teardown of every module and object:
-    ~0.3 s once torch is loaded, and nothing of it writes a file (every output is written and closed by then)."""
+    """End the process with ``code`` after its other (non-daemon) threads, the atexit handlers (logging,
+    multiprocessing, weakref finalizers) and flushing the standard streams, without the interpreter's teardown of
+    every module and object: ~0.3 s once torch is loaded, and nothing of it writes a file (every output is written
+    and closed by then)."""
     import atexit
     import os
+    import threading
 
     try:
+        for thread in threading.enumerate():  # what the interpreter's shutdown waits for first
+            if thread is not threading.current_thread() and not thread.daemon:
+                thread.join()
         atexit._run_exitfuncs()
     finally:
         for stream in (sys.stdout, sys.stderr):
@@ -57,7 +62,7 @@ def exit_now(code: int) -> None:
                 stream.flush()
             except (OSError, ValueError):  # a closed or broken pipe: nothing more to say
                 pass
-        os._exit(code)
+        os._exit(int(code or 0))
 
 
 def _run(args) -> int:

@@ -59,20 +59,38 @@ def _unwrap(outcome: tuple[str, Any]) -> Any:
 
 
 def _write(conn, queue) -> None:
-    """Send the queued values until ``None`` comes."""
-    while (data := queue.get()) is not None:
-        try:
-            conn.send_bytes(data)
-        except OSError:  # the child is gone (stopped, or failed before reading): result() says why
-            return
-
-
-def _child(conn, inbox, fn: Callable, args: tuple, kwargs: dict) -> None:
+    """Send the queued values until ``None`` comes, then close the connection (the child's ``receive()`` then ends
+    with an error instead of waiting for a value that will not come)."""
     try:
-        call_args = ((lambda: _unwrap(pickle.loads(inbox.recv_bytes()))), *args) if inbox is not None else args
+        while (data := queue.get()) is not None:
+            conn.send_bytes(data)
+    except OSError:  # the child is gone (stopped, or failed before reading): result() says why
+        pass
+    finally:
+        conn.close()
+
+
+def _receive(inbox):
+    try:
+        data = inbox.recv_bytes()
+    except EOFError:
+        raise RuntimeError("the parent process sent nothing more (it stopped, or had nothing to send)") from None
+    return _unwrap(pickle.loads(data))
+
+
+def _child(conn, inbox, parent_ends: tuple, fn: Callable, args: tuple, kwargs: dict) -> None:
+    # the parent's ends of both pipes came along with the fork: closed here, so that the parent's exit (even a kill)
+    # ends this child's reads and writes instead of leaving it waiting on a pipe only it still holds open
+    for end in parent_ends:
+        if end is not None:
+            end.close()
+    try:
+        call_args = ((lambda: _receive(inbox)), *args) if inbox is not None else args
         outcome = ("value", fn(*call_args, **kwargs))
-    except BaseException as exc:  # noqa: BLE001 - every failure goes to the parent, which raises it
+    except (Exception, KeyboardInterrupt) as exc:  # noqa: BLE001 - every failure goes to the parent
         outcome = ("error", exc)
+    except BaseException as exc:  # noqa: BLE001 - SystemExit and the like: said, not re-enacted, by the parent
+        outcome = ("error", RuntimeError(f"{getattr(fn, '__name__', 'job')}: {type(exc).__name__}: {exc}"))
     try:
         conn.send_bytes(_dumps(outcome, getattr(fn, "__name__", "job")))
     except OSError:  # the parent is gone (it stopped with an error of its own)
@@ -101,13 +119,22 @@ class Job:
             child_in = None
             if inbox:
                 child_in, self._inbox = ctx.Pipe(duplex=False)
-            self._process = ctx.Process(target=_child, args=(child_out, child_in, fn, args, kwargs), daemon=True,
-                                        name=f"mgt-{self.name}")
-            self._process.start()
-            child_out.close()
-            if child_in is not None:
-                child_in.close()
-        elif not inbox:
+            self._process = ctx.Process(target=_child, args=(child_out, child_in, (self._conn, self._inbox), fn,
+                                                             args, kwargs), daemon=True, name=f"mgt-{self.name}")
+            try:
+                self._process.start()
+            except OSError:  # no process to be had (a process or memory limit): the job runs here instead
+                self._process = None
+                for conn in (self._conn, child_out, self._inbox, child_in):
+                    if conn is not None:
+                        conn.close()
+                self._conn = self._inbox = None
+                self.forked = fork = False
+            else:
+                child_out.close()
+                if child_in is not None:
+                    child_in.close()
+        if not fork and not inbox:
             self._run_here()
 
     def _run_here(self) -> None:
@@ -131,7 +158,9 @@ class Job:
         """Hand ``value`` to the function's ``receive()`` (jobs started with ``inbox=True``)."""
         if not self._inbox_wanted:
             raise RuntimeError(f"{self.name}: started without an inbox")
-        if self._inbox is not None:
+        if self.forked and self._inbox is None:
+            raise RuntimeError(f"{self.name}: its inbox is closed (its result was asked for, or it was closed)")
+        if self.forked:
             # written by one thread, in order: the child reads when it gets there, and a large value fills the
             # pipe's buffer long before; blocked on the pipe the thread holds no interpreter lock
             if self._writer is None:
@@ -152,6 +181,7 @@ class Job:
             if self._process is None:
                 self._run_here()
             else:
+                self._end_inbox()  # nothing more to send: a child still waiting for a value gets an error
                 try:
                     data = self._conn.recv_bytes()
                     try:
@@ -167,21 +197,31 @@ class Job:
                     self.close()
         return _unwrap(self._outcome)
 
+    def _end_inbox(self) -> None:
+        """No more values: the writer thread closes the inbox after what it holds (or it is closed here)."""
+        if self._writer is not None:
+            self._queue.put(None)
+        elif self._inbox is not None:
+            self._inbox.close()
+        self._inbox = None
+
     def close(self) -> None:
         """Stop the child if it still runs (after an error here) and release the pipes; idempotent."""
         if self._process is not None:
             if self._process.is_alive() and self._outcome is None:
                 self._process.terminate()
-            self._process.join()
+            self._process.join(timeout=10)
+            if self._process.is_alive():  # pragma: no cover - a child that ignores SIGTERM
+                self._process.kill()
+                self._process.join()
             self._process = None
+        self._end_inbox()
         if self._writer is not None:
-            self._queue.put(None)
-            self._writer.join()
+            self._writer.join(timeout=10)  # the child is gone: a blocked write has failed by now
             self._writer = None
-        for conn in (self._conn, self._inbox):
-            if conn is not None:
-                conn.close()
-        self._conn = self._inbox = None
+        if self._conn is not None:
+            self._conn.close()
+        self._conn = None
 
     def __enter__(self) -> Job:
         return self
