@@ -106,8 +106,6 @@ def test_the_regressor_is_cached_on_disk_and_a_bad_cache_file_is_rebuilt(body, t
 def test_the_template_topology_is_cached_and_equals_annys_triangulation(body, tmp_path, monkeypatch):
     """The cached triangles and vertex map equal a fresh triangulation of Anny's mesh, its largest component; a
     damaged cache file is rebuilt (mgt.body.anny_backend._template_topology through mesh_ops.cache.cached_arrays)."""
-    import anny
-
     from mesh_ops.topology import largest_component
     from mgt.body.anny_backend import _template_topology
 
@@ -117,10 +115,10 @@ def test_the_template_topology_is_cached_and_equals_annys_triangulation(body, tm
     np.testing.assert_array_equal(body.faces, faces)
     np.testing.assert_array_equal(body.index_map, index_map)
     monkeypatch.setenv("MGT_CACHE_DIR", str(tmp_path))
-    a = _template_topology(anny, model)
+    a = _template_topology(model)
     (path,) = (tmp_path / "anny").glob("template_*.npz")
     np.savez(path, faces=a["faces"][:, :2], index_map=a["index_map"])  # damaged: not used, rebuilt
-    b = _template_topology(anny, model)
+    b = _template_topology(model)
     np.testing.assert_array_equal(a["faces"], faces)
     np.testing.assert_array_equal(b["faces"], faces)
     np.testing.assert_array_equal(np.load(path)["faces"], faces)

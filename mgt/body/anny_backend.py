@@ -14,7 +14,7 @@ import numpy as np
 import torch
 
 from mesh_ops.topology import largest_component
-from mgt.body.anny_keypoints import AnnyKeypoints, coco17_regressor, pose_inputs
+from mgt.body.anny_keypoints import AnnyKeypoints, anny_cache_key, coco17_regressor, pose_inputs
 from mgt.body.base import BodyModel, BodyParams
 
 log = logging.getLogger(__name__)
@@ -61,12 +61,11 @@ def _import_anny():
 TEMPLATE_DECIMALS = 6  # template vertex precision (metres), see AnnyBody.__init__
 
 
-def _template_topology(anny, model) -> dict:
+def _template_topology(model) -> dict:
     """The template's triangles and vertex map: Anny's mesh triangulated (its quads split as Anny splits them), its
     largest component kept (the body without the eyeballs). Kept in the cache folder, keyed by Anny's version, faces
     and vertices: Anny's triangulation runs in Python lists (~0.1 s of every start)."""
     from mesh_ops.cache import cached_arrays
-    from mesh_ops.topology import array_hash
 
     verts = model.template_vertices.detach().cpu().numpy().astype(np.float64)
     quads = model.faces.detach().cpu().numpy()
@@ -83,9 +82,7 @@ def _template_topology(anny, model) -> dict:
                 and m.ndim == 1 and m.dtype == np.int64 and len(f) > 0 and 0 <= f.min() and f.max() < len(m)
                 and len(m) > 0 and 0 <= m.min() and m.max() < n and bool((np.diff(m) > 0).all()))
 
-    version = np.frombuffer(str(getattr(anny, "__version__", "?")).encode(), np.uint8)
-    key = array_hash(np.array([1], np.int64), version, np.ascontiguousarray(quads), verts)
-    return cached_arrays("anny/template", key, build, usable)
+    return cached_arrays("anny/template", anny_cache_key(np.array([1], np.int64), quads, verts), build, usable)
 
 
 class AnnyBody(BodyModel):
@@ -103,7 +100,7 @@ class AnnyBody(BodyModel):
         # dense linear blend skinning in torch ("lbs"): the same posing as Anny's default Warp kernels (to round-off)
         # without importing Warp (0.5 s of start-up) or compiling its kernels on a new machine
         self._model = anny.Anny(skinning_method="lbs")
-        topo = _template_topology(anny, self._model)
+        topo = _template_topology(self._model)
         self.faces = topo["faces"]
         self.index_map = index_map = topo["index_map"]
         self._index = torch.from_numpy(index_map)

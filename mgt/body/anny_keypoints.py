@@ -63,16 +63,21 @@ def coco17_regressor(body: AnnyBody, cache_dir=None) -> np.ndarray:
                          lambda a: _is_regressor(a.get("weights"), rows), cache_dir)["weights"]
 
 
-def _regressor_key(body: AnnyBody, full: np.ndarray, index_map: np.ndarray) -> str:
-    """Cache key of the regressor: Anny's version, its regressor, the template and this construction's version."""
+def anny_cache_key(*arrays: np.ndarray) -> str:
+    """A cache key (``mesh_ops.topology.array_hash``) of what Anny-derived data depend on: the installed Anny's
+    version and ``arrays`` (its data, a construction version)."""
     import anny
 
     from mesh_ops.topology import array_hash
 
     version = np.frombuffer(str(getattr(anny, "__version__", "?")).encode(), np.uint8)
-    return array_hash(np.array([_REGRESSOR_VERSION], np.int64), version, np.ascontiguousarray(full),
-                      np.ascontiguousarray(index_map, np.int64), np.asarray(body.template_vertices, np.float64),
-                      np.array([_EYE_RADIUS]))
+    return array_hash(version, *(np.ascontiguousarray(a) for a in arrays))
+
+
+def _regressor_key(body: AnnyBody, full: np.ndarray, index_map: np.ndarray) -> str:
+    """Cache key of the regressor: Anny's version, its regressor, the template and this construction's version."""
+    return anny_cache_key(np.array([_REGRESSOR_VERSION], np.int64), full, np.asarray(index_map, np.int64),
+                          np.asarray(body.template_vertices, np.float64), np.array([_EYE_RADIUS]))
 
 
 def _is_regressor(arr, shape: tuple[int, int]) -> bool:

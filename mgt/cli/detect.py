@@ -9,7 +9,7 @@ from mgt.cli.args import output_folder, positive_int
 
 
 def _cmd_detect(args: argparse.Namespace) -> int:
-    from mgt.detect.detector import NO_PERSON, PoseDetector, detect_people
+    from mgt.detect.detector import PoseDetector, detect_people, pick_person
     from mgt.detect.formats import missing_parts, write_detections
     from mgt.inference.inputs import read_image
 
@@ -18,8 +18,7 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     detector = PoseDetector(threads=args.threads)
     people = detect_people(image, detector, max_people=args.max_people, name=args.image)
     seconds = time.perf_counter() - t0
-    if not people:
-        raise ValueError(f"{args.image}: {NO_PERSON}")
+    pick_person(people, None, args.image)  # nobody found: the error that names the image
     files = write_detections(args.out, image, people, overlay=not args.no_overlay)
     print(f"{args.image}: {len(people)} {'person' if len(people) == 1 else 'people'} in {seconds:.2f} s "
           "(largest first; --person-index picks one downstream)")

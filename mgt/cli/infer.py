@@ -36,27 +36,33 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     return 0
 
 
-def photo_body_job(receive, camera, person_index, mask, keypoints, phenotype_settings, threads: int = 0):
+def photo_body_job(receive, camera, person_index, mask, keypoints, phenotype_settings):
     """The body fit of a photo-only ``mgt reconstruct`` (``mgt.inference.photo.photo_body`` on the front end's body
-    model), given ``receive() -> (image, people, seconds)`` from the detection: the job a forked child runs while
-    the parent loads the network. ``threads``: torch's intra-op threads (0: unchanged)."""
+    model), given ``receive() -> (image, name, people, seconds)`` from the detection: the job a forked child runs
+    while the parent loads the network (there with one torch thread: the parent has the other core). Returns the
+    ``PhotoBody`` without its image, which the caller has."""
+    import multiprocessing
+    from dataclasses import replace
+
     import torch
 
-    if threads:
-        torch.set_num_threads(threads)
+    if multiprocessing.parent_process() is not None:
+        torch.set_num_threads(1)
     from mgt.body import get_body_model
     from mgt.inference.photo import PHOTO_BODY_MODEL, photo_body
 
     body = get_body_model(PHOTO_BODY_MODEL)
     body.keypoint_regressor()  # built while the detection runs elsewhere
     image, name, people, seconds = receive()
-    return photo_body(body, image, camera=camera, person_index=person_index, mask=mask, keypoints=keypoints,
-                      name=name, phenotype=phenotype_vector(phenotype_settings, body.phenotype_labels),
-                      detected=(people, seconds))
+    front = photo_body(body, image, camera=camera, person_index=person_index, mask=mask, keypoints=keypoints,
+                       name=name, phenotype=phenotype_vector(phenotype_settings, body.phenotype_labels),
+                       detected=(people, seconds))
+    return replace(front, image=None)
 
 
 def _cmd_reconstruct_photo(args: argparse.Namespace) -> int:
     import json
+    from dataclasses import replace
     from pathlib import Path
 
     from mgt.inference import forked
@@ -64,9 +70,8 @@ def _cmd_reconstruct_photo(args: argparse.Namespace) -> int:
     # a child process imports torch and fits the body (one core) while this one detects the person (before its own
     # torch import), hands the detection over and loads the network (the other core); one process where it cannot
     # fork (mgt.inference.forked)
-    fork = forked.can_fork()
     with forked.start(photo_body_job, args.camera, args.person_index, args.mask, args.keypoints, args.phenotype,
-                      threads=1 if fork else 0, inbox=True) as job:
+                      inbox=True) as job:
         from mgt.detect.detector import PHOTO_HINT, PoseDetector, detect_photo, pick_person
         from mgt.io import imread
 
@@ -87,7 +92,7 @@ def _cmd_reconstruct_photo(args: argparse.Namespace) -> int:
             recon = Reconstructor.from_pretrained(args.weights, normal_weights=args.normal_weights)
             if not args.no_fit:
                 recon.warm_up()
-            front = job.result()
+            front = replace(job.result(), image=image)
         finally:
             torch.set_num_threads(threads)
     from mgt.detect.formats import write_detections

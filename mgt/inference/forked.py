@@ -199,6 +199,8 @@ class Job:
 
     def _end_inbox(self) -> None:
         """No more values: the writer thread closes the inbox after what it holds (or it is closed here)."""
+        if self._inbox is None:
+            return
         if self._writer is not None:
             self._queue.put(None)
         elif self._inbox is not None:

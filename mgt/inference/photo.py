@@ -53,10 +53,9 @@ PHOTO_BODY_MODEL = "anny"  # the body model the photo front end fits (the one wi
 class PhotoBody:
     """What the photo front end found and fitted (``photo_body``): the inputs of the network and the report."""
 
-    image: np.ndarray  # (H, W, 3) uint8 RGB
+    image: np.ndarray | None  # (H, W, 3) uint8 RGB (None while it travels back to a process that has it)
     camera: object  # the image's ``Camera``
-    people: list  # every detected ``mgt.detect`` person, largest first
-    person_index: int
+    people: list  # every detected ``mgt.detect`` person, largest first (the chosen one: report["person_index"])
     keypoints: np.ndarray  # (17, 3) COCO-17 pixels + confidence used by the fits
     mask: np.ndarray  # (H, W) bool person mask used by the fits
     params: object  # the fitted ``BodyParams`` (batch 1)
@@ -115,7 +114,7 @@ def photo_body(body_model, image, camera=None, person_index: int | None = None, 
         "body_fit": {"keypoints_used": info.get("keypoints_used"), "reprojection_px": info.get("reprojection_px"),
                      "depth_m": info.get("depth_m")},
     }
-    return PhotoBody(image=img, camera=cam, people=people, person_index=k, keypoints=kp, mask=m, params=params,
+    return PhotoBody(image=img, camera=cam, people=people, keypoints=kp, mask=m, params=params,
                      report=report, seconds={"detect": t_detect, "fit_body": t_fit_body},
                      body_model=body_model.name)
 

@@ -67,20 +67,25 @@ def face_ids(vertices, faces, camera: Camera, depth: bool = False):
         face_id (H, W) int32, and with ``depth`` (face_id, depth (H, W) float32: camera z, 0 where no face), as
         ``mgt.render.raycast.rasterize_ids``. A pixel centre exactly on an edge shared by two faces goes to either.
     """
+    ids, z = _zbuffer(vertices, faces, camera)
+    return (ids, z) if depth else ids
+
+
+def _zbuffer(vertices, faces, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """(face_id (H, W) int32, depth (H, W) float32) of ``face_ids``."""
     from mgt.render.raycast import _check_camera, _check_mesh, rasterize_ids
 
     v, f = _check_mesh(vertices, faces)
     camera = _check_camera(camera)
     H, W = camera.height, camera.width
     out = np.full(H * W, -1, np.int32)
-    z_out = np.zeros(H * W, np.float32) if depth else None
-    done = (lambda: (out.reshape(H, W), z_out.reshape(H, W))) if depth else (lambda: out.reshape(H, W))  # noqa: E731
+    z_out = np.zeros(H * W, np.float32)
     if len(f) == 0:
-        return done()
+        return out.reshape(H, W), z_out.reshape(H, W)
     uv, z = camera.project(v)
     if not (z > _NEAR).all():
         ids, _, d = rasterize_ids(v, f, camera)
-        return (ids, d) if depth else ids
+        return ids, d
     tri = uv[f]  # (m, 3, 2)
     lo = np.ceil(np.minimum(np.minimum(tri[:, 0], tri[:, 1]), tri[:, 2])).astype(np.int64)
     hi = np.floor(np.maximum(np.maximum(tri[:, 0], tri[:, 1]), tri[:, 2])).astype(np.int64)
@@ -105,7 +110,7 @@ def face_ids(vertices, faces, camera: Camera, depth: bool = False):
     count = size[big, 0] * size[big, 1]
     if int(count.sum()) > MAX_CANDIDATES:
         ids, _, d = rasterize_ids(v, f, camera)
-        return (ids, d) if depth else ids
+        return ids, d
     if len(big):  # every pixel centre of the larger boxes, one row per candidate
         face = np.repeat(big, count)
         local = np.arange(int(count.sum()), dtype=np.int64) - np.repeat(np.cumsum(count) - count, count)
@@ -115,7 +120,7 @@ def face_ids(vertices, faces, camera: Camera, depth: bool = False):
         parts.append(_hits(coef, face, px, py, np.ones_like(px, bool), W))
     pix = np.concatenate([p[0] for p in parts]) if parts else np.zeros(0, np.int64)
     if len(pix) == 0:
-        return done()
+        return out.reshape(H, W), z_out.reshape(H, W)
     face = np.concatenate([p[1] for p in parts])
     inv_depth = np.concatenate([p[2] for p in parts])
     order = np.lexsort((-inv_depth, pix))  # by pixel, nearest (largest 1 / z) first
@@ -123,9 +128,8 @@ def face_ids(vertices, faces, camera: Camera, depth: bool = False):
     first = np.ones(len(ps), bool)
     first[1:] = ps[1:] != ps[:-1]
     out[ps[first]] = face[order[first]]
-    if depth:
-        z_out[ps[first]] = 1.0 / inv_depth[order[first]]
-    return done()
+    z_out[ps[first]] = 1.0 / inv_depth[order[first]]
+    return out.reshape(H, W), z_out.reshape(H, W)
 
 
 __all__ = ["MAX_CANDIDATES", "face_ids"]
