@@ -11,19 +11,18 @@ Modules:
     sparse_solve  sparse Cholesky factor-once / solve-many, differentiable in torch
     sampling      mesh hierarchies (decimation, barycentric up/down-sampling operators)
     cache         the on-disk cache folder (``$MGT_CACHE_DIR``)
-    deformation   the 9D deformation representation: ``encode`` and ``Reconstructor``
+    deformation   the 9D deformation representation: ``encode`` and ``DRDecoder`` (DR -> vertices)
 
-(``weights`` is a compatibility alias of ``cotangent`` and ``normals``.) Nothing here imports from ``mgt``. The
-package's own names (``encode``, ...) load ``deformation`` (and torch) on first use, so that the light modules
-(``checks``, ``cache``, ``topology``) import without it.
+Nothing here imports from ``mgt``. The package's own names (``encode``, ...) load ``deformation`` (and torch)
+on first use, so that the light modules (``checks``, ``cache``, ``topology``) import without it.
 """
 
-__all__ = ["Reconstructor", "encode", "identity_dr"]
+__all__ = ["DRDecoder", "encode", "identity_dr"]
 
 
 def __getattr__(name: str):
-    if name in __all__:
+    if name in __all__ or name == "Reconstructor":  # Reconstructor: DRDecoder's deprecated name (one release)
         from mesh_ops import deformation
 
-        return getattr(deformation, name)
+        return deformation._deprecated_alias(name) or getattr(deformation, name)
     raise AttributeError(f"module 'mesh_ops' has no attribute {name!r}")

@@ -24,6 +24,7 @@ Definitions (reference vertices ``q``, deformed vertices ``p``, undirected edges
 
 from __future__ import annotations
 
+import warnings
 from collections import OrderedDict
 
 import numpy as np
@@ -295,7 +296,7 @@ def consistent_log(system: DRSystem, rotvec: np.ndarray, roots: tuple[int, ...])
 def encode(ref_vertices, faces, vertices, *, guide=None, root=None, exact: bool = True, anchors=None):
     """9D deformation representation of ``vertices`` relative to ``ref_vertices``.
 
-    Not differentiable (a data-side transform); the inverse ``Reconstructor.decode`` is.
+    Not differentiable (a data-side transform); the inverse ``DRDecoder.decode`` is.
 
     Args:
         ref_vertices: (n, 3) reference vertices (numpy or torch).
@@ -336,8 +337,11 @@ def encode(ref_vertices, faces, vertices, *, guide=None, root=None, exact: bool 
 # ---------------------------------------------------------------------------------------------------
 # decode
 # ---------------------------------------------------------------------------------------------------
-class Reconstructor:
-    """Rebuilds vertices from DRs; the system is factored once per reference (shared cache).
+class DRDecoder:
+    """Rebuilds vertices from DRs (DR -> vertices); the system is factored once per reference (shared cache).
+
+    Formerly ``Reconstructor`` (a deprecated alias for one release; ``mgt.Reconstructor`` is the unrelated
+    user-facing reconstruction API).
 
     Args:
         ref_vertices: (n, 3) reference vertices; faces: (m, 3); anchors: see module docstring.
@@ -395,7 +399,7 @@ class Reconstructor:
                 p = p - p.mean(1, keepdim=True) + _batched_vec(translation, "translation", bsz, (3,))[:, None]
         else:
             if anchor_positions is not None:
-                raise ValueError("anchor_positions: this Reconstructor was built without anchors")
+                raise ValueError("anchor_positions: this DRDecoder was built without anchors")
             target = self._ref_centroid if translation is None else _batched_vec(translation, "translation", bsz, (3,))
             p = p - p.mean(1, keepdim=True) + target.reshape(-1, 1, 3)
         if unbatched:
@@ -449,3 +453,24 @@ def _batched_vec(x, name: str, bsz: int, shape: tuple[int, ...]) -> torch.Tensor
         raise ValueError(f"{name}: expected shape {(bsz, *shape)} or {shape}, got {tuple(t.shape)}")
     _check_finite_tensor(t, name)
     return t
+
+
+_DEPRECATED = {"Reconstructor": "DRDecoder"}  # old name -> new name, kept for one release
+
+
+def _deprecated_alias(name: str, stacklevel: int = 3):
+    """The object behind a deprecated name of this module (``Reconstructor`` -> ``DRDecoder``), with a
+    ``DeprecationWarning``; None for any other name."""
+    new = _DEPRECATED.get(name)
+    if new is None:
+        return None
+    warnings.warn(f"mesh_ops: {name} is deprecated, use {new} (the same class); the old name goes in the next "
+                  "release", DeprecationWarning, stacklevel=stacklevel)
+    return globals()[new]
+
+
+def __getattr__(name: str):
+    obj = _deprecated_alias(name)
+    if obj is None:
+        raise AttributeError(f"module 'mesh_ops.deformation' has no attribute {name!r}")
+    return obj

@@ -1,4 +1,5 @@
-"""Atomic file output: a file is either the complete new version or the untouched old one."""
+"""File input and output shared by every stage: atomic writes (a file is either the complete new version or the
+untouched old one) and the one reader of each image kind (``read_image``, ``read_mask``). Imports no torch."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ import re
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+
+import numpy as np
 
 
 def _read_umask() -> int:
@@ -110,7 +113,6 @@ def remove_stale_temporaries(folder: str | os.PathLike, stale_after_s: float = S
 
 def save_mesh(path: str | os.PathLike, vertices, faces) -> Path:
     """Write a triangle mesh (format from the suffix: .obj, .ply, .glb, ...) atomically, vertex order kept."""
-    import numpy as np
     import trimesh
 
     mesh = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces), process=False)
@@ -166,8 +168,6 @@ def decode_image(data: bytes, where: str, color: bool = True, max_side: int | No
         ValueError: not an image, or a header claiming more than ``MAX_IMAGE_PIXELS`` pixels.
     """
     import cv2
-    import numpy as np
-
     w, h = image_header_size(data, where)
     if w < 1 or h < 1:
         raise ValueError(f"{where}: the image is empty ({w} x {h} pixels)")
@@ -200,8 +200,6 @@ def decode_mask(data: bytes, where: str):
     """A person mask (H, W) bool from image bytes: the alpha channel of an RGBA image (a cut-out), else any
     non-zero channel; 8- or 16-bit. Header checked as in ``decode_image``."""
     import cv2
-    import numpy as np
-
     w, h = image_header_size(data, where)
     if w * h > MAX_IMAGE_PIXELS:
         raise ValueError(f"{where}: {w} x {h} pixels, over the limit of {MAX_IMAGE_PIXELS / 1e6:.0f} megapixels")
@@ -231,7 +229,6 @@ def as_rgb_image(image, name: str = "image"):
     Raises:
         ValueError: another shape, smaller than 8 x 8 pixels, or non-finite / non-numeric values (names ``name``).
     """
-    import numpy as np
 
     arr = np.asarray(image)
     if arr.ndim == 2:
@@ -246,12 +243,40 @@ def as_rgb_image(image, name: str = "image"):
     return (np.clip(arr, 0.0, 1.0) * 255 + 0.5).astype(np.uint8)
 
 
+def read_image(image, name: str = "image") -> np.ndarray:
+    """An RGB image as (H, W, 3) uint8 from a path (decoded, ``imread``) or an array (checked and converted,
+    ``as_rgb_image``): the one image reader, called once at a public boundary."""
+    if isinstance(image, (str, os.PathLike)):
+        return imread(image)
+    return as_rgb_image(image, name)
+
+
+def read_mask(mask, shape: tuple[int, int], name: str = "mask") -> np.ndarray | None:
+    """A person mask as (H, W) bool (non-zero = person) from a path or an array of the image's ``shape`` (H, W);
+    None passes through. The one mask reader, called once at a public boundary."""
+    if mask is None:
+        return None
+    if isinstance(mask, (str, os.PathLike)):
+        path = Path(mask)
+        if not path.is_file() and not path.is_dir():
+            raise FileNotFoundError(f"{path}: no such mask file")
+        arr, name = decode_mask(read_bytes(path, "mask file"), str(path)), str(path)
+    else:
+        arr = np.asarray(mask)
+        if arr.ndim == 3:
+            arr = arr[..., 0]
+    if arr.shape != tuple(shape):
+        raise ValueError(f"{name}: mask is {arr.shape[1::-1] if arr.ndim == 2 else arr.shape} pixels (w, h), "
+                         f"the image is {tuple(shape)[::-1]}")
+    if arr.dtype != bool and not np.isfinite(arr.astype(np.float64)).all():
+        raise ValueError(f"{name}: contains NaN or inf")
+    return arr > 0
+
+
 def write_image(path: str | os.PathLike, image, rgb: bool = True, params: tuple = ()) -> Path:
     """Encode ``image`` (uint8 (H, W, 3) RGB, or BGR with ``rgb=False``, or (H, W) grey) by the suffix of
     ``path`` and write it atomically. OpenCV never sees the path (any file name the OS accepts works)."""
     import cv2
-    import numpy as np
-
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in IMAGE_SUFFIXES:

@@ -20,7 +20,7 @@ import scipy.sparse as sp
 import torch
 from torch import nn
 
-from mesh_ops.deformation import IDENTITY_DR, Reconstructor
+from mesh_ops.deformation import IDENTITY_DR, DRDecoder
 from mesh_ops.sampling import Hierarchy, load_or_build_hierarchy
 from mesh_ops.topology import faces_hash
 from mgt.nn.afen import AFEN
@@ -193,7 +193,7 @@ class MGTNet(nn.Module):
         self.template_vertices = np.asarray(template_vertices, dtype=np.float64)
         self.faces = np.asarray(faces, dtype=np.int64)
         self.topology = faces_hash(self.faces)
-        self.reconstructor = Reconstructor(self.template_vertices, self.faces)
+        self.reconstructor = DRDecoder(self.template_vertices, self.faces)
         if hierarchy is None:
             hierarchy = load_or_build_hierarchy(self.template_vertices, self.faces, cfg.ratios, cache_dir)
         if hierarchy.sizes[0] != len(self.template_vertices) or len(hierarchy.sizes) != len(cfg.ratios) + 1:

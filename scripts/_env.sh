@@ -12,7 +12,11 @@ WANT="$(sha256sum pyproject.toml | cut -d' ' -f1)"
 if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$WANT" ]; then
   echo "[mgt] installing the project and its dependencies into .venv (first run takes a few minutes)" >&2
   .venv/bin/python -m pip install --quiet --upgrade pip
-  # torch is pinned in pyproject.toml to the CPU build that lies on this machine class's disk.
+  # The package takes a torch range; the set-up pins the CPU build (a plain `torch` would pull a multi-GB CUDA
+  # build). Installed first, so the range in pyproject.toml is already satisfied and pip adds nothing.
+  if ! .venv/bin/python -c "import torch" 2>/dev/null; then
+    .venv/bin/python -m pip install --quiet "torch==${MGT_TORCH_VERSION:-2.13.0}"
+  fi
   .venv/bin/python -m pip install --quiet -e ".[dev]"
   echo "$WANT" > "$STAMP"
 fi

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 from _bench import timed
 
-from mesh_ops import Reconstructor, encode
+from mesh_ops import DRDecoder, encode
 from mgt.body import get_body_model
 from mgt.cli.demo import random_params
 
@@ -26,7 +26,7 @@ def main() -> None:
     ref, faces = body.template_vertices, body.faces
     verts = body.pose(random_params(body, 16, seed=3)).numpy()
     t0 = time.perf_counter()
-    rec = Reconstructor(ref, faces)
+    rec = DRDecoder(ref, faces)
     print(f"factor (once per template): {(time.perf_counter() - t0) * 1e3:.0f} ms")
     print(f"torch threads: {torch.get_num_threads()}; vertices: {body.n_vertices}")
     for exact in (True, False):

@@ -25,7 +25,9 @@ def _metrics(pred, gt, faces, quick: bool = False) -> dict:
     if quick:  # tuning: the shape after ICP only, without the normal renders
         aligned, _, _ = icp_align(pred, gt, faces, count=2000, init="centroid")
         g2p, p2g = (100 * d for d in surface_distances(aligned, gt, faces, count=3000))
-        return {"gt_to_pred_cm_icp": g2p, "pred_to_gt_cm_icp": p2g, "chamfer_cm_icp": 0.5 * (g2p + p2g)}
+        r2p, p2r = (100 * d for d in surface_distances(pred, gt, faces, count=3000))  # the placement, no ICP
+        return {"gt_to_pred_cm_icp": g2p, "pred_to_gt_cm_icp": p2g, "chamfer_cm_icp": 0.5 * (g2p + p2g),
+                "gt_to_pred_cm": r2p, "pred_to_gt_cm": p2r, "chamfer_cm": 0.5 * (r2p + p2r)}
     out = {}
     for suffix, align in (("", False), ("_icp", True)):
         m = evaluate_mesh(pred, gt, faces, align=align, count=5000)
@@ -86,6 +88,7 @@ def main() -> None:
         fitted, rep = fit_to_image(pred, faces, cam, s["mask"] > 0, ops, keypoints=kp, regressor=regressor, cfg=cfg)
         dt = time.perf_counter() - t0
         row = {"index": i, "garments": s["meta"]["outfit"]["garments"], "accepted": rep["accepted"],
+               "reason": rep.get("reason"), "checks": {k: v for k, v in rep.get("checks", {}).items() if k != "failed"},
                "iou_before": rep["iou_before"], "iou_after": rep["iou_after"], "seconds": dt,
                "network": _metrics(pred, gt, faces, args.quick), "fitted": _metrics(fitted, gt, faces, args.quick),
                "estimate": None if args.quick else _metrics(s["est_body_vertices"].astype(np.float64), gt, faces)}
@@ -110,6 +113,10 @@ def summarize(rows: list) -> dict:
         if rows[0][stage] is not None:
             out[stage] = {k: float(np.mean([r[stage][k] for r in rows])) for k in keys}
     out["fitted_over_network"] = {k: out["fitted"][k] / out["network"][k] for k in keys}
+    # per sample: the fit's error at most the network's (the "never worse" figure), with and without ICP
+    out["not_worse_share"] = {k: float(np.mean([r["fitted"][k] <= r["network"][k] + 1e-9 for r in rows]))
+                              for k in keys if k.startswith("chamfer")}
+    out["refused"] = sorted({r["reason"].split(";")[0].split(" (")[0] for r in rows if r.get("reason")})
     garments = sorted({g for r in rows for g in r["garments"]})
     out["per_garment"] = {}
     for g in garments:

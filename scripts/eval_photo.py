@@ -4,11 +4,11 @@ against the truth (prints figures; not a test).
     python scripts/eval_photo.py data/synth --split val --count 40 [--start 0] [--out runs/photo/val.json]
         [--body-set KEY=VALUE ...] [--fit-set KEY=VALUE ...] [--threads 1]
 
-Per sample (the render's own camera; the detected mask and keypoints, as ``Reconstructor.reconstruct_photo`` without
-a body): the final mesh's silhouette IoU against the GT mask, GT->prediction / prediction->GT / Chamfer (cm, after ICP:
-the shape; and without: the placement) against the GT clothed mesh, the fitted body's MPJPE / PA-MPJPE (cm, mid-hip
-aligned), and the seconds of the body fit and of the fit to the image. ``--body-set`` overrides the photo chain's
-``FitConfig`` (``refine_silhouette=False``), ``--fit-set`` its ``ImageFitConfig`` (``photo_fit_config()``).
+Per sample (the render's own camera; the detected mask and keypoints, as ``mgt.inference.pipeline.reconstruct_photo``
+without a body): the final mesh's silhouette IoU against the GT mask, GT->prediction / prediction->GT / Chamfer (cm,
+after ICP: the shape; and without: the placement) against the GT clothed mesh, the fitted body's MPJPE / PA-MPJPE (cm,
+mid-hip aligned), and the seconds of the body fit and of the fit to the image. ``--body-set`` overrides the photo
+chain's ``FitConfig`` (``refine_silhouette=False``), ``--fit-set`` its ``ImageFitConfig`` (``photo_fit_config()``).
 """
 
 from __future__ import annotations
@@ -65,6 +65,7 @@ def main() -> None:
     from mgt.fitting.image_fit import iou, silhouette
     from mgt.inference.api import Reconstructor
     from mgt.inference.photo import photo_fit_config
+    from mgt.inference.pipeline import reconstruct_photo
     from mgt.render.camera import Camera
 
     torch.set_num_threads(args.threads)
@@ -81,7 +82,7 @@ def main() -> None:
         cam = Camera(K=s["K"], R=s["R"], t=s["t"], width=w, height=h)
         t0 = time.perf_counter()
         try:
-            out = recon.reconstruct_photo(s["image"], camera=cam, detector=detector, fit_body_cfg=body_cfg,
+            out = reconstruct_photo(recon, s["image"], camera=cam, detector=detector, fit_body_cfg=body_cfg,
                                           fit_cfg=fit_cfg)
         except ValueError as exc:
             print(f"{i:4d} skipped: {exc}", flush=True)

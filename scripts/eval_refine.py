@@ -36,7 +36,7 @@ def main() -> None:
     from mgt.config import load_config
     from mgt.data.dataset import ShardDataset
     from mgt.evaluation.metrics import evaluate_mesh
-    from mgt.inference.refine import RefineConfig, fixed_vertices, refine
+    from mgt.fitting.refine import RefineConfig, fixed_vertices, refine
     from mgt.model import model_inputs
     from mgt.render.camera import Camera
 
@@ -71,7 +71,7 @@ def main() -> None:
     up = None
     if cfg.levels:
         from mesh_ops.sampling import load_or_build_hierarchy
-        from mgt.inference.refine import refine_upsamplers
+        from mgt.fitting.refine import refine_upsamplers
 
         up = refine_upsamplers(load_or_build_hierarchy(body.template_vertices, body.faces, tuple(model.cfg.ratios)),
                                cfg.levels)

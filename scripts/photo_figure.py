@@ -1,7 +1,7 @@
 """The README's photo-only figure: photo | detected keypoints and mask | mesh over the photo | side view.
 
-Runs the photo-only chain (``Reconstructor.reconstruct_photo``: detect -> fit-body -> network -> fit to the mask)
-on each image and writes one row per image, each panel ``--size`` pixels high. Not a test.
+Runs the photo-only chain (``mgt.inference.pipeline.reconstruct_photo``: detect -> fit-body -> network -> fit to
+the mask) on each image and writes one row per image, each panel ``--size`` pixels high. Not a test.
 
 Usage: python scripts/photo_figure.py [IMAGE ...] --out docs/photo_before_after.png
 (default image: scikit-image's astronaut, a real photo that ships in its wheel)
@@ -27,6 +27,7 @@ def main() -> None:
     from mgt.detect.formats import draw_overlay
     from mgt.inference.api import Reconstructor
     from mgt.inference.inputs import read_image
+    from mgt.inference.pipeline import reconstruct_photo
     from mgt.io import write_image
     from mgt.render.camera import Camera
     from mgt.render.views import headlight_image, overlay_image
@@ -40,7 +41,7 @@ def main() -> None:
     rows = []
     for path in images:
         img = read_image(path)
-        out = rec.reconstruct_photo(img)
+        out = reconstruct_photo(rec, img)
         people = out.photo_inputs["people"]
         v = out.vertices
         centre = v.mean(0)

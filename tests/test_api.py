@@ -173,7 +173,7 @@ def test_cli_reconstruct_and_errors(body, sample, tmp_path, capsys):
 
 def test_refine_uses_the_configs_fixed_vertex_groups(body, sample):
     """``RefineConfig.exclude`` decides which vertices stay fixed (it used to be ignored for the defaults)."""
-    from mgt.inference.refine import RefineConfig, fixed_vertices
+    from mgt.fitting.refine import RefineConfig, fixed_vertices
 
     recon = _recon(body)
     out = recon.reconstruct(sample["image"], sample["est_body_vertices"], camera=_camera(sample))

@@ -142,7 +142,7 @@ def test_file_names_that_are_not_utf8_work_for_reading_and_writing(tmp_path):
     code = f"""
 import os, numpy as np
 from mgt.io import write_image, opencv_path
-from mgt.inference.inputs import imread
+from mgt.io import imread
 d = os.fsdecode({bytes(tmp_path)!r} + b"/d\\xff")
 os.mkdir(d)
 p = os.path.join(d, os.fsdecode(b"img\\xfe.png"))

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from mesh_ops import Reconstructor, encode
+from mesh_ops import DRDecoder, encode
 from mesh_ops.topology import connected_components, faces_hash
 from mgt.body import BodyParams, get_body_model
 
@@ -93,7 +93,7 @@ def test_dr_round_trip_on_50_posed_bodies(body):
     """Acceptance: mean vertex error <= 1 mm and max <= 1 cm over 50 bodies in random large poses."""
     verts = random_bodies(body, 50, seed=7)
     ref, faces = body.template_vertices, body.faces
-    rec = Reconstructor(ref, faces)
+    rec = DRDecoder(ref, faces)
     errors = []
     for chunk in np.array_split(verts, 5):
         out = rec.decode(encode(ref, faces, chunk), translation=chunk.mean(1))
@@ -244,12 +244,15 @@ def test_rest_model_and_forward_kinematics_equal_annys(body):
 
 
 def test_building_posing_and_fitting_import_no_compiler_stack():
-    """Start-up: building Anny, posing and a keypoint fit never import torch._dynamo (1.3 s), Warp (0.5 s) or sympy
-    (0.4 s) - roma's import, Anny's Warp skinning, roma.Rigid's broadcasting and torch.optim each would."""
+    """Start-up of a command (``mgt.cli.startup`` on, as the ``mgt`` entry point has it): building Anny, posing and
+    a keypoint fit never import torch._dynamo (1.3 s), Warp (0.5 s) or sympy (0.4 s) - roma's import, Anny's Warp
+    skinning, roma.Rigid's broadcasting and torch.optim each would."""
     import subprocess
     import sys
 
     code = """
+from mgt.cli import startup
+assert startup.activate()
 import sys, numpy as np, torch
 from mgt.body import get_body_model
 from mgt.fitting.fit import fit_body

@@ -79,9 +79,9 @@ def test_outfit_offsets_are_deterministic(body):
     pheno = torch.tensor([0.3, 0.6, 0.4, 0.7, 0.5, 0.5], dtype=torch.float64)
     a, la = outfit_offsets(body, pheno, o, CFG)
     b, lb = outfit_offsets(body, pheno.numpy(), json.loads(json.dumps(o)), CFG)
-    from mgt.data import clothing
+    from mgt.data.clothing import geometry
 
-    clothing._GEOM_CACHE.clear()  # recomputed from scratch: still identical
+    geometry._GEOM_CACHE.clear()  # recomputed from scratch: still identical
     c, lc = outfit_offsets(body, pheno, o, CFG)
     assert a.shape == (body.n_vertices, 3) and a.dtype == np.float64
     assert la.shape == (body.n_vertices,) and la.dtype == np.int8

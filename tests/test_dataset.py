@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from shapes import bend, closed_tube, twist
 
-from mesh_ops import Reconstructor, encode
+from mesh_ops import DRDecoder, encode
 from mgt.data.dataset import (
     Augment,
     GroundTruthBodyInput,
@@ -122,7 +122,7 @@ def test_ground_truth_body_input_swaps_the_input_body_only():
     out = GroundTruthBodyInput(1.0, ref, faces)(sample, np.random.default_rng(0))
     np.testing.assert_allclose(out["est_body_vertices"], body, atol=1e-6)
     # the new input DR rebuilds the GT body at its centroid, and only the two input fields changed
-    rebuilt = Reconstructor(ref, faces).decode(out["dr_est"].astype(np.float64), translation=body.mean(0))
+    rebuilt = DRDecoder(ref, faces).decode(out["dr_est"].astype(np.float64), translation=body.mean(0))
     np.testing.assert_allclose(rebuilt, body, atol=1e-4)
     assert out["image"] is sample["image"] and out["gt_body_vertices"] is sample["gt_body_vertices"]
     assert GroundTruthBodyInput(0.0, ref, faces)(sample, np.random.default_rng(0)) is sample

@@ -5,7 +5,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 from shapes import bend, closed_tube, twist
 
-from mesh_ops import Reconstructor, encode, identity_dr
+from mesh_ops import DRDecoder, encode, identity_dr
 from mesh_ops.cotangent import cotangent_weights, positive_weights
 from mesh_ops.deformation import (
     NORMAL_ROW_SCALE,
@@ -41,13 +41,13 @@ def _smooth_deform(v):
 def test_reference_encodes_to_identity(sphere):
     v, f = sphere
     np.testing.assert_allclose(encode(v, f, v), identity_dr(len(v)), atol=1e-12)
-    np.testing.assert_allclose(Reconstructor(v, f).decode(identity_dr(len(v))), v, atol=1e-12)
+    np.testing.assert_allclose(DRDecoder(v, f).decode(identity_dr(len(v))), v, atol=1e-12)
 
 
 @pytest.mark.parametrize("exact", [True, False])
 def test_rigid_motion_and_uniform_scale_are_exact(sphere, exact):
     v, f = sphere
-    rec = Reconstructor(v, f)
+    rec = DRDecoder(v, f)
     for k, (rotvec, scale) in enumerate([([0.3, 2.9, 0.5], 1.0), ([0, 0, 3.1], 2.5), ([1.0, -1.0, 0.2], 0.3)]):
         target = scale * v @ Rotation.from_rotvec(rotvec).as_matrix().T + [1.0, -2.0, 0.5 * k]
         dr = encode(v, f, target, exact=exact)
@@ -58,7 +58,7 @@ def test_rigid_motion_and_uniform_scale_are_exact(sphere, exact):
 
 def test_translation_rule_default_and_given(sphere):
     v, f = sphere
-    rec = Reconstructor(v, f)
+    rec = DRDecoder(v, f)
     dr = encode(v, f, _smooth_deform(v))
     np.testing.assert_allclose(rec.decode(dr).mean(0), v.mean(0), atol=1e-12)
     np.testing.assert_allclose(rec.decode(dr, translation=[1.0, 2.0, 3.0]).mean(0), [1, 2, 3], atol=1e-12)
@@ -107,7 +107,7 @@ def test_decode_matches_dense_least_squares(sphere, rng):
     a_mat = np.vstack([rows * sw, np.ones((1, len(v)))])  # centroid row fixes the translation
     b_mat = np.vstack([d * sw, len(v) * v.mean(0)[None]])
     expect = np.linalg.lstsq(a_mat, b_mat, rcond=None)[0]
-    np.testing.assert_allclose(Reconstructor(v, f).decode(dr), expect, atol=1e-10)
+    np.testing.assert_allclose(DRDecoder(v, f).decode(dr), expect, atol=1e-10)
 
 
 # ---- round trips on general shapes -------------------------------------------------------------------------
@@ -121,7 +121,7 @@ def test_tube_round_trip(tube, shape, exact):
         "twist_3.5pi": lambda: twist(v, 3.5 * np.pi),
         "bend_300": lambda: bend(v, np.radians(300)),
     }[shape]()
-    out = Reconstructor(v, f).decode(encode(v, f, target, root=0, exact=exact), translation=target.mean(0))
+    out = DRDecoder(v, f).decode(encode(v, f, target, root=0, exact=exact), translation=target.mean(0))
     err = np.abs(out - target).max() / _diag(target)
     assert err <= (1e-9 if exact else 1e-3), err
 
@@ -137,7 +137,7 @@ def test_twist_3pi_angle_is_continuous_and_blend_gives_half_twist(tube):
     np.testing.assert_allclose(angle[1:-1], 3 * np.pi * v[1:-1, 2], atol=0.05)
     half = 0.5 * (dr + identity_dr(len(v)))
     target = twist(v, 1.5 * np.pi)
-    out = Reconstructor(v, f).decode(half, translation=target.mean(0))
+    out = DRDecoder(v, f).decode(half, translation=target.mean(0))
     assert np.abs(out - target).max() <= 1e-2 * _diag(target)
 
 
@@ -168,7 +168,7 @@ def test_batched_equals_single_and_torch_matches_numpy(sphere, rng):
     dr = encode(v, f, targets)
     for k in range(3):
         np.testing.assert_allclose(dr[k], encode(v, f, targets[k]), atol=1e-12)
-    rec = Reconstructor(v, f)
+    rec = DRDecoder(v, f)
     out = rec.decode(dr)
     for k in range(3):
         np.testing.assert_allclose(out[k], rec.decode(dr[k]), atol=1e-12)
@@ -183,7 +183,7 @@ def test_batched_equals_single_and_torch_matches_numpy(sphere, rng):
 def test_decode_gradcheck(rng):
     m = trimesh.creation.icosphere(0)  # 12 vertices
     v, f = m.vertices, m.faces
-    rec = Reconstructor(v, f)
+    rec = DRDecoder(v, f)
     dr = torch.from_numpy(encode(v, f, _smooth_deform(v))[None].repeat(2, 0) + 0.1 * rng.normal(size=(2, 12, 9)))
     dr.requires_grad_()
     trans = torch.tensor([[0.1, 0.2, 0.3], [0.0, 0.0, 1.0]], dtype=torch.float64, requires_grad=True)
@@ -196,10 +196,10 @@ def test_several_components_need_anchors(sphere):
     v2 = np.vstack([v, v + [5.0, 0, 0]])
     f2 = np.vstack([f, f + len(v)])
     with pytest.raises(ValueError, match="2 connected components"):
-        Reconstructor(v2, f2)
+        DRDecoder(v2, f2)
     with pytest.raises(ValueError, match="one vertex in each"):
-        Reconstructor(v2, f2, anchors=[0, 1])
-    rec = Reconstructor(v2, f2, anchors=[3, len(v) + 7])
+        DRDecoder(v2, f2, anchors=[0, 1])
+    rec = DRDecoder(v2, f2, anchors=[3, len(v) + 7])
     target = np.vstack([_smooth_deform(v), 2.0 * v + [5.0, 1.0, 0]])
     dr = encode(v2, f2, target, anchors=[3, len(v) + 7])
     out = rec.decode(dr, anchor_positions=target[[3, len(v) + 7]])
@@ -211,7 +211,7 @@ def test_several_components_need_anchors(sphere):
 # ---- bad input ------------------------------------------------------------------------------------------
 def test_bad_inputs_raise_clear_errors(sphere):
     v, f = sphere
-    rec = Reconstructor(v, f)
+    rec = DRDecoder(v, f)
     with pytest.raises(ValueError, match="vertices: expected 42 vertices"):
         encode(v, f, v[:-1])
     with pytest.raises(ValueError, match=r"faces: indices must lie in \[0, 41\]"):
@@ -223,7 +223,7 @@ def test_bad_inputs_raise_clear_errors(sphere):
     with pytest.raises(ValueError, match=r"vertices: contains NaN or inf \(first at index \(4, 1\)\)"):
         encode(v, f, bad)
     with pytest.raises(ValueError, match="ref_vertices: contains NaN"):
-        Reconstructor(bad, f)
+        DRDecoder(bad, f)
     dr = identity_dr(len(v))
     dr[2, 5] = np.inf
     with pytest.raises(ValueError, match="dr: contains NaN or inf"):
@@ -242,8 +242,26 @@ def test_degenerate_references_are_rejected(sphere):
     a, b, c = f[0]
     collapsed[c] = 0.5 * (collapsed[a] + collapsed[b])  # face 0 becomes a segment
     with pytest.raises(ValueError, match="zero area"):
-        Reconstructor(collapsed, f)
+        DRDecoder(collapsed, f)
     with pytest.raises(ValueError, match="vertex 42 is in no face"):
-        Reconstructor(np.vstack([v, [[9.0, 9.0, 9.0]]]), f)
+        DRDecoder(np.vstack([v, [[9.0, 9.0, 9.0]]]), f)
     with pytest.raises(ValueError, match="repeats a vertex"):
-        Reconstructor(v, np.vstack([f, [[0, 0, 1]]]))
+        DRDecoder(v, np.vstack([f, [[0, 0, 1]]]))
+
+
+# ---- names ---------------------------------------------------------------------------------------------
+def test_reconstructor_is_a_deprecated_alias_of_drdecoder():
+    import mesh_ops
+    from mesh_ops import deformation
+
+    for module in (mesh_ops, deformation):
+        with pytest.warns(DeprecationWarning, match="Reconstructor is deprecated, use DRDecoder") as record:
+            cls = module.Reconstructor
+        assert cls is DRDecoder
+        assert record[0].filename == __file__  # the warning points at the caller
+    with pytest.warns(DeprecationWarning):
+        from mesh_ops.deformation import Reconstructor
+    assert Reconstructor is DRDecoder
+    assert "Reconstructor" not in mesh_ops.__all__ and "DRDecoder" in mesh_ops.__all__
+    with pytest.raises(AttributeError):
+        _ = deformation.NoSuchName

@@ -117,11 +117,14 @@ def test_degraded_inputs_change_only_what_reads_the_image(run):
     assert again["summary"] == bad["summary"]
 
 
-def test_the_cli_names_a_bad_degrade_setting(run, capsys):
-    from mgt.cli.evaluate import _degrade
+def test_degrade_from_settings_names_a_bad_setting():
+    from mgt.data.dataset import Augment
+    from mgt.evaluation.evaluate import degrade_from_settings
 
     with pytest.raises(ValueError, match="--degrade blurr=1"):
-        _degrade(["blurr=1"])
-    with pytest.raises(ValueError, match="augment.jpeg"):
-        _degrade(["jpeg=120"])
-    assert _degrade(["blur=1", "jpeg=40"]).jpeg == 40
+        degrade_from_settings(["blurr=1"], "--degrade")  # as `mgt evaluate --degrade` says it
+    with pytest.raises(ValueError, match="^degrade jpeg=120: .*augment.jpeg"):
+        degrade_from_settings(["jpeg=120"])
+    aug = degrade_from_settings(["blur=1", "jpeg=40"])
+    assert isinstance(aug, Augment) and (aug.blur, aug.jpeg) == (1.0, 40)
+    assert aug.noise == Augment().noise  # the fields not named keep their defaults

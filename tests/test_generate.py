@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from shapes import fillpoly_silhouette
 
-from mesh_ops import Reconstructor
+from mesh_ops import DRDecoder
 from mgt.config import from_dict
 from mgt.data.dataset import ShardDataset
 from mgt.data.generate import GenerateConfig, generate_split, synthesize
@@ -45,7 +45,7 @@ def test_split_layout_manifest_and_loader(data, body):
 def test_ground_truth_is_in_template_topology_and_dr_rebuilds_it(data, body):
     ds = ShardDataset(data, "test")
     s = ds.raw(0)
-    rec = Reconstructor(body.template_vertices, body.faces)
+    rec = DRDecoder(body.template_vertices, body.faces)
     gt = s["gt_vertices"].astype(np.float64)
     out = rec.decode(s["dr_gt"].astype(np.float64), translation=gt.mean(0))
     assert np.abs(out - gt).max() < 1e-3  # float32 storage of the DR

@@ -13,6 +13,13 @@ FAST = ImageFitConfig(shape_iters=(20, 10))
 # the robust-scale cases measure a scale's effect at the pre-2026-12-22 cover weight 1: at weight 5 the cover term
 # alone already reaches much of their coat, and a scale's extra gain shrinks (measured 1.16x / 1.18x, not 1.9x / 1.5x)
 SCALE_ONLY = dict(cover_weight=1.0)
+# the fit before 2026-12-23: the silhouette moved the depth too, and only the IoU and the translation were checked
+LEGACY = dict(keep_depth=False, max_depth_change_rel=1e9, scale_range=(1e-6, 1e6), max_stretched_share=1.0,
+              max_keypoint_worsening_px=1e9)
+# the robust-scale cases below were measured with the depth free (the translation then also covers some of a 12 px
+# coat by coming nearer), without the stretch term and with free feet; they test how far each scale lets the offsets
+# reach, so they keep those settings
+COAT = ImageFitConfig(shape_iters=(20, 10), stretch_weight=0.0, exclude=("face", "hand"), **LEGACY)
 
 
 @pytest.fixture(scope="module")
@@ -31,13 +38,47 @@ def setup(body):
 
 
 def test_a_displaced_mesh_is_moved_back_onto_its_silhouette(setup, body):
+    """Across the camera ray the silhouette places the mesh; along it (depth) only with ``keep_depth`` off (the
+    pre-2026-12-23 behaviour) or by the keypoints (below)."""
     ops, _, v, cam = setup
     mask, _ = silhouette(v, body.faces, cam)
     moved = v + np.array([0.06, 0.15, 0.03])  # sideways, away from the camera (-> smaller), up
-    fitted, rep = fit_to_image(moved, body.faces, cam, mask, ops, cfg=FAST)
+    fitted, rep = fit_to_image(moved, body.faces, cam, mask, ops, cfg=ImageFitConfig(shape_iters=(20, 10),
+                               **LEGACY))
     assert rep["accepted"] and rep["iou_before"] < 0.8 and rep["iou_after"] > 0.95
     assert np.abs(fitted.mean(0) - v.mean(0)).max() < 0.03  # the translation is recovered (depth too)
     assert fitted.shape == v.shape and np.isfinite(fitted).all()
+    sideways = v + np.array([0.06, 0.0, 0.03])  # across the ray only: the default fit recovers it
+    fitted, rep = fit_to_image(sideways, body.faces, cam, mask, ops, cfg=FAST)
+    assert rep["accepted"] and rep["iou_after"] > 0.95 and np.abs(fitted.mean(0) - v.mean(0)).max() < 0.02
+
+
+def test_a_garment_mask_never_pulls_the_mesh_toward_the_camera_but_keypoints_move_its_depth(setup, body):
+    """The hold-out failure: a coat's larger silhouette pulled the whole mesh nearer. With ``keep_depth`` the depth
+    stays (the outline is taken by offsets); 2D keypoints of a body farther away move it there."""
+    import cv2
+
+    from mesh_ops.projection import project
+
+    ops, _, v, cam = setup
+    sil, _ = silhouette(v, body.faces, cam)
+    coat = cv2.dilate(sil.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0  # 4 px wider all round
+    centre = -cam.R.T @ cam.t
+    dist = lambda x: np.linalg.norm(x.mean(0) - centre)  # noqa: E731
+    legacy, rep0 = fit_to_image(v, body.faces, cam, coat, ops, cfg=ImageFitConfig(shape_iters=(20, 10),
+                                **LEGACY))
+    kept, rep = fit_to_image(v, body.faces, cam, coat, ops, cfg=FAST)
+    assert rep["accepted"] and rep["iou_after"] > rep["iou_before"]
+    assert abs(dist(kept) - dist(v)) < 0.01 < abs(dist(legacy) - dist(v))  # the old fit came nearer
+    assert abs(rep["checks"]["depth_change_m"]) < 0.01
+    # keypoints of the same body 15 cm farther away: the depth follows them
+    regressor = body.keypoint_regressor()
+    far = v + 0.15 * (v.mean(0) - centre) / dist(v)
+    uv, _ = project(regressor @ far, cam.K, cam.R, cam.t)
+    kp = np.c_[uv, np.ones(17)]
+    mask_far, _ = silhouette(far, body.faces, cam)
+    moved, rep = fit_to_image(v, body.faces, cam, mask_far, ops, keypoints=kp, regressor=regressor, cfg=FAST)
+    assert rep["accepted"] and dist(moved) - dist(v) > 0.08
 
 
 def test_a_wider_mask_inflates_the_mesh_but_face_and_hands_keep_their_shape(setup, body):
@@ -122,7 +163,7 @@ def test_a_coarse_robust_scale_reaches_a_garment_far_outside_the_body(setup, bod
     coat = cv2.dilate(sil.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (25, 25))) > 0
     # the shape scale's effect alone: the cover term follows it (at weight 5 with its own 40 / 20 px scale it
     # reaches much of the coat whatever the shape scale: IoU 0.30 -> 0.70 vs 0.72)
-    fits = {scales: fit_to_image(v, body.faces, cam, coat, ops, cfg=replace(FAST, shape_robust_px=scales,
+    fits = {scales: fit_to_image(v, body.faces, cam, coat, ops, cfg=replace(COAT, shape_robust_px=scales,
                                                                                cover_robust_px=(), **SCALE_ONLY))[1]
             for scales in ((), (20.0, 6.0))}
     before = fits[()]["iou_before"]
@@ -139,7 +180,7 @@ def test_a_wider_cover_scale_alone_reaches_farther_and_equal_scales_change_nothi
     ops, _, v, cam = setup
     sil, _ = silhouette(v, body.faces, cam)
     coat = cv2.dilate(sil.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (25, 25))) > 0
-    narrow6 = replace(FAST, shape_robust_px=(6.0, 6.0), **SCALE_ONLY)
+    narrow6 = replace(COAT, shape_robust_px=(6.0, 6.0), **SCALE_ONLY)
     run = lambda **kw: fit_to_image(v, body.faces, cam, coat, ops, cfg=replace(narrow6, **kw))  # noqa: E731
     narrow, same, wide = run(cover_robust_px=()), run(cover_robust_px=(6.0, 6.0)), run(cover_robust_px=(20.0, 6.0))
     np.testing.assert_array_equal(narrow[0], same[0])
@@ -228,8 +269,8 @@ def test_the_default_cover_term_covers_more_of_a_long_coat_than_the_old_one(setu
     ops, _, v, cam = setup
     sil, _ = silhouette(v, body.faces, cam)
     coat = cv2.dilate(sil.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (25, 25))) > 0
-    new = fit_to_image(v, body.faces, cam, coat, ops, cfg=FAST)
-    old = fit_to_image(v, body.faces, cam, coat, ops, cfg=replace(FAST, cover_weight=1.0, cover_robust_px=()))
+    new = fit_to_image(v, body.faces, cam, coat, ops, cfg=COAT)
+    old = fit_to_image(v, body.faces, cam, coat, ops, cfg=replace(COAT, cover_weight=1.0, cover_robust_px=()))
     before = new[1]["iou_before"]
     uncovered = [(coat & ~silhouette(x, body.faces, cam)[0]).sum() for x in (old[0], new[0])]
     assert new[1]["accepted"] and new[1]["iou_after"] - before > 1.2 * (old[1]["iou_after"] - before)  # 1.38x

@@ -58,6 +58,26 @@ def test_mapping_tables_are_consistent():
     assert tuple(flip) == COCO17_NAMES
 
 
+def test_the_layouts_are_those_of_the_torch_free_leaf():
+    """mgt.keypoint_layouts owns the layouts; the readers, the body models and the detector re-use its objects."""
+    from mgt import keypoint_layouts
+    from mgt.body import base
+    from mgt.detect import formats
+    from mgt.fitting import keypoints
+
+    for name in keypoint_layouts.__all__:
+        if hasattr(keypoints, name):
+            assert getattr(keypoints, name) is getattr(keypoint_layouts, name), name
+    assert base.COCO17_NAMES is keypoints.COCO17_NAMES is keypoint_layouts.COCO17_NAMES
+    assert formats.MEDIAPIPE33_TO_BODY25 is keypoint_layouts.MEDIAPIPE33_TO_BODY25
+    assert keypoint_layouts.N_KEYPOINTS == 17 and len(keypoint_layouts.COCO17_EDGES) == 16
+    for k, src in enumerate(keypoint_layouts.MEDIAPIPE33_TO_BODY25):  # BODY_25 joints named as their landmarks
+        name = keypoint_layouts.BODY25_NAMES[k]
+        if len(src) == 1 and name[0] in "LR" and name[1].isupper():
+            side = {"L": "left", "R": "right"}[name[0]]
+            assert keypoint_layouts.MEDIAPIPE33_NAMES[src[0]].startswith(side), (name, src)
+
+
 def test_openpose_body25_and_coco18(tmp_path, rng):
     kp = _coco_person(rng)
     kp[3] = 0.0  # left ear missing

@@ -6,8 +6,8 @@ import torch
 import trimesh
 
 from mesh_ops.sampling import build_hierarchy
-from mgt.inference import refine as refine_module
-from mgt.inference.refine import RefineConfig, fixed_vertices, pixel_normals, read_normal_map, refine
+from mgt.fitting import refine as refine_module
+from mgt.fitting.refine import RefineConfig, fixed_vertices, pixel_normals, read_normal_map, refine
 from mgt.render.camera import Camera
 from mgt.render.raycast import render
 

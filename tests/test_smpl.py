@@ -15,7 +15,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 import mgt.body
-from mesh_ops import Reconstructor, encode
+from mesh_ops import DRDecoder, encode
 from mesh_ops.topology import connected_components, faces_hash
 from mgt.body import BodyParams, get_body_model
 from mgt.body.base import REGION_PREFIXES
@@ -300,7 +300,7 @@ def test_dr_round_trip_on_the_smpl_template(smpl):
     ref, faces = smpl.template_vertices, smpl.faces
     p = _random_params(smpl, 2, seed=5, sigma=0.3)
     posed = smpl.pose(p).numpy()
-    rec = Reconstructor(ref, faces)
+    rec = DRDecoder(ref, faces)
     for v in posed:
         out = rec.decode(encode(ref, faces, v), translation=v.mean(0))
         np.testing.assert_allclose(out, v, rtol=0, atol=1e-8)

@@ -12,8 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from mesh_ops import Reconstructor as DRReconstructor
-from mesh_ops import encode
+from mesh_ops import DRDecoder, encode
 from mesh_ops.topology import faces_hash
 
 PINNED = {
@@ -90,7 +89,7 @@ def test_reconstruct_outputs_have_the_template_faces_and_round_trip(body, output
     assert all(b.shape == (body.n_vertices, 3) for b in out.blocks)
     assert np.abs(out.vertices - s["est_body_vertices"]).max() > 1e-3  # the network did change the body
     dr = encode(body.template_vertices, body.faces, out.vertices)
-    rebuilt = DRReconstructor(body.template_vertices, body.faces).decode(dr, translation=out.vertices.mean(0))
+    rebuilt = DRDecoder(body.template_vertices, body.faces).decode(dr, translation=out.vertices.mean(0))
     np.testing.assert_allclose(rebuilt, out.vertices, atol=1e-8)
 
 
@@ -107,8 +106,8 @@ def test_exports_reimport_in_the_same_vertex_order(body, output, tmp_path):
 
 
 def test_refined_outputs_keep_the_template(body, output):
+    from mgt.fitting.refine import RefineConfig
     from mgt.inference.api import Reconstructor
-    from mgt.inference.refine import RefineConfig
     from mgt.model import MGTNet, ModelConfig
 
     out, s = output

@@ -7,8 +7,6 @@ Owns ``AnnyBody``: the body-surface template, skinning weights, posing, and the 
 from __future__ import annotations
 
 import logging
-import sys
-import types
 
 import numpy as np
 import torch
@@ -20,39 +18,7 @@ from mgt.body.base import BodyModel, BodyParams
 log = logging.getLogger(__name__)
 
 
-def import_roma():
-    """``roma`` (the rotation library Anny uses) without the 1.3 s import of ``torch._dynamo`` it triggers.
-
-    roma's ``mappings`` module wraps two autograd functions in ``torch._dynamo.disable`` at import time, which
-    imports the whole compiler stack (half of a photo-only ``mgt reconstruct``'s start-up). The wrapper only acts
-    under ``torch.compile``, which the project never uses, so while roma is imported ``torch._dynamo`` is a
-    stand-in whose ``disable`` returns the function unchanged; it is removed again afterwards (a later ``import
-    torch._dynamo`` gets the real one). Where the compiler is already loaded, or the stand-in does not suffice for
-    the installed roma, roma is imported as usual.
-    """
-    if "roma" in sys.modules or "torch._dynamo" in sys.modules:
-        import roma
-
-        return roma
-    stand_in = types.ModuleType("torch._dynamo")
-    stand_in.disable = lambda fn=None, recursive=True, **_: fn
-    sys.modules["torch._dynamo"] = stand_in
-    try:
-        import roma
-    except Exception:  # a roma that needs more of the compiler: forget the partial import, import it for real
-        for name in [n for n in sys.modules if n == "roma" or n.startswith("roma.")]:
-            del sys.modules[name]
-        roma = None
-    finally:
-        del sys.modules["torch._dynamo"]
-        torch.__dict__.pop("_dynamo", None)
-    if roma is None:
-        import roma
-    return roma
-
-
 def _import_anny():
-    import_roma()
     import anny
 
     return anny
@@ -168,7 +134,8 @@ class AnnyBody(BodyModel):
                 raise ValueError("rest_model: a vertex subset needs Anny's 'cached' bone orientations")
             rest = m.get_rest_model(coeffs)
             return rest["rest_bone_poses"], rest["rest_vertices"]
-        roma = import_roma()
+        import roma
+
         template = m.template_vertices if template is None else template
         shapes = m.blendshapes if shapes is None else shapes
         rest = template[None] + torch.einsum("cpd,bc->bpd", shapes, coeffs.to(shapes.dtype))

@@ -4,21 +4,21 @@ Owns what needs Anny's internals (``AnnyBody._model``): ``coco17_regressor`` (An
 moved onto the template vertices, the eyes refitted off the eyeballs), ``anny_full_vertices`` (all of Anny's
 vertices, eyeballs included) and ``AnnyKeypoints`` (keypoints of a fixed phenotype by forward kinematics only).
 Callers use the public ``AnnyBody.keypoint_regressor()`` / ``AnnyBody.keypoint_kinematics()``; rows are in
-``mgt.body.base.COCO17_NAMES`` order.
+``mgt.keypoint_layouts.COCO17_NAMES`` order.
+
+``mgt.body.anny_backend`` imports this module, never the other way round: the functions here take the body (an
+``AnnyBody``, typed as its ``BodyModel`` interface) as an argument.
 """
 
 from __future__ import annotations
-
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
 from mesh_ops.cache import cached_arrays
-from mgt.body.base import COCO17_NAMES
-
-if TYPE_CHECKING:
-    from mgt.body.anny_backend import AnnyBody
+from mesh_ops.topology import array_hash
+from mgt.body.base import BodyModel
+from mgt.keypoint_layouts import COCO17_NAMES
 
 _EYE_RADIUS = 0.03  # metres: template vertices around an eye that may carry its refitted regression weights
 
@@ -34,7 +34,7 @@ def anny_full_vertices(model, phenotype: np.ndarray, rotations: np.ndarray) -> n
 _REGRESSOR_VERSION = 1  # bump when coco17_regressor's construction changes: older cache files are then unused
 
 
-def coco17_regressor(body: AnnyBody, cache_dir=None) -> np.ndarray:
+def coco17_regressor(body: BodyModel, cache_dir=None) -> np.ndarray:
     """Anny's COCO regressor moved onto the template vertices (Anny's own vertex set includes the eyeballs): (17, n).
 
     Built once per Anny data set and kept in the cache folder (``cache_dir``, default ``mesh_ops.cache``:
@@ -68,13 +68,11 @@ def anny_cache_key(*arrays: np.ndarray) -> str:
     version and ``arrays`` (its data, a construction version)."""
     import anny
 
-    from mesh_ops.topology import array_hash
-
     version = np.frombuffer(str(getattr(anny, "__version__", "?")).encode(), np.uint8)
     return array_hash(version, *(np.ascontiguousarray(a) for a in arrays))
 
 
-def _regressor_key(body: AnnyBody, full: np.ndarray, index_map: np.ndarray) -> str:
+def _regressor_key(body: BodyModel, full: np.ndarray, index_map: np.ndarray) -> str:
     """Cache key of the regressor: Anny's version, its regressor, the template and this construction's version."""
     return anny_cache_key(np.array([_REGRESSOR_VERSION], np.int64), full, np.asarray(index_map, np.int64),
                           np.asarray(body.template_vertices, np.float64), np.array([_EYE_RADIUS]))
@@ -86,7 +84,7 @@ def _is_regressor(arr, shape: tuple[int, int]) -> bool:
             and bool(np.allclose(arr.sum(axis=1), 1.0, atol=1e-6)))
 
 
-def _build_regressor(body: AnnyBody, full: np.ndarray, index_map: np.ndarray) -> np.ndarray:
+def _build_regressor(body: BodyModel, full: np.ndarray, index_map: np.ndarray) -> np.ndarray:
     out = full[:, index_map].copy()
     off_template = np.abs(out.sum(axis=1) - 1.0) > 1e-3
     if off_template.any():
@@ -142,7 +140,7 @@ class AnnyKeypoints:
         body: the ``AnnyBody``; w: (17, n) regressor over its template vertices (``coco17_regressor``).
     """
 
-    def __init__(self, body: AnnyBody, w: np.ndarray):
+    def __init__(self, body: BodyModel, w: np.ndarray):
         self.body, self.m = body, body._model
         if getattr(self.m, "pose_parameterization", "local-ref") != "local-ref":
             raise ValueError(f"AnnyKeypoints: expected Anny's 'local-ref' pose parameterization, got "

@@ -9,6 +9,7 @@ import numpy as np
 import torch
 
 from mesh_ops.topology import faces_hash
+from mgt.keypoint_layouts import COCO17_NAMES as COCO17_NAMES  # keypoint_regressor's row order (re-exported)
 
 # Body parts by bone-name stem (the name before the side suffix, digits and dashes stripped).
 REGION_PREFIXES = {
@@ -23,13 +24,6 @@ REGION_PREFIXES = {
     "lower_leg": ("lowerleg",),
     "foot": ("foot", "toe"),
 }
-
-# The COCO-17 keypoints, in the row order of ``BodyModel.keypoint_regressor``; "left" is the person's left.
-COCO17_NAMES = (
-    "nose", "left_eye", "right_eye", "left_ear", "right_ear", "left_shoulder", "right_shoulder", "left_elbow",
-    "right_elbow", "left_wrist", "right_wrist", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle",
-    "right_ankle",
-)  # fmt: skip
 
 
 @dataclass

@@ -111,19 +111,11 @@ def phenotype_setting(text: str) -> tuple[str, float]:
 
 
 def phenotype_vector(settings, labels, base=None):
-    """(P,) float64 phenotype: ``base`` (default 0.5 everywhere) with the ``(name, value)`` settings applied, or None
-    when there are none. Raises ValueError naming an unknown name or one given twice."""
-    if not settings:
-        return None
-    import numpy as np
+    """``mgt.body.labels.phenotype_vector`` (the library's) with errors in the CLI's words (``--phenotype``)."""
+    from mgt.body.labels import phenotype_vector as vector
 
-    ph = np.full(len(labels), 0.5) if base is None else np.array(base, dtype=np.float64).reshape(len(labels))
-    seen = set()
-    for name, value in settings:
-        if name not in labels:
-            raise ValueError(f"--phenotype {name}: not a phenotype of this body model ({', '.join(labels)})")
-        if name in seen:
-            raise ValueError(f"--phenotype {name}: given twice")
-        seen.add(name)
-        ph[list(labels).index(name)] = value
-    return ph
+    try:
+        return vector(settings, labels, base)
+    except ValueError as exc:
+        raise ValueError(f"--{exc}") from None
+

@@ -7,11 +7,41 @@ import argparse
 from mgt.cli.args import image_path, nonnegative_int, output_folder, positive_int, size_px
 
 
+def _condition(text: str) -> str:
+    """A test condition of ``mgt.data.conditions`` (names joined by "+" combine)."""
+    from mgt.data.conditions import parse_condition
+
+    try:
+        parse_condition(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def generate_overrides(estimator: str | None, condition: str | None) -> list[str]:
+    """``key=value`` overrides of ``--estimator`` (the preset's values, over the YAML file) and ``--condition``; the
+    ``--set`` overrides come after them."""
+    out = []
+    if estimator is not None:
+        import json
+
+        from mgt.data.estimator import ESTIMATOR_PRESETS, EstimatorErrorConfig
+
+        EstimatorErrorConfig.preset(estimator)  # ValueError naming the known presets
+        defaults = EstimatorErrorConfig()
+        # every field, so that the preset replaces an estimator section of the YAML file as a whole
+        values = {k: ESTIMATOR_PRESETS[estimator].get(k, getattr(defaults, k)) for k in vars(defaults)}
+        out += [f"estimator.{k}={json.dumps(list(v) if isinstance(v, tuple) else v)}" for k, v in values.items()]
+    if condition is not None:
+        out.append(f"condition={condition}")
+    return out
+
+
 def _cmd_generate(args: argparse.Namespace) -> int:
     from mgt.config import load_config
     from mgt.data.generate import GenerateConfig, generate_split
 
-    cfg = load_config(GenerateConfig, args.config, args.set)
+    cfg = load_config(GenerateConfig, args.config, generate_overrides(args.estimator, args.condition) + args.set)
     m = generate_split(args.data, args.split, args.count, args.seed, cfg, workers=args.workers,
                        progress=not args.no_progress)
     total = sum(s["count"] for s in m["shards"])
@@ -43,11 +73,16 @@ def _cmd_export_registered(args: argparse.Namespace) -> int:
 
 
 def add_parsers(sub) -> None:
+    from mgt.data.conditions import condition_help
+
     gen = sub.add_parser(
         "generate",
         help="generate synthetic clothed-human training data",
         description="Render synthetic clothed humans (template topology) with body estimates, into shards under "
-        "DATA/SPLIT. Resumable: finished shards are kept; rerun the same command to continue.",
+        "DATA/SPLIT. Resumable: finished shards are kept; rerun the same command to continue.\n\n"
+        "Test conditions (--condition; names joined by '+' combine, e.g. waist_up+real_background):\n  "
+        + condition_help().replace("\n", "\n  "),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     gen.add_argument("data", help="output data folder")
     gen.add_argument("--split", default="train", help="split name (default: %(default)s)")
@@ -57,6 +92,12 @@ def add_parsers(sub) -> None:
     gen.add_argument("--config", default=None, help="YAML file over the generator defaults")
     gen.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                      help="config overrides, e.g. width=512 clothing.fold_max=0.01")
+    gen.add_argument("--estimator", default=None, metavar="NAME",
+                     help="named body-estimator errors (EstimatorErrorConfig.preset): 'default' (an HMR-style "
+                     "estimator, 5-15 %% depth error) or 'accurate' (a good modern HMR: 0-3 %% depth error, about half "
+                     "the angle errors); over the YAML file, under --set")
+    gen.add_argument("--condition", default=None, type=_condition, metavar="NAME",
+                     help="test condition (listed above; default: 'default'); over the YAML file, under --set")
     gen.add_argument("--no-progress", action="store_true", help="no progress bar")
     gen.set_defaults(func=_cmd_generate)
 

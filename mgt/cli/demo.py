@@ -13,28 +13,15 @@ import time
 from pathlib import Path
 
 from mgt.cli.args import nonnegative_float, nonnegative_int, output_folder
+from mgt.data.random_bodies import random_params  # light: torch loads on the first call
 from mgt.io import atomic_write, save_mesh, write_image
-
-
-def random_params(body, count: int, seed: int, bone_sigma: float = 0.3):
-    """Random phenotypes, per-bone rotations (per-axis sigma, radians) and a random yaw."""
-    import numpy as np
-    import torch
-
-    g = torch.Generator().manual_seed(seed)
-    p = body.default_params(count)
-    p.phenotype = torch.rand(count, len(body.phenotype_labels), generator=g, dtype=torch.float64)
-    p.bone_rotations = bone_sigma * torch.randn(count, len(body.bone_labels), 3, generator=g, dtype=torch.float64)
-    yaw = (2 * torch.rand(count, generator=g, dtype=torch.float64) - 1) * np.pi
-    p.global_orient = torch.stack([torch.zeros_like(yaw), torch.zeros_like(yaw), yaw], dim=1)
-    return p
 
 
 def run_demo(out_dir: str | Path, seed: int = 0, bone_sigma: float = 0.3) -> dict:
     """Pose a random body, encode it to the DR, rebuild it; write the meshes and return the figures."""
     import numpy as np
 
-    from mesh_ops import Reconstructor, encode, identity_dr
+    from mesh_ops import DRDecoder, encode, identity_dr
     from mgt.body import get_body_model
 
     out_dir = Path(out_dir)
@@ -45,7 +32,7 @@ def run_demo(out_dir: str | Path, seed: int = 0, bone_sigma: float = 0.3) -> dic
     posed = body.pose(random_params(body, 1, seed, bone_sigma))[0].numpy()
 
     t0 = time.perf_counter()
-    rec = Reconstructor(ref, faces)
+    rec = DRDecoder(ref, faces)
     t_factor = time.perf_counter() - t0
     t0 = time.perf_counter()
     dr = encode(ref, faces, posed)

@@ -9,22 +9,23 @@ from mgt.cli.args import output_folder, positive_int
 
 
 def _cmd_detect(args: argparse.Namespace) -> int:
-    from mgt.detect.detector import PoseDetector, detect_people, pick_person
+    from mgt.detect.detector import PoseDetector, confidence, detect_people, pick_person
     from mgt.detect.formats import missing_parts, write_detections
-    from mgt.inference.inputs import read_image
+    from mgt.io import imread  # not mgt.inference.inputs.read_image (the same for a path): that loads torch
 
     t0 = time.perf_counter()
-    image = read_image(args.image)
+    image = imread(args.image)
     detector = PoseDetector(threads=args.threads)
     people = detect_people(image, detector, max_people=args.max_people, name=args.image)
     seconds = time.perf_counter() - t0
     pick_person(people, None, args.image)  # nobody found: the error that names the image
     files = write_detections(args.out, image, people, overlay=not args.no_overlay)
     print(f"{args.image}: {len(people)} {'person' if len(people) == 1 else 'people'} in {seconds:.2f} s "
-          "(largest first; --person-index picks one downstream)")
+          "(surest first: detection score x pose presence; --person-index picks one downstream)")
     for k, p in enumerate(people):
         cut = missing_parts(p)
-        print(f"  person {k}: score {p.score:.2f}, {p.area()} mask pixels"
+        print(f"  person {k}: confidence {confidence(p):.2f} (detection score {p.score:.2f}, pose presence "
+              f"{p.presence:.2f}), {p.area()} mask pixels"
               + (f"; cut off or not visible: {', '.join(cut)}" if cut else ""))
     for kind, path in files.items():
         print(f"wrote {kind:9s} {path}")
@@ -47,7 +48,8 @@ def add_parsers(sub) -> None:
                        "fetched once, see `mgt fetch-models`). Writes, in --out: keypoints.json (MediaPipe-33, "
                        "normalised, with world landmarks, scores and the parts cut off by the border), "
                        "keypoints_openpose.json (BODY_25), keypoints_coco.json (COCO-17), mask_K.png per person "
-                       "and overlay.png. People are ordered largest first; `mgt fit-body --person-index K` picks one.")
+                       "and overlay.png. People are ordered surest first (detection score x pose presence, then size); "
+                       "`mgt fit-body --person-index K` picks one.")
     d.add_argument("image", help="input photo (PNG/JPEG/...)")
     d.add_argument("--out", type=output_folder, required=True, help="output folder")
     d.add_argument("--max-people", type=positive_int, default=4, help="stop after this many (default: %(default)s)")

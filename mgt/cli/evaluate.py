@@ -8,7 +8,7 @@ from mgt.cli.args import nonnegative_int, output_folder, positive_int
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from mgt.evaluation.evaluate import evaluate, markdown_table
+    from mgt.evaluation.evaluate import degrade_from_settings, evaluate, markdown_table
 
     models = {}
     for item in args.model:
@@ -16,24 +16,13 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         if not sep:
             name, path = item.rsplit("/", 1)[-1].removesuffix(".pt"), item
         models[name] = path
-    degrade = _degrade(args.degrade) if args.degrade else None
+    degrade = degrade_from_settings(args.degrade, "--degrade") if args.degrade else None
     res = evaluate(args.data, args.split, models, count=args.count, gt_body_upper_bound=not args.no_upper_bound,
                    heatmaps=tuple(args.heatmaps), out_dir=args.out, progress=not args.no_progress, start=args.start,
                    degrade=degrade, degrade_seed=args.degrade_seed)
     print(markdown_table(res))
     print(f"wrote {args.out}/results.json and results.md")
     return 0
-
-
-def _degrade(items: list[str]):
-    """An ``Augment`` from ``KEY=VALUE`` items (its field names), with a message naming a bad one."""
-    from mgt.config import apply_overrides, from_dict, to_dict
-    from mgt.data.dataset import Augment
-
-    try:
-        return from_dict(Augment, apply_overrides(to_dict(Augment()), items))
-    except (KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"--degrade {' '.join(items)}: {exc}") from None
 
 
 def add_parsers(sub) -> None:

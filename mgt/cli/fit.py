@@ -14,50 +14,7 @@ import json
 from pathlib import Path
 
 from mgt.cli.args import phenotype_setting, phenotype_vector
-
-VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg")
-
-
-def _media_size(path: str) -> tuple[int, int, int | None]:
-    """(width, height, frame count or None for an image) of an image or video file."""
-    import cv2
-
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"{p}: no such image or video file")
-    if p.suffix.lower() in VIDEO_SUFFIXES:
-        from mgt.io import opencv_path
-
-        with opencv_path(p) as name:
-            cap = cv2.VideoCapture(name)
-        try:
-            if not cap.isOpened():
-                raise ValueError(f"{p}: not a readable video (OpenCV could not open it)")
-            w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
-            n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-        finally:
-            cap.release()
-        if w < 1 or h < 1:
-            raise ValueError(f"{p}: the video reports no frame size")
-        return w, h, (n if n > 0 else None)
-    from mgt.inference.inputs import read_image
-
-    img = read_image(p)
-    return int(img.shape[1]), int(img.shape[0]), None
-
-
-def _cameras(camera: str | None, width: int, height: int, frames: int | None):
-    """One Camera, or a list of ``frames`` cameras from a .jsonl file."""
-    from mgt.inference.inputs import read_camera, read_jsonl
-
-    if camera is not None and Path(camera).suffix.lower() == ".jsonl":
-        if frames is None:
-            raise ValueError(f"{camera}: per-frame cameras (.jsonl) need a video (--keypoints K.jsonl)")
-        rows = read_jsonl(camera)
-        if len(rows) != frames:
-            raise ValueError(f"{camera}: {len(rows)} cameras for {frames} keypoint frames")
-        return [read_camera(d, width, height, name=f"{camera}: line {k + 1}", video=True) for k, d in enumerate(rows)]
-    return read_camera(camera, width, height)
+from mgt.fitting.media import VIDEO_SUFFIXES, media_size
 
 
 def _write_json(path: str, obj: dict) -> Path:
@@ -112,6 +69,7 @@ def run_fit_body(args: argparse.Namespace) -> int:
     from mgt.detect.formats import detected_world
     from mgt.fitting.fit import fit_body, fit_sequence, params_to_json
     from mgt.fitting.keypoints import keypoints_in_image, load_keypoint_file, read_keypoints_sequence, read_person
+    from mgt.inference.cameras import read_cameras
     from mgt.inference.inputs import read_json, read_mask
 
     kp_path = Path(args.keypoints)
@@ -124,7 +82,7 @@ def run_fit_body(args: argparse.Namespace) -> int:
         raise ValueError(f"--out {out}: expected a .json file (one body)")
     if args.person_index is not None and args.person_index < 0:
         raise ValueError(f"--person-index: expected >= 0, got {args.person_index}")
-    width, height, n_frames = _media_size(args.image)
+    width, height, n_frames = media_size(args.image)
     cfg = _config(args)
     body = get_body_model(args.body_model)
     init = read_json(args.init) if args.init else None
@@ -144,7 +102,7 @@ def run_fit_body(args: argparse.Namespace) -> int:
             raise ValueError(f"{kp_path}: most keypoints lie far outside the {width} x {height} image "
                              f"{args.image}; are they for this image?")
         mask = read_mask(args.mask, (height, width)) if args.mask else None
-        camera = _cameras(args.camera, width, height, None)
+        camera = read_cameras(args.camera, width, height, None)
         params, info = fit_body(kp, camera, body, mask=mask, init=init, cfg=cfg, name=str(kp_path), world=world,
                                 phenotype=phenotype)
         path = _write_json(str(out), params_to_json(params, body))
@@ -160,7 +118,7 @@ def run_fit_body(args: argparse.Namespace) -> int:
                                   image_size=(width, height), allow_missing=args.allow_missing)
     if n_frames is not None and n_frames != len(kps) and Path(args.image).suffix.lower() in VIDEO_SUFFIXES:
         raise ValueError(f"{kp_path}: {len(kps)} keypoint frames, but the video {args.image} has {n_frames} frames")
-    cameras = _cameras(args.camera, width, height, len(kps))
+    cameras = read_cameras(args.camera, width, height, len(kps))
     bodies, info = fit_sequence(kps, cameras, body, init=init, cfg=cfg, progress=not args.no_progress,
                                 name=str(kp_path), phenotype=phenotype)
     rows = [{"frame": t, **params_to_json(p, body)} for t, p in enumerate(bodies)]

@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from mgt.cli.args import (
     nonnegative_float,
     nonnegative_int,
     output_folder,
     phenotype_setting,
-    phenotype_vector,
     positive_float,
     positive_int,
     size_px,
@@ -33,92 +33,29 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
                             keypoints=args.keypoints)
     files = out.save(args.out, image=args.image, mask=args.mask, overlay=not args.no_overlay)
     _print_result(args, out, files)
-    return 0
-
-
-def photo_body_job(receive, camera, person_index, mask, keypoints, phenotype_settings):
-    """The body fit of a photo-only ``mgt reconstruct`` (``mgt.inference.photo.photo_body`` on the front end's body
-    model), given ``receive() -> (image, name, people, seconds)`` from the detection: the job a forked child runs
-    while the parent loads the network (there with one torch thread: the parent has the other core). Returns the
-    ``PhotoBody`` without its image, which the caller has."""
-    import multiprocessing
-    from dataclasses import replace
-
-    import torch
-
-    if multiprocessing.parent_process() is not None:
-        torch.set_num_threads(1)
-    from mgt.body import get_body_model
-    from mgt.inference.photo import PHOTO_BODY_MODEL, photo_body
-
-    body = get_body_model(PHOTO_BODY_MODEL)
-    body.keypoint_regressor()  # built while the detection runs elsewhere
-    image, name, people, seconds = receive()
-    front = photo_body(body, image, camera=camera, person_index=person_index, mask=mask, keypoints=keypoints,
-                       name=name, phenotype=phenotype_vector(phenotype_settings, body.phenotype_labels),
-                       detected=(people, seconds))
-    return replace(front, image=None)
+    return _exit_code(args, out)
 
 
 def _cmd_reconstruct_photo(args: argparse.Namespace) -> int:
-    import json
-    from dataclasses import replace
-    from pathlib import Path
+    from mgt.inference.pipeline import PhotoPipeline
 
-    from mgt.inference import forked
-
-    # a child process imports torch and fits the body (one core) while this one detects the person (before its own
-    # torch import), hands the detection over and loads the network (the other core); one process where it cannot
-    # fork (mgt.inference.forked)
-    with forked.start(photo_body_job, args.camera, args.person_index, args.mask, args.keypoints, args.phenotype,
-                      inbox=True) as job:
-        from mgt.detect.detector import PHOTO_HINT, PoseDetector, detect_photo, pick_person
-        from mgt.io import imread
-
-        image = imread(args.image)
-        # one interpreter thread when forked: the other core imports torch for the child meanwhile
-        people, seconds = detect_photo(image, args.person_index, name=args.image,
-                                       detector=PoseDetector(threads=1) if job.forked else None)
-        pick_person(people, args.person_index, args.image, PHOTO_HINT)  # nobody there: stop before loading more
-        job.send((image, args.image, people, seconds))
-        import torch
-
-        threads = torch.get_num_threads()
-        if job.forked:
-            torch.set_num_threads(1)  # the child has the other core
-        try:
-            from mgt.inference.api import Reconstructor
-
-            recon = Reconstructor.from_pretrained(args.weights, normal_weights=args.normal_weights)
-            if not args.no_fit:
-                recon.warm_up()
-            front = replace(job.result(), image=image)
-        finally:
-            torch.set_num_threads(threads)
-    from mgt.detect.formats import write_detections
-    from mgt.fitting.fit import params_to_json
-    from mgt.io import atomic_write
-
-    if front.body_model != recon.body_model.name:  # weights of another body model: fitted here, or its error
-        front = None
-    out = recon.reconstruct_photo(image, camera=args.camera, person_index=args.person_index, mask=args.mask,
-                                  keypoints=args.keypoints, fit=not args.no_fit, refine=args.refine,
-                                  normals=args.normals, name=args.image, front=front,
-                                  phenotype=phenotype_vector(args.phenotype, recon.body_model.phenotype_labels))
-    out.photo["front_end"] = "child process" if job.forked else "this process"
-    inputs = out.photo_inputs
-    files = out.save(args.out, image=image, mask=inputs["mask"], overlay=not args.no_overlay)
-    body = json.dumps(params_to_json(inputs["params"], recon.body_model), indent=1) + "\n"
-    files["body fit"] = atomic_write(Path(args.out) / "body.json", lambda tmp: Path(tmp).write_text(body))
-    det = write_detections(Path(args.out) / "detect", image, inputs["people"], overlay=not args.no_overlay)
-    files.update({f"detect {k}": v for k, v in det.items() if k in ("keypoints", "overlay")})
+    pipe = PhotoPipeline(args.weights, normal_weights=args.normal_weights, fit=not args.no_fit,
+                         refine=args.refine)
+    try:
+        out = pipe.run(args.image, camera=args.camera, mask=args.mask, keypoints=args.keypoints,
+                       person_index=args.person_index, phenotype=args.phenotype, normals=args.normals)
+    except ValueError as exc:  # the library names its argument; the CLI its flag
+        text = str(exc)
+        raise ValueError("--" + text if text.startswith("phenotype ") else
+                         text) from None
+    files = pipe.save(out, args.out, overlay=not args.no_overlay)
     rep = out.photo
     cut = f"; cut off or not visible: {', '.join(rep['cut_off'])}" if rep["cut_off"] else ""
     print(f"{args.image}: {rep['people_found']} {'person' if rep['people_found'] == 1 else 'people'} found, "
           f"reconstructing person {rep['person_index']} (detection {out.timings['detect']:.2f} s, body fit "
           f"{out.timings['fit_body']:.2f} s, reprojection {rep['body_fit']['reprojection_px']:.1f} px{cut})")
     _print_result(args, out, files)
-    return 0
+    return _exit_code(args, out)
 
 
 def _print_result(args: argparse.Namespace, out, files: dict) -> None:
@@ -134,6 +71,19 @@ def _print_result(args: argparse.Namespace, out, files: dict) -> None:
           f"in {t['total']:.2f} s (network + rebuild {t['network']:.2f} s{extra})")
     for kind, path in files.items():
         print(f"wrote {kind:8s} {path}")
+    v = out.verdict
+    if v is not None and v["verdict"] != "ok":
+        unseen = v["figures"].get("unseen")
+        print(f"warning: the result is {v['verdict'].upper()}: " + "; ".join(v["reasons"])
+              + (f" (not seen in the image: {', '.join(unseen)})" if unseen else ""), file=sys.stderr)
+
+
+def _exit_code(args: argparse.Namespace, out) -> int:
+    """0, or 3 with ``--strict`` when the verdict is "failed" (the files are written either way)."""
+    if getattr(args, "strict", False) and out.verdict is not None and out.verdict["verdict"] == "failed":
+        print("--strict: the verdict is FAILED (see the warning above and the report); exit code 3", file=sys.stderr)
+        return 3
+    return 0
 
 
 def _cmd_video(args: argparse.Namespace) -> int:
@@ -181,7 +131,7 @@ def add_parsers(sub) -> None:
     rc.add_argument("--body", default=None,
                     help="body JSON (parameters or vertices) or mesh file; default: detect and fit it from the photo")
     rc.add_argument("--person-index", type=nonnegative_int, default=None,
-                    help="without --body: which detected person (largest first; default 0)")
+                    help="without --body: which detected person (surest first, as `mgt detect` lists them; default 0)")
     rc.add_argument("--camera", default=None,
                     help="camera JSON (K or fov_deg, optional R, t); default: a 37 degree horizontal field of view "
                     "with the body in camera coordinates")
@@ -211,6 +161,9 @@ def add_parsers(sub) -> None:
                     "trusted more than the shipped estimator's: weaker smoothness and position priors "
                     "(RefineConfig.for_given_map)")
     rc.add_argument("--normal-weights", default=None, help="normal-estimator weights (default: the shipped ones)")
+    rc.add_argument("--strict", action="store_true",
+                    help="exit with code 3 when the result's verdict is 'failed' (the report's \"verdict\": each "
+                    "stage's figures and the reasons; doubtful and failed results are always printed as warnings)")
     rc.set_defaults(func=_cmd_reconstruct)
 
     vd = sub.add_parser("video", help="reconstruct every frame of a video (one topology, resumable)",
@@ -225,7 +178,7 @@ def add_parsers(sub) -> None:
     vd.add_argument("--bodies", default=None,
                     help="JSON Lines file, one body per frame; default: detect, track and fit from the video")
     vd.add_argument("--person-index", type=nonnegative_int, default=None,
-                    help="without --bodies: which person of the first frame to track (largest first; default 0)")
+                    help="without --bodies: which person of the first frame to track (surest first; default 0)")
     vd.add_argument("--camera", default=None, help="camera JSON for all frames, or .jsonl with one per frame")
     vd.add_argument("--out", type=output_folder, required=True, help="output folder")
     vd.add_argument("--weights", default=None, help="weights or checkpoint (default: the shipped weights)")

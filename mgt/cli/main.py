@@ -6,6 +6,8 @@ import argparse
 import logging
 import sys
 
+from mgt.cli import startup
+
 GROUPS = ("demo", "data", "train", "evaluate", "infer", "detect", "fit")  # modules of mgt.cli, in --help order
 
 
@@ -30,10 +32,10 @@ QUICK_EXIT = ("reconstruct", "fit-body", "detect", "video")
 
 def main(argv: list[str] | None = None) -> int:
     """Run one command; returns its exit code. Called as the program (``argv`` None: the ``mgt`` script,
-    ``python -m mgt.cli``), a ``QUICK_EXIT`` command ends the process itself (``exit_now``)."""
-    from mgt.cli import lean_torch
-
-    lean_torch.install()  # a command's own process: torch without its compiler-only modules (no-op if imported)
+    ``python -m mgt.cli``), the process's start-up machinery is on (``mgt.cli.startup``: where verified for the
+    installed torch) and a ``QUICK_EXIT`` command ends the process itself (``exit_now``)."""
+    if argv is None:
+        startup.activate()  # a command's own process, before anything imports torch (a no-op where it would not do)
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="[mgt] %(message)s")
     code = _run(args)
@@ -43,26 +45,11 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def exit_now(code: int) -> None:
-    """End the process with ``code`` after its other (non-daemon) threads, the atexit handlers (logging,
-    multiprocessing, weakref finalizers) and flushing the standard streams, without the interpreter's teardown of
-    every module and object: ~0.3 s once torch is loaded, and nothing of it writes a file (every output is written
-    and closed by then)."""
-    import atexit
-    import os
-    import threading
-
-    try:
-        for thread in threading.enumerate():  # what the interpreter's shutdown waits for first
-            if thread is not threading.current_thread() and not thread.daemon:
-                thread.join()
-        atexit._run_exitfuncs()
-    finally:
-        for stream in (sys.stdout, sys.stderr):
-            try:
-                stream.flush()
-            except (OSError, ValueError):  # a closed or broken pipe: nothing more to say
-                pass
-        os._exit(int(code or 0))
+    """End the process with ``code`` (``SystemExit``): where the start-up machinery is on, after its non-daemon
+    threads, the atexit handlers (logging, multiprocessing, weakref finalizers) and flushing the standard streams,
+    without the interpreter's teardown of every module and object (~0.3 s once torch is loaded; nothing of it writes
+    a file: every output is written and closed by then). See ``mgt.cli.startup``."""
+    startup.exit_now(code)
 
 
 def _run(args) -> int:

@@ -12,30 +12,11 @@ def _run_config(args: argparse.Namespace, cls):
     from pathlib import Path
 
     from mgt.config import load_config
+    from mgt.training.run_config import load_run_config
 
     if args.resume:
-        run_dir = Path(args.resume)
-        cfg_path = run_dir / "config.yaml"
-        if not cfg_path.is_file():
-            raise FileNotFoundError(f"{cfg_path}: not a run folder (no config.yaml)")
-        return load_config(cls, cfg_path, _older_run_defaults(cls, cfg_path) + list(args.overrides)), run_dir
+        return load_run_config(cls, args.resume, args.overrides), Path(args.resume)
     return load_config(cls, args.config, args.overrides), Path(args.run_dir)
-
-
-# Loss terms added after runs were started, with the value those runs trained with (a resume stays exact).
-OLDER_RUN_DEFAULTS = {("loss", "normal_weight"): "0"}
-
-
-def _older_run_defaults(cls, cfg_path) -> list[str]:
-    """``key=value`` overrides for the fields of ``cls`` a run's saved config predates (``OLDER_RUN_DEFAULTS``)."""
-    from dataclasses import fields
-
-    import yaml
-
-    saved = yaml.safe_load(cfg_path.read_text()) or {}
-    own = {f.name for f in fields(cls)}
-    return [f"{section}.{key}={value}" for (section, key), value in OLDER_RUN_DEFAULTS.items()
-            if section in own and isinstance(saved.get(section), dict) and key not in saved[section]]
 
 
 def _main_rank() -> bool:

@@ -1,7 +1,8 @@
 """Simulated errors of an HMR-style body estimator on ground-truth body parameters (the network's input bodies).
 
-Owns ``EstimatorErrorConfig`` (per-bone-group rotation sigmas, global orientation, phenotype and depth errors) and
-``estimator_error``, which perturbs ``BodyParams``; ``_rescale_height`` keeps the 2D size of a body moved in depth.
+Owns ``EstimatorErrorConfig`` (per-bone-group rotation sigmas, global orientation, phenotype and depth errors; named
+presets in ``ESTIMATOR_PRESETS``: ``EstimatorErrorConfig.preset("accurate")``) and ``estimator_error``, which perturbs
+``BodyParams``; ``_rescale_height`` keeps the 2D size of a body moved in depth.
 """
 
 from __future__ import annotations
@@ -14,6 +15,16 @@ from scipy.spatial.transform import Rotation
 
 from mgt.body.base import BodyModel, BodyParams
 from mgt.body.skeleton import bone_stem
+
+# Named estimators: field -> value over the ``EstimatorErrorConfig`` defaults (one line each says what it stands for).
+ESTIMATOR_PRESETS: dict[str, dict] = {
+    # the project's training default: an HMR-style estimator of a few years ago (5-15 % depth error)
+    "default": {},
+    # a good modern HMR (e.g. 4DHumans, SMPLer-X class): ~0-3 % depth error, about half today's angle and shape errors
+    "accurate": {"trunk_sigma_deg": 0.6, "limb_sigma_deg": 2.0, "twist_sigma_deg": 0.8, "extremity_sigma_deg": 3.0,
+                 "digit_sigma_deg": 2.0, "global_tilt_sigma_deg": 0.7, "global_yaw_sigma_deg": 1.5,
+                 "phenotype_sigma": (0.015, 0.01, 0.035, 0.035, 0.015, 0.025), "depth_range": (0.0, 0.03)},
+}
 
 
 @dataclass
@@ -47,6 +58,14 @@ class EstimatorErrorConfig:
     depth_range: tuple = (0.05, 0.15)
     depth_compensation: float = 0.3
     truncate: float = 2.5
+
+    @classmethod
+    def preset(cls, name: str) -> EstimatorErrorConfig:
+        """The named estimator of ``ESTIMATOR_PRESETS`` (``"default"``: the field defaults; ``"accurate"``: a good
+        modern HMR). ValueError naming the known presets for any other name."""
+        if not isinstance(name, str) or name not in ESTIMATOR_PRESETS:
+            raise ValueError(f"estimator preset: unknown name {name!r}; known: {sorted(ESTIMATOR_PRESETS)}")
+        return cls(**ESTIMATOR_PRESETS[name])
 
     def bone_sigmas(self, bone_labels) -> np.ndarray:
         """(J,) per-bone sigma in radians (0 for the root, pelvis bones and eyes)."""
@@ -192,4 +211,4 @@ def _rescale_height(body: BodyModel, phenotype: np.ndarray, factor: np.ndarray) 
     return out
 
 
-__all__ = ["EstimatorErrorConfig", "estimator_error"]
+__all__ = ["ESTIMATOR_PRESETS", "EstimatorErrorConfig", "estimator_error"]

@@ -7,6 +7,10 @@ estimate (network input) and of the clothed mesh (target, branch-consistent with
 
 Sample ``i`` of split ``s`` with seed ``k`` is drawn from ``SeedSequence([k, split_id(s), i])``: it is the
 same whatever the number of workers, the shard size, or an interruption and resume.
+
+``GenerateConfig.condition`` shoots the same people under test conditions (crops, off-centre, lenses, an occluder,
+a second person, real backgrounds, hard light: ``mgt.data.conditions``); ``GenerateConfig.estimator`` takes the
+named estimators of ``EstimatorErrorConfig.preset`` (``"accurate"``: a good modern HMR).
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ import numpy as np
 import torch
 
 from mgt.config import to_dict
+from mgt.data import conditions
 from mgt.data.clothing import ClothingConfig, outfit_offsets, sample_outfit
 from mgt.data.estimator import EstimatorErrorConfig, estimator_error
 from mgt.data.phenotypes import sample_phenotype
@@ -45,13 +50,15 @@ class GenerateConfig:
     body_model: str = "anny"
     category_weights: dict = field(default_factory=dict)  # pose category -> weight ({} = uniform)
     clothing: ClothingConfig = field(default_factory=ClothingConfig)
-    estimator: EstimatorErrorConfig = field(default_factory=EstimatorErrorConfig)
+    estimator: EstimatorErrorConfig = field(default_factory=EstimatorErrorConfig)  # or EstimatorErrorConfig.preset()
+    condition: str = "default"  # test condition: mgt.data.conditions (e.g. waist_up, decoy, waist_up+light)
 
     def __post_init__(self):
         if not (16 <= self.width <= 1024 and 16 <= self.height <= 1024):
             raise ValueError(f"width/height must be in [16, 1024], got {self.width}x{self.height}")
         if self.supersample < 1 or self.shard_size < 1:
             raise ValueError("supersample and shard_size must be >= 1")
+        conditions.parse_condition(self.condition)
 
 
 def split_id(split: str) -> int:
@@ -73,17 +80,11 @@ def _category(rng: np.random.Generator, weights: dict) -> str | None:
     return names[int(rng.choice(len(names), p=p / p.sum()))]
 
 
-def synthesize(body, cfg: GenerateConfig, seed: int, split: str, index: int) -> tuple[dict, dict]:
-    """One sample: (arrays, metadata). Deterministic in (seed, split, index)."""
-    from mesh_ops import encode
+def _ground_truth(body, cfg: GenerateConfig, rng: np.random.Generator) -> dict:
+    """A person of the generator: body parameters, outfit, garment offsets and labels, the posed body and the clothed
+    mesh (the first draws of a sample's stream, in this order)."""
     from mgt.body import BodyParams
-    from mgt.render.camera import sample_camera
-    from mgt.render.lighting import random_sh
-    from mgt.render.materials import random_background, surface_albedo
-    from mgt.render.raycast import render
 
-    rng = sample_rng(seed, split, index)
-    ref, faces = body.template_vertices, body.faces
     phenotype = np.asarray(sample_phenotype(rng), dtype=np.float64)
     rotations, category = sample_pose(body, rng, _category(rng, cfg.category_weights))
     gt = BodyParams(
@@ -97,14 +98,66 @@ def synthesize(body, cfg: GenerateConfig, seed: int, split: str, index: int) -> 
     with torch.no_grad():
         gt_body = body.pose(gt)[0].numpy()
         clothed = body.pose(gt, rest_offsets=torch.from_numpy(offsets))[0].numpy()
+    return {"params": gt, "category": category, "outfit": outfit, "offsets": offsets, "labels": labels,
+            "body": gt_body, "clothed": clothed}
+
+
+def _other_person(body, cfg: GenerateConfig):
+    """rng -> (clothed vertices, colours, description): another person of the generator (a decoy's maker)."""
+    from mgt.render.materials import surface_albedo
+
+    def make(rng: np.random.Generator):
+        p = _ground_truth(body, cfg, rng)
+        albedo = surface_albedo(body.template_vertices + p["offsets"], p["labels"], rng, faces=body.faces)
+        return p["clothed"], albedo, {"category": p["category"], "garments": list(p["outfit"]["garments"])}
+
+    return make
+
+
+def synthesize(body, cfg: GenerateConfig, seed: int, split: str, index: int) -> tuple[dict, dict]:
+    """One sample: (arrays, metadata). Deterministic in (seed, split, index).
+
+    Under a test condition (``cfg.condition``), the metadata's ``condition`` holds its name and report (e.g. the
+    crop's cut height, the decoy's box and that the main person is the intended one); the default condition's
+    samples carry no such entry.
+    """
+    from mesh_ops import encode
+    from mgt.render.camera import sample_camera
+    from mgt.render.lighting import random_sh
+    from mgt.render.materials import random_background, surface_albedo
+    from mgt.render.raycast import render
+
+    rng = sample_rng(seed, split, index)
+    ref, faces = body.template_vertices, body.faces
+    person = _ground_truth(body, cfg, rng)
+    gt, category, outfit = person["params"], person["category"], person["outfit"]
+    offsets, labels, gt_body, clothed = person["offsets"], person["labels"], person["body"], person["clothed"]
     camera = sample_camera(rng, clothed, cfg.width, cfg.height)
+    steps = conditions.plan(cfg.condition, [seed, split_id(split), index])  # [] for the default condition
+    report: dict = {}
+    subject = None
+    if steps:  # the same person, shot otherwise: the conditions draw from streams of their own
+        subject = conditions.Subject(body=body, vertices=clothed.astype(np.float64), faces=faces,
+                                     body_vertices=gt_body.astype(np.float64), width=cfg.width, height=cfg.height,
+                                     make_person=_other_person(body, cfg))
+        camera = conditions.reframe(steps, subject, camera, report)
     est = estimator_error(body, gt, rng, cfg.estimator, camera_center=camera.center)
     with torch.no_grad():
         est_body = body.pose(est)[0].numpy()
     canonical = ref + offsets
     albedo = surface_albedo(canonical, labels, rng, faces=faces)
-    shot = render(clothed, faces, camera, vertex_colors=albedo, sh=random_sh(rng),
-                  background=random_background(rng, cfg.height, cfg.width), supersample=cfg.supersample)
+    sh = random_sh(rng)
+    background = random_background(rng, cfg.height, cfg.width)
+    objects = []
+    if steps:
+        sh, background, objects = conditions.dress(steps, subject, camera, sh, background, report)
+    if objects:
+        shot, visible = conditions.render_scene(clothed, faces, camera, albedo, objects, sh, background,
+                                                supersample=cfg.supersample)
+        conditions.report_render(report, objects, visible, shot.mask)
+    else:
+        shot = render(clothed, faces, camera, vertex_colors=albedo, sh=sh, background=background,
+                      supersample=cfg.supersample)
     dr_est = encode(ref, faces, est_body)
     dr_gt = encode(ref, faces, clothed, guide=dr_est)
     arrays = {
@@ -126,6 +179,8 @@ def synthesize(body, cfg: GenerateConfig, seed: int, split: str, index: int) -> 
         for key in ("phenotype", "bone_rotations", "global_orient", "translation"):
             arrays[prefix + key] = getattr(params, key)[0].detach().numpy().astype(np.float64)
     meta = {"index": int(index), "category": category, "outfit": outfit}
+    if steps:
+        meta["condition"] = {"name": cfg.condition, **report}
     return arrays, meta
 
 
@@ -149,6 +204,18 @@ def _shard_job(args) -> tuple[int, int]:
     write_shard(Path(root) / split / shard_name(shard), samples, metas,
                 extra={"split": split, "seed": seed, "first_index": start, "template_hash": body.template_hash()})
     return shard, stop - start
+
+
+def _with_defaults(saved: dict, defaults: dict) -> dict:
+    """``saved`` (a config dict from a manifest) with the keys it lacks filled in from ``defaults``, recursively: data
+    made before a key was added was made as with that key's default (new keys default to the old behaviour)."""
+    out = dict(saved)
+    for k, v in defaults.items():
+        if k not in out:
+            out[k] = v
+        elif isinstance(v, dict) and isinstance(out[k], dict):
+            out[k] = _with_defaults(out[k], v)
+    return out
 
 
 def generate_split(root: str | Path, split: str, count: int, seed: int, cfg: GenerateConfig,
@@ -182,6 +249,8 @@ def generate_split(root: str | Path, split: str, count: int, seed: int, cfg: Gen
         except (ValueError, UnicodeDecodeError) as exc:
             raise ValueError(f"{manifest_path}: unreadable manifest ({exc}); remove the folder or choose another "
                              "one") from None
+        if isinstance(old.get("config"), dict):  # made before a config key existed: as with its default
+            old["config"] = _with_defaults(old["config"], to_dict(GenerateConfig()))
         differ = [k for k in keys if old.get(k) != settings[k]]
         if differ:
             raise ValueError(f"{manifest_path}: existing data was made with other settings ({', '.join(differ)} "

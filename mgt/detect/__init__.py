@@ -5,8 +5,10 @@ pre- and post-processing (anchors, non-maximum suppression, rotated regions of i
 mask warping) is ours, written from the model cards. ``models`` fetches and verifies the model files once,
 ``blazepose`` holds the pure array maths, ``detector`` runs them, ``formats`` converts and writes the results.
 
-Imports: numpy, OpenCV, ``mgt.io``, ``mgt.errors`` and the keypoint layouts of ``mgt.fitting.keypoints``; no
-learning code, nothing from inference, evaluation, training or the CLI.
+Imports: numpy, OpenCV, ``mesh_ops.cache`` and the torch-free shared helpers (``mgt.io``, ``mgt.errors``, the
+keypoint layouts of ``mgt.keypoint_layouts``); no torch, no learning code, nothing of the body models, fitting,
+inference, evaluation, training or the CLI (import-linter contracts in pyproject.toml,
+``tests/test_detect_torch_free.py``).
 """
 
 from mgt.detect.detector import Person, PoseDetector, detect_people

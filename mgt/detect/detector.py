@@ -3,7 +3,9 @@
 ``PoseDetector`` holds the two LiteRT interpreters (built once, ~0.1 s); ``detect_people`` finds several people
 with a single-person-per-pass loop: detect on the letter-boxed image, run the landmark model on each new
 detection's ROI, paint the found people out (their masks, dilated, filled with grey) and detect again, until
-nothing new appears or ``max_people`` are found. People come out largest first (by mask area).
+nothing new appears or ``max_people`` are found. People come out surest first (``rank_people``: detection score
+times pose presence, with a small bonus for size), not by mask area: a large false positive in a crowd (score
+0.51) must not outrank the person the photo is of; detections below ``MIN_CONFIDENCE`` are dropped.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ log = logging.getLogger(__name__)
 MIN_DETECTION_SCORE = 0.5
 MIN_PRESENCE = 0.5  # the landmark model's "a pose is in this ROI" probability
 MASK_THRESHOLD = 0.5
+MIN_CONFIDENCE = 0.3  # score x presence below this: dropped (unless it is the only read, see ``rank_people``)
+AREA_BONUS = 0.1  # the ranking's tie-breaker: this much confidence for the largest mask, less for smaller ones
 COVER_THRESHOLD = 0.3  # a pixel this likely a found person's is theirs when looking for the next person
 # The mirror check: the landmarks read from the mirrored image (mapped back) disagree with the direct ones when the
 # median landmark lies further apart than this fraction of the person's landmark-box height (agreeing reads differ
@@ -311,8 +315,9 @@ PHOTO_HINT = "; give --body to reconstruct from your own body estimate"  # what 
 
 def detect_photo(image, person_index: int | None = None, detector=None, max_people: int = 4,
                  name: str = "image") -> tuple[list, float]:
-    """The people in ``image`` (H, W, 3) uint8, largest first, at least ``person_index + 1`` of them looked for:
-    (people, seconds). Imports no torch (``mgt reconstruct`` runs it while torch loads in another process)."""
+    """The people in ``image`` (H, W, 3) uint8, surest first (``rank_people``), at least ``person_index + 1`` of them
+    looked for: (people, seconds). Imports no torch (``mgt reconstruct`` runs it while torch loads in another
+    process)."""
     t0 = time.perf_counter()
     detector = detector or PoseDetector()
     wanted = max(int(max_people), 1 if person_index is None else int(person_index) + 1)
@@ -321,21 +326,21 @@ def detect_photo(image, person_index: int | None = None, detector=None, max_peop
 
 
 def pick_person(people: list, index: int | None, name: str = "image", hint: str = "") -> int:
-    """The index (default 0) of the person to use among ``people`` (largest first); ValueError naming ``name`` when
+    """The index (default 0) of the person to use among ``people`` (surest first); ValueError naming ``name`` when
     there is nobody (``NO_PERSON`` + ``hint``) or ``index`` is out of range."""
     if not people:
         raise ValueError(f"{name}: {NO_PERSON}{hint}")
     k = 0 if index is None else int(index)
     if k >= len(people):
         raise ValueError(f"person_index {k}: only {len(people)} {'person' if len(people) == 1 else 'people'} found "
-                         f"in {name} (largest first, from 0)")
+                         f"in {name} (surest first, from 0)")
     return k
 
 
 def detect_people(image, detector: PoseDetector | None = None, max_people: int = 4,
                   min_score: float = MIN_DETECTION_SCORE, min_presence: float = MIN_PRESENCE,
                   whole_image: bool = True, name: str = "image", mirror_check: bool = True) -> list[Person]:
-    """Every person in ``image``, largest first.
+    """Every person in ``image``, surest first (``rank_people``).
 
     Args:
         image: (H, W, 3) uint8 RGB (or anything ``mgt.inference.inputs.read_image`` takes as an array).
@@ -395,8 +400,27 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
                                  min_score=min_score, min_presence=min_presence, whole_image=whole_image, name=name,
                                  mirror_check=False)
         people = [mirror_checked(p, [unmirror(m, w) for m in mirrored])[0] for p in people]
-    people.sort(key=lambda p: -p.area())
-    return people
+    return rank_people(people)
+
+
+def confidence(person: Person) -> float:
+    """How sure the detection is, in [0, 1]: detector score times pose presence. The whole-image read (score 0:
+    the detector found nobody, the landmark model found a pose) counts half its presence."""
+    return float((person.score if person.score > 0 else 0.5) * person.presence)
+
+
+def rank_people(people: list[Person], min_confidence: float = MIN_CONFIDENCE) -> list[Person]:
+    """``people`` surest first: by ``confidence`` plus ``AREA_BONUS`` times the mask area over the largest one's
+    (two equally sure people: the larger first). People below ``min_confidence`` are dropped, except that the
+    surest one always stays (a lone unsure read is reported as such, not hidden)."""
+    if not people:
+        return []
+    areas = [p.area() for p in people]
+    top = max(max(areas), 1)
+    keys = [confidence(p) + AREA_BONUS * a / top for p, a in zip(people, areas, strict=True)]
+    order = sorted(range(len(people)), key=lambda k: -keys[k])
+    ranked = [people[k] for k in order]
+    return [ranked[0]] + [p for p in ranked[1:] if confidence(p) >= min_confidence]
 
 
 def track_person(image, detector: PoseDetector, previous: Person | None = None, person_index: int = 0,
@@ -404,7 +428,7 @@ def track_person(image, detector: PoseDetector, previous: Person | None = None, 
     """The person of a video frame: re-cropped from the previous frame's landmarks, else detected again.
 
     Without ``previous`` (the first frame, or after losing the person) every person is detected and the
-    ``person_index``-th largest taken; with it, the landmark model runs on the ROI the previous landmarks predict
+    ``person_index``-th surest taken; with it, the landmark model runs on the ROI the previous landmarks predict
     (MediaPipe's tracking), and when that finds no pose, the detection overlapping the previous person most.
 
     Returns:

@@ -1,6 +1,7 @@
 """Detected people -> the keypoint layouts the fitter reads, JSON files, masks and an overlay picture.
 
-Written by ``mgt detect`` into its output folder (people largest first; ``--person-index`` downstream picks one):
+Written by ``mgt detect`` into its output folder (people surest first, ``detector.rank_people``; ``--person-index``
+downstream picks one):
 
 * ``keypoints.json``: MediaPipe-33 landmarks normalised to the image (what ``mgt fit-body`` reads; ``visibility`` is 0
   for landmarks outside the image, the model's own value is ``model_visibility``), with
@@ -17,15 +18,16 @@ from pathlib import Path
 
 import numpy as np
 
-from mgt.fitting.keypoints import BODY25_NAMES, COCO17_EDGES, MEDIAPIPE33_NAMES, MEDIAPIPE33_TO_COCO17
+from mgt.detect.detector import confidence
 from mgt.io import atomic_write, write_image
+from mgt.keypoint_layouts import (
+    BODY25_NAMES,
+    COCO17_EDGES,
+    MEDIAPIPE33_NAMES,
+    MEDIAPIPE33_TO_BODY25,  # BODY_25 joint k <- mean of these MediaPipe landmarks (empty: confidence 0)
+    MEDIAPIPE33_TO_COCO17,
+)
 
-# BODY_25 joint k <- mean of these MediaPipe landmarks (empty: not in MediaPipe's layout -> confidence 0).
-MEDIAPIPE33_TO_BODY25 = (
-    (0,), (11, 12), (12,), (14,), (16,), (11,), (13,), (15,), (23, 24), (24,), (26,), (28,), (23,), (25,), (27,),
-    (5,), (2,), (8,), (7,), (31,), (), (29,), (32,), (), (30,),
-)  # fmt: skip
-assert len(MEDIAPIPE33_TO_BODY25) == len(BODY25_NAMES)
 # Body parts for the "cut off by the image border" report: part -> MediaPipe landmarks.
 PARTS = {
     "head": (0, 7, 8), "left arm": (13, 15), "right arm": (14, 16), "hips": (23, 24), "left leg": (25, 27),
@@ -48,7 +50,7 @@ def keypoint_confidence(person) -> np.ndarray:
 
 
 def coco17(person) -> np.ndarray:
-    """(17, 3) u, v, confidence in ``mgt.fitting.keypoints`` COCO-17 order."""
+    """(17, 3) u, v, confidence in COCO-17 order (``mgt.keypoint_layouts.COCO17_NAMES``)."""
     conf = keypoint_confidence(person)
     idx = list(MEDIAPIPE33_TO_COCO17)
     return np.concatenate([person.landmarks[idx, :2], conf[idx, None]], axis=1)
@@ -153,7 +155,7 @@ def people_json(people: list, width: int, height: int, mask_names: list[str] | N
         landmarks.append([{"x": _r((u + 0.5) / width), "y": _r((v + 0.5) / height), "z": _r(z / width),
                            "visibility": _r(c, 4), "model_visibility": _r(vis, 4), "presence": _r(pres, 4)}
                           for (u, v, z, vis, pres), c in zip(lm, conf, strict=True)])
-        meta.append({"score": _r(p.score, 4), "presence": _r(p.presence, 4),
+        meta.append({"score": _r(p.score, 4), "presence": _r(p.presence, 4), "confidence": _r(confidence(p), 4),
                      "box": [_r(b, 1) for b in p.box], "mask_area_px": p.area(),
                      "cut_off": missing_parts(p),
                      "world_landmarks": [[_r(c, 4) for c in xyz] for xyz in p.world],

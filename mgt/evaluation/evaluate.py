@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from mgt.checkpoints import model_from_checkpoint
-from mgt.config import to_dict
+from mgt.config import apply_overrides, from_dict, to_dict
 from mgt.io import atomic_write, write_image
 
 # s2p: prediction -> GT (p2s: GT -> prediction); face_deg: mean angle between corresponding face normals
@@ -38,6 +38,26 @@ def _predict(model, batch: dict, body_dr: torch.Tensor, body_vertices: torch.Ten
     with torch.no_grad():
         out = model(**inputs)
     return out["vertices"][-1].double().numpy()
+
+
+def degrade_from_settings(items: list[str], name: str = "degrade"):
+    """The ``Augment`` that ``evaluate(degrade=...)`` takes, from ``KEY=VALUE`` settings of its fields.
+
+    Args:
+        items: e.g. ``["blur=1.2", "jpeg=50"]``; keys are ``mgt.data.dataset.Augment`` field names, values are
+            parsed as ``mgt.config`` overrides; fields not named keep ``Augment()``'s defaults.
+        name: how error messages name the settings (``mgt evaluate`` passes ``"--degrade"``).
+    Returns:
+        a validated ``mgt.data.dataset.Augment``.
+    Raises:
+        ValueError: an unknown key or a bad value, as ``"{name} {' '.join(items)}: {reason}"``.
+    """
+    from mgt.data.dataset import Augment
+
+    try:
+        return from_dict(Augment, apply_overrides(to_dict(Augment()), items))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(f"{name} {' '.join(items)}: {exc}") from None
 
 
 def evaluate(data: str | Path, split: str, models: dict[str, str], count: int | None = None,

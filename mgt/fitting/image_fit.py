@@ -31,8 +31,17 @@ against the priors):
   squared size over ``offset_scale_m``, ``rigid``: squared offset differences along face and hand edges; the
   depth component of the offsets is only regularised.
 
-The fit checks its own objective (habit 9): when the silhouette IoU against the mask does not improve by
-``min_iou_gain``, the input mesh is returned unchanged and the report says why.
+What the image cannot tell stays as it was (``keep_depth``): the silhouette terms move the translation only across
+the camera ray through the mesh's centroid; along that ray (depth, and so the projected size) only the keypoints
+move it, against a ``depth`` prior of ``depth_sigma_rel`` times the distance. Without this a garment's silhouette
+(a coat, a dress) pulled the whole mesh toward the camera to cover more pixels.
+
+The fit checks its own result (habit 9): when the silhouette IoU against the mask does not improve by
+``min_iou_gain``, or the result fails one of the checks beyond the IoU (``report["checks"]``, figures of
+``mgt.fitting.quality``: the centroid moved along the ray by more than ``max_depth_change_rel`` of its distance,
+the size changed outside ``scale_range``, more than ``max_stretched_share`` of the faces stretched by an edge over
+``stretch_ratio`` times, the joints moved away from the keypoints), the input mesh is returned unchanged and the
+report says why.
 """
 
 from __future__ import annotations
@@ -83,16 +92,49 @@ class ImageFitConfig:
     # far instead of 0.5 cm (docs/experiments.md, 2026-12-22)
     outline_contour: bool = False
     cover_weight: float = 5.0  # 1 before 2026-12-22 (val: a coat's far mask pixels were left uncovered)
-    keypoint_weight: float = 0.5
+    keypoint_weight: float = 2.0  # 0.5 before 2026-12-23: with the depth on the keypoints alone they need more say
     smooth_weight: float = 2.0
     offset_weight: float = 0.01
     offset_scale_m: float = 0.05
     rigid_weight: float = 100.0  # offset differences along face and hand edges: they move, not deform
     cover_samples: int = 3000  # uncovered mask pixels used per refresh
-    exclude: tuple[str, ...] = ("face", "hand")  # vertex groups that keep their shape (``mgt.body.groups``)
+    # vertex groups that keep their shape (``mgt.body.groups``); the feet since 2026-12-23: a shoe's mask pulled
+    # the soles' short edges 3-5x long (test 40: 0.5-1 % of the faces stretched over 3x, docs/experiments.md)
+    exclude: tuple[str, ...] = ("face", "hand", "foot")
     min_iou_gain: float = 0.0  # accept the fit only if the silhouette IoU improves by more than this
     min_start_iou: float = 0.2  # a mask overlapping the reconstruction less than this is not its person's
     max_translation_m: float = 1.5  # a fit that moves the mesh farther is refused (a wrong mask or camera)
+    # depth and overall size are what a silhouette cannot tell (a coat or dress covers more pixels when the mesh
+    # comes nearer): with ``keep_depth`` the silhouette terms move the translation only across the camera ray
+    # through the mesh's centroid; along it, only the keypoints move it, against a prior of ``depth_sigma_rel``
+    # times the mesh's distance (the estimate's own uncertainty). Off: the translation follows the silhouette too
+    # (before 2026-12-23; a child pulled 42 cm toward the camera on a hold-out, docs/experiments.md)
+    keep_depth: bool = True
+    # with ``keep_depth``: let the ``outside`` term (mesh pixels outside the mask) move the mesh along the ray too.
+    # Off: a network output too wide somewhere (a shape error, not depth) was pushed away (accurate-estimator test
+    # sample 5: Chamfer without ICP 3.41 -> 4.40 cm with it, 3.44 without)
+    depth_from_outside: bool = False
+    # the prior's width: a generic estimator's depth uncertainty (keypoints move the depth within it; accurate-
+    # estimator test 0-5 without keypoints: the same as 0.03; default test 0-5 with keypoints: 9.6 cm Chamfer
+    # without ICP vs 18.2 with 0.03, the network's 20.0)
+    depth_sigma_rel: float = 0.25
+    depth_weight: float = 1.0
+    # "never worse" beyond the IoU (habit 9): the fit is refused, and the network's output kept, when it moves the
+    # centroid along the ray by more than ``max_depth_change_rel`` of its distance, changes the size (RMS radius)
+    # outside ``scale_range``, stretches more than ``max_stretched_share`` of the faces by an edge over
+    # ``stretch_ratio`` times the network's length, or worsens the keypoint reprojection by more than
+    # ``max_keypoint_worsening_px`` (pixels of the input image)
+    max_depth_change_rel: float = 0.1
+    scale_range: tuple[float, float] = (0.8, 1.35)
+    stretch_ratio: float = 3.0
+    # the ``stretch`` term: every edge longer than ``stretch_free`` times its length in the network's output costs
+    # ``stretch_weight * (ratio - stretch_free)^2`` (summed over the edges): a garment's mask pulls the mesh's
+    # outline out, never tears a flap off it (before 2026-12-23, 0.5-1 % of the faces stretched over 3x, mostly
+    # the soles under a shoe's mask)
+    stretch_free: float = 2.5
+    stretch_weight: float = 0.1
+    max_stretched_share: float = 0.001
+    max_keypoint_worsening_px: float = 3.0
     history: int = 10
 
     def __post_init__(self):
@@ -106,15 +148,24 @@ class ImageFitConfig:
         if len(self.shape_iters) != len(self.levels) or len(self.warm_shape_iters) != len(self.levels):
             raise ValueError(f"shape_iters {self.shape_iters}, warm_shape_iters {self.warm_shape_iters} and levels "
                              f"{self.levels} must have the same length")
-        for name in ("robust_px", "translation_robust_px", "offset_scale_m", "max_translation_m"):
+        lo, hi = (float(x) for x in self.scale_range)
+        if not 0 < lo <= 1 <= hi:
+            raise ValueError(f"scale_range {self.scale_range}: expected (lo, hi) with 0 < lo <= 1 <= hi")
+        self.scale_range = (lo, hi)
+        if not self.stretch_free >= 1:
+            raise ValueError("stretch_free must be >= 1")
+        for name in ("robust_px", "translation_robust_px", "offset_scale_m", "max_translation_m", "depth_sigma_rel",
+                     "max_depth_change_rel", "stretch_ratio", "max_keypoint_worsening_px"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
         if not self.pose_robust_px >= 0:
             raise ValueError("pose_robust_px must be >= 0 (0: robust_px)")
         if self.pose_iters < 0:
             raise ValueError("pose_iters must be >= 0")
+        if not 0 <= self.max_stretched_share <= 1:
+            raise ValueError("max_stretched_share must be in [0, 1]")
         for name in ("rigid_weight", "outside_weight", "outline_weight", "cover_weight", "keypoint_weight",
-                     "smooth_weight", "offset_weight", "pose_weight"):
+                     "smooth_weight", "offset_weight", "pose_weight", "depth_weight", "stretch_weight"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0")
 
@@ -130,6 +181,7 @@ class FitOperators:
     segment_weights: torch.Tensor | None = None  # (n, S + 1) limb-segment weights, column 0 the torso
     segment_parents: tuple = ()  # (S + 1,) parent column per segment (-1 for the torso), parents first
     faces: np.ndarray | None = None  # (m, 3) the template's faces (hierarchy level 0)
+    edges: torch.Tensor | None = None  # (E, 2) int64 the template's edges (the stretch term)
     _adjacency: tuple | None = field(default=None, repr=False)
 
     def face_adjacency(self) -> tuple:
@@ -166,7 +218,8 @@ def fit_operators(hierarchy, fixed: np.ndarray | None, levels=(2, 1), segments=N
         if seg_w.shape != (n, len(seg_p)) or any(not -1 <= q < k for k, q in enumerate(seg_p)):
             raise ValueError(f"segments: expected ({n}, S) weights and S parent columns (parents first)")
     return FitOperators(up=ups, laplacian=SparseMatrix(lap), rigid_edges=rigid, mean_edge=mean_edge,
-                        segment_weights=seg_w, segment_parents=seg_p, faces=hierarchy.faces[0])
+                        segment_weights=seg_w, segment_parents=seg_p, faces=hierarchy.faces[0],
+                        edges=torch.from_numpy(np.asarray(e, dtype=np.int64)))
 
 
 def template_fit_operators(body_model, ratios, cfg: ImageFitConfig | None = None) -> FitOperators:
@@ -327,6 +380,38 @@ class _Silhouette:
         return iou(sil, self.mask)
 
 
+def _checks(before: np.ndarray, after: np.ndarray, faces: np.ndarray, centre: np.ndarray, cfg: ImageFitConfig,
+            keypoints, regressor, camera: Camera) -> dict:
+    """The fit's "never worse" figures beyond the IoU (``mgt.fitting.quality``) and the ones that fail."""
+    from mgt.fitting.quality import depth_and_scale, stretched_face_share
+
+    out = {**depth_and_scale(before, after, centre),
+           "stretched_share": stretched_face_share(before, after, faces, cfg.stretch_ratio)}
+    failed = []
+    if abs(out["depth_change_rel"]) > cfg.max_depth_change_rel:
+        failed.append(f"the fit moved the mesh {abs(out['depth_change_m']):.2f} m along the camera ray "
+                      f"({abs(out['depth_change_rel']):.0%} of its distance, over {cfg.max_depth_change_rel:.0%}): "
+                      "depth is what the silhouette cannot tell")
+    lo, hi = cfg.scale_range
+    if not lo <= out["scale"] <= hi:
+        failed.append(f"the fit changed the mesh's size by {out['scale']:.2f}x (outside {lo}..{hi})")
+    if out["stretched_share"] > cfg.max_stretched_share:
+        failed.append(f"the fit stretched {out['stretched_share']:.2%} of the faces by an edge over "
+                      f"{cfg.stretch_ratio:g}x (over {cfg.max_stretched_share:.2%})")
+    if keypoints is not None:
+        kp = np.asarray(keypoints, dtype=np.float64)
+        conf = kp[:, 2]
+        if conf.sum() > 0:
+            W = np.asarray(regressor, dtype=np.float64)
+            err = [float((np.linalg.norm(camera.project(W @ v)[0] - kp[:, :2], axis=1) * conf).sum() / conf.sum())
+                   for v in (before, after)]
+            out["keypoints_px_before"], out["keypoints_px_after"] = err
+            if err[1] > err[0] + cfg.max_keypoint_worsening_px:
+                failed.append(f"the fit moved the joints away from the keypoints ({err[0]:.1f} -> {err[1]:.1f} px)")
+    out["failed"] = failed
+    return out
+
+
 def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators, keypoints=None,
                  regressor=None, cfg: ImageFitConfig | None = None, warm: dict | None = None,
                  seed: int = 0) -> tuple[np.ndarray, dict]:
@@ -375,6 +460,19 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
     robust = {"s": cfg.robust_px}
     h2 = operators.mean_edge ** 2
 
+    centre = -cam.R.T @ cam.t  # the camera centre, world coordinates
+    ray = depth_sigma = None
+    if cfg.keep_depth:
+        to_mesh = v0.mean(0) - centre
+        depth_sigma = cfg.depth_sigma_rel * float(np.linalg.norm(to_mesh))
+        ray = torch.from_numpy(to_mesh / max(np.linalg.norm(to_mesh), 1e-9))
+    stretch = None
+    if cfg.stretch_weight > 0 and operators.edges is not None and len(operators.edges):
+        e = operators.edges
+        if int(e.max()) >= len(v0):
+            raise ValueError("operators: the edges were built for another template")
+        length = (base[e[:, 0]] - base[e[:, 1]]).norm(dim=1)
+        stretch = {"edges": e, "length": length.clamp_min(0.05 * operators.mean_edge)}
     trans = torch.zeros(3, dtype=torch.float64, requires_grad=True)
     coarse = [torch.zeros((u.shape[1], 3), dtype=torch.float64, requires_grad=True) for u in operators.up]
     articulated = operators.segment_weights is not None and cfg.pose_iters > 0
@@ -407,8 +505,13 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
               lap_d: torch.Tensor | None = None) -> dict:
         """The energy's parts at vertices ``v``; ``d`` / ``lap_d``: the offsets and their Laplacian when known."""
         s2 = robust["s"]
+        v_kp = v
+        if ray is not None:  # the silhouette cannot tell depth: no gradient along the ray through the centroid
+            along = (trans @ ray) * ray
+            v = v - along + along.detach()
         uv, _ = project(v, K, R, tc, min_depth=1e-3)
-        out = {"outside": geman_mcclure(_sample_map(sil_state.dist_out, uv) ** 2, s2).mean()}
+        uv_out = project(v_kp, K, R, tc, min_depth=1e-3)[0] if ray is not None and cfg.depth_from_outside else uv
+        out = {"outside": geman_mcclure(_sample_map(sil_state.dist_out, uv_out) ** 2, s2).mean()}
         if len(sil_state.rim):
             out["outline"] = geman_mcclure(_sample_map(sil_state.sdf, uv[sil_state.rim]) ** 2, s2).mean()
         else:
@@ -421,7 +524,7 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
         else:
             out["cover"] = v.sum() * 0.0
         if kp is not None:
-            juv, _ = project(W @ v, K, R, tc, min_depth=1e-3)
+            juv, _ = project(W @ v_kp, K, R, tc, min_depth=1e-3)
             rho = geman_mcclure(((juv - kp) ** 2).sum(1), s2)
             out["keypoints"] = (conf * rho).sum() / conf.sum().clamp_min(1e-9)
         if with_shape:
@@ -436,12 +539,18 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
             out["offset"] = (d ** 2).sum(1).mean() / cfg.offset_scale_m ** 2
         if rot is not None:
             out["pose"] = (rot ** 2).sum()
+        if stretch is not None and (with_shape or rot is not None):
+            e = stretch["edges"]
+            ratio = (v_kp[e[:, 0]] - v_kp[e[:, 1]]).norm(dim=1) / stretch["length"]
+            out["stretch"] = (torch.relu(ratio - cfg.stretch_free) ** 2).sum()
+        if ray is not None:
+            out["depth"] = ((trans @ ray) / depth_sigma) ** 2
         return out
 
     weights = {"outside": cfg.outside_weight, "outline": cfg.outline_weight, "cover": cfg.cover_weight,
                "keypoints": cfg.keypoint_weight,
                "smooth": cfg.smooth_weight, "offset": cfg.offset_weight, "rigid": cfg.rigid_weight,
-               "pose": cfg.pose_weight}
+               "pose": cfg.pose_weight, "depth": cfg.depth_weight, "stretch": cfg.stretch_weight}
 
     image_terms = ("outside", "outline", "cover", "keypoints")
 
@@ -553,14 +662,18 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
         d = offsets().numpy()
     iou_after = iou(silhouette(fitted, f, cam)[0], m)
     moved = float(np.linalg.norm(trans.detach().numpy()))
-    accepted = bool(iou_after > iou_before + cfg.min_iou_gain) and moved <= cfg.max_translation_m
+    checks = _checks(v0, fitted, f, centre, cfg, keypoints, regressor, camera)
     reason = None
     if iou_after <= iou_before + cfg.min_iou_gain:
         reason = f"the silhouette IoU did not improve ({iou_before:.4f} -> {iou_after:.4f}); kept the network's output"
-    elif not accepted:
+    elif moved > cfg.max_translation_m:
         reason = (f"the fit moved the mesh {moved:.2f} m (over {cfg.max_translation_m} m): the mask or the camera "
                   "is probably wrong; kept the network's output")
+    elif checks["failed"]:
+        reason = "; ".join(checks["failed"]) + "; kept the network's output"
+    accepted = reason is None
     report = {
+        "checks": checks,
         "accepted": accepted,
         "reason": reason,
         "iou_before": iou_before, "iou_after": iou_after if accepted else iou_before, "iou_fitted": iou_after,

@@ -29,44 +29,25 @@ Errors are ``ValueError`` (``FileNotFoundError`` for a missing file) naming the 
 
 from __future__ import annotations
 
+import json
 import logging
 from pathlib import Path
 
 import numpy as np
 
-from mgt.body.base import COCO17_NAMES  # the body models' keypoint order (``BodyModel.keypoint_regressor``)
+from mgt.keypoint_layouts import (  # the layouts live in a torch-free leaf; re-exported here
+    BODY25_NAMES,
+    BODY25_TO_COCO17,
+    COCO17_EDGES,
+    COCO17_FLIP,
+    COCO17_NAMES,
+    MEDIAPIPE33_NAMES,
+    MEDIAPIPE33_TO_COCO17,
+    N_KEYPOINTS,
+    OPENPOSE_COCO18_NAMES,
+    OPENPOSE_COCO18_TO_COCO17,
+)
 from mgt.schemas import parse_json
-
-N_KEYPOINTS = len(COCO17_NAMES)
-# Index pairs of the COCO skeleton (for drawing and for the depth initialisation of the fit).
-COCO17_EDGES = (
-    (0, 1), (0, 2), (1, 3), (2, 4), (5, 6), (5, 7), (7, 9), (6, 8), (8, 10), (5, 11), (6, 12), (11, 12), (11, 13),
-    (13, 15), (12, 14), (14, 16),
-)  # fmt: skip
-# The left/right swap of COCO-17 (index of the mirrored joint).
-COCO17_FLIP = (0, 2, 1, 4, 3, 6, 5, 8, 7, 10, 9, 12, 11, 14, 13, 16, 15)
-
-BODY25_NAMES = (
-    "Nose", "Neck", "RShoulder", "RElbow", "RWrist", "LShoulder", "LElbow", "LWrist", "MidHip", "RHip", "RKnee",
-    "RAnkle", "LHip", "LKnee", "LAnkle", "REye", "LEye", "REar", "LEar", "LBigToe", "LSmallToe", "LHeel", "RBigToe",
-    "RSmallToe", "RHeel",
-)  # fmt: skip
-OPENPOSE_COCO18_NAMES = (
-    "Nose", "Neck", "RShoulder", "RElbow", "RWrist", "LShoulder", "LElbow", "LWrist", "RHip", "RKnee", "RAnkle",
-    "LHip", "LKnee", "LAnkle", "REye", "LEye", "REar", "LEar",
-)  # fmt: skip
-MEDIAPIPE33_NAMES = (
-    "nose", "left_eye_inner", "left_eye", "left_eye_outer", "right_eye_inner", "right_eye", "right_eye_outer",
-    "left_ear", "right_ear", "mouth_left", "mouth_right", "left_shoulder", "right_shoulder", "left_elbow",
-    "right_elbow", "left_wrist", "right_wrist", "left_pinky", "right_pinky", "left_index", "right_index",
-    "left_thumb", "right_thumb", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle",
-    "left_heel", "right_heel", "left_foot_index", "right_foot_index",
-)  # fmt: skip
-
-# COCO-17 joint k <- source joint MAP[k].
-BODY25_TO_COCO17 = (0, 16, 15, 18, 17, 5, 2, 6, 3, 7, 4, 12, 9, 13, 10, 14, 11)
-OPENPOSE_COCO18_TO_COCO17 = (0, 15, 14, 17, 16, 5, 2, 6, 3, 7, 4, 11, 8, 12, 9, 13, 10)
-MEDIAPIPE33_TO_COCO17 = (0, 2, 5, 7, 8, 11, 12, 13, 14, 15, 16, 23, 24, 25, 26, 27, 28)
 
 FORMATS = ("openpose", "coco", "mediapipe")
 MIN_CONFIDENCE = 0.1  # keypoints below this do not count for person selection (the fit weighs by confidence)
@@ -138,8 +119,6 @@ def _iou(a, b) -> float:
 
 def json_key(value) -> str:
     """A hashable, printable key of any JSON value (e.g. a COCO ``image_id`` that is a list)."""
-    import json
-
     return json.dumps(value, sort_keys=True)
 
 

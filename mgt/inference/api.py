@@ -15,7 +15,6 @@ output lives in the coordinates of the given body and camera. Input formats: ``m
 from __future__ import annotations
 
 import json
-import logging
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,7 +22,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mgt.inference.inputs import body_vertices, check_body_in_view, read_camera, read_image, read_mask
+from mgt.inference.inputs import body_vertices, check_body_in_view, read_camera
+from mgt.io import read_image, read_mask
 from mgt.render.camera import Camera
 
 INPUT_SIZE = 256  # side of the network's input crop (the training renders' size)
@@ -48,6 +48,7 @@ class Reconstruction:
             None: no mask, or ``fit=False``).
         photo: the photo front end's report (``mgt.inference.photo``; None: a body estimate was given);
         photo_inputs: what it detected and fitted (people, body params, keypoints, mask), not saved in the report.
+        verdict: how sure the output is (``mgt.inference.verdict``): "verdict", "reasons", "figures".
     """
 
     vertices: np.ndarray
@@ -63,24 +64,34 @@ class Reconstruction:
     fit_info: dict | None = None
     photo: dict | None = None
     photo_inputs: dict | None = field(default=None, repr=False)
+    verdict: dict | None = None  # ``mgt.inference.verdict.judge``: "verdict" (ok / doubtful / failed), "reasons"
 
     def vertex_colors(self, image, mask=None) -> np.ndarray:
-        """(n, 3) float colours in [0, 1] sampled from ``image`` where vertices are visible.
+        """(n, 3) float colours in [0, 1] sampled from ``image`` (path or array) where vertices are visible, inside
+        ``mask`` when given. See ``mgt.inference.colors``."""
+        img = read_image(image)
+        return self._vertex_colors(img, read_mask(mask, img.shape[:2]))
 
-        See ``mgt.inference.colors``.
-        """
+    def _vertex_colors(self, img: np.ndarray, mask: np.ndarray | None) -> np.ndarray:
         from mgt.inference.colors import vertex_colors_from_image
 
-        img = read_image(image)
-        return vertex_colors_from_image(self.vertices, self.faces, self.camera, img,
-                                        read_mask(mask, img.shape[:2]))
+        return vertex_colors_from_image(self.vertices, self.faces, self.camera, img, mask)
 
     def save(self, out_dir: str | Path, image=None, mask=None, formats=("obj", "ply", "glb"),
              overlay: bool = True, stem: str = "reconstruction") -> dict[str, Path]:
         """Write the mesh (vertex colours from ``image`` when given), an overlay PNG and a report JSON.
 
-        Each file is written atomically; returns {kind: path}.
+        ``image`` / ``mask``: paths or arrays (read here). Each file is written atomically; returns {kind: path}.
         """
+        img = read_image(image) if image is not None else None
+        m = read_mask(mask, img.shape[:2]) if img is not None else None
+        return self.save_arrays(out_dir, img, m, formats=formats, overlay=overlay, stem=stem)
+
+    def save_arrays(self, out_dir: str | Path, image: np.ndarray | None = None, mask: np.ndarray | None = None,
+                    formats=("obj", "ply", "glb"), overlay: bool = True, stem: str = "reconstruction",
+                    report_extra: dict | None = None) -> dict[str, Path]:
+        """``save`` with the image (H, W, 3) uint8 and mask (H, W) bool already read (``mgt.io.read_image`` /
+        ``read_mask``); ``report_extra``: more top-level keys for the report JSON (e.g. the verdict)."""
         from concurrent.futures import ThreadPoolExecutor
 
         from mgt.inference.export import save_colored_mesh
@@ -91,14 +102,13 @@ class Reconstruction:
         for fmt in formats:
             if fmt not in ("obj", "ply", "glb"):
                 raise ValueError(f"formats: unknown mesh format {fmt!r} (obj, ply, glb)")
-        img = read_image(image) if image is not None else None
         remove_stale_temporaries(out_dir)
         t0 = time.perf_counter()
         with ThreadPoolExecutor(max_workers=1) as pool:
             # the overlay's ray casting releases the interpreter lock: rendered beside the colours and mesh files
-            over = (pool.submit(overlay_image, img, self.vertices, self.faces, self.camera, max_side=OVERLAY_MAX_SIDE)
-                    if overlay and img is not None else None)
-            colors = self.vertex_colors(img, mask) if img is not None else None
+            over = (pool.submit(overlay_image, image, self.vertices, self.faces, self.camera,
+                                max_side=OVERLAY_MAX_SIDE) if overlay and image is not None else None)
+            colors = self._vertex_colors(image, mask) if image is not None else None
             files = {fmt: save_colored_mesh(out_dir / f"{stem}.{fmt}", self.vertices, self.faces, colors)
                      for fmt in formats}
             files["body"] = save_colored_mesh(out_dir / "body_estimate.obj", self.body_vertices, self.faces)
@@ -111,6 +121,9 @@ class Reconstruction:
             report["fit"] = {k: v for k, v in self.fit_info.items() if k != "state"}
         if self.photo is not None:
             report["photo"] = self.photo
+        if self.verdict is not None:
+            report["verdict"] = self.verdict
+        report.update(report_extra or {})
         files["report"] = atomic_write(out_dir / f"{stem}.json",
                                        lambda tmp: Path(tmp).write_text(json.dumps(report, indent=2)))
         return files
@@ -173,7 +186,7 @@ class Reconstructor:
         self._fixed: dict[tuple[str, ...], np.ndarray] = {}  # fixed-vertex masks per ``RefineConfig.exclude``
         self._fit_ops: dict[tuple, object] = {}  # fit-to-image operators per (exclude, levels)
         self._refine_up: dict[tuple, list] = {}  # the refinement's coarse-level interpolations per levels
-        self._detector = None  # the person detector, loaded when a mask-reading network gets no mask
+        self._body_masks = None  # finds the detected person under a body (a mask-reading network without a mask)
 
     @property
     def normal_model(self):
@@ -221,31 +234,65 @@ class Reconstructor:
             body mesh in template topology (array/mesh path); camera: None (``mgt.inference.inputs.DEFAULT_FOV_DEG``
             guess, body in camera coordinates), a dict/JSON path or a ``Camera``; mask: optional person mask
             (path or (H, W) array), used where colours are sampled and (with ``refine``) where normals count.
-            refine: add detail with the normal-map stage (``mgt.inference.refine``); normals: the target normal map
-            for it (path or (H, W, 3) array of the image's size, encoding in ``mgt.inference.refine``); default: the
-            shipped normal estimator on the network's crop. refine_cfg: ``mgt.inference.refine.RefineConfig`` (default:
+            refine: add detail with the normal-map stage (``mgt.fitting.refine``); normals: the target normal map
+            for it (path or (H, W, 3) array of the image's size, encoding in ``mgt.fitting.refine``); default: the
+            shipped normal estimator on the network's crop. refine_cfg: ``mgt.fitting.refine.RefineConfig`` (default:
             ``RefineConfig()`` for the estimated map, ``RefineConfig.for_given_map()`` for a given one).
             fit: fit the result to the mask (and ``keypoints``) with ``mgt.fitting.image_fit`` (default: whenever a
             mask is given); fit_cfg: its ``ImageFitConfig``; keypoints: optional (17, 3) COCO-17 pixels +
             confidence (or a keypoint file, ``mgt.fitting.keypoints``) for the fit.
+
+        A network that reads the person mask (``needs_mask``) and gets none reads the detected person the body lies
+        on (``mgt.inference.photo.BodyMasks``), or, when nobody is detected there, the body's own outline.
+        Every input is read and checked once, here.
         """
-        out = self.reconstruct_batch([(image, body, camera, mask)])[0]
+        t0 = time.perf_counter()
+        img = read_image(image)
+        h, w = img.shape[:2]
+        cam = read_camera(camera, w, h)
+        m = read_mask(mask, (h, w))
         if fit is None:
-            fit = mask is not None
+            fit = m is not None
+        if fit and m is None:
+            raise ValueError("fit: needs a person mask (mask=...)")
+        kp = self._keypoints(keypoints, cam) if fit and keypoints is not None else None
+        target = self._normal_map(normals, img.shape[:2]) if normals is not None else None
+        verts = body_vertices(body, self.body_model, name="body")
+        check_body_in_view(verts, cam, name="body")
+        m_net, t_detect = m, None
+        if m is None and self.needs_mask:
+            t1 = time.perf_counter()
+            m_net = self.body_masks.find(img, cam, verts, name="image")
+            t_detect = time.perf_counter() - t1
+        prepared = self._prepare_arrays(img, cam, verts, m_net, t_read=time.perf_counter() - t0)
+        if t_detect is not None:
+            prepared["t_detect"] = t_detect
+        out = self._reconstruct_prepared([prepared])[0]
         if fit:
-            if mask is None:
-                raise ValueError("fit: needs a person mask (mask=...)")
-            out = self.fit(out, mask, keypoints=keypoints, cfg=fit_cfg)
-        if refine or normals is not None:
-            out = self.refine(out, image, mask=mask, normals=normals, cfg=refine_cfg)
-        return out
+            out = self.fit_arrays(out, m, keypoints=kp, cfg=fit_cfg)
+        if refine or target is not None:
+            out = self.refine_arrays(out, img, mask=m, normals=target, cfg=refine_cfg)
+        return with_verdict(out)
 
-    def reconstruct_photo(self, image, **kwargs) -> Reconstruction:
-        """Reconstruct from the photo alone (detect -> body fit -> network -> fit); see
-        ``mgt.inference.photo.reconstruct_photo`` for the arguments."""
-        from mgt.inference.photo import reconstruct_photo
+    @property
+    def body_masks(self):
+        """The ``mgt.inference.photo.BodyMasks`` finder of this reconstructor (its detector loaded on first use)."""
+        if self._body_masks is None:
+            from mgt.inference.photo import BodyMasks
 
-        return reconstruct_photo(self, image, **kwargs)
+            self._body_masks = BodyMasks(self.faces)
+        return self._body_masks
+
+    def _keypoints(self, keypoints, camera: Camera) -> np.ndarray:
+        from mgt.fitting.keypoints import read_keypoints
+
+        return read_keypoints(keypoints, image_size=(camera.width, camera.height))
+
+    @staticmethod
+    def _normal_map(normals, shape: tuple[int, int]) -> np.ndarray:
+        from mgt.fitting.refine import read_normal_map
+
+        return read_normal_map(normals, shape)
 
     def warm_up(self, fit_cfg=None) -> None:
         """Build now what the first reconstruction would build on the way: the exact DR encoder's factorisation and
@@ -274,40 +321,51 @@ class Reconstructor:
 
     def fit(self, out: Reconstruction, mask, keypoints=None, cfg=None, warm: dict | None = None) -> Reconstruction:
         """``out`` fitted to the person ``mask`` (path or (H, W) array of the image's size) and optional COCO-17
-        ``keypoints``; topology unchanged. When the fit's own check fails, the vertices stay the network's and
-        ``fit_info["reason"]`` says why. ``warm``: ``fit_info["state"]`` of the previous video frame."""
+        ``keypoints`` (file or (17, 3) array); topology unchanged. When the fit's own check fails, the vertices stay
+        the network's and ``fit_info["reason"]`` says why. ``warm``: ``fit_info["state"]`` of the previous video
+        frame."""
+        m = read_mask(mask, (out.camera.height, out.camera.width))
+        if m is None:
+            raise ValueError("mask: the fit to the image needs a person mask")
+        kp = self._keypoints(keypoints, out.camera) if keypoints is not None else None
+        return self.fit_arrays(out, m, keypoints=kp, cfg=cfg, warm=warm)
+
+    def fit_arrays(self, out: Reconstruction, mask: np.ndarray, keypoints: np.ndarray | None = None, cfg=None,
+                   warm: dict | None = None) -> Reconstruction:
+        """``fit`` with the mask (H, W) bool and keypoints (17, 3) already read and checked."""
         from mgt.fitting.image_fit import ImageFitConfig, fit_to_image
 
         cfg = cfg if cfg is not None else ImageFitConfig()
         t0 = time.perf_counter()
-        m = read_mask(mask, (out.camera.height, out.camera.width))
-        kp, regressor = None, None
-        if keypoints is not None:
-            from mgt.fitting.keypoints import read_keypoints
-
-            kp = read_keypoints(keypoints, image_size=(out.camera.width, out.camera.height))
-            regressor = self.body_model.keypoint_regressor()
-        verts, info = fit_to_image(out.vertices, self.faces, out.camera, m, self.fit_operators(cfg), keypoints=kp,
-                                   regressor=regressor, cfg=cfg, warm=warm)
+        regressor = self.body_model.keypoint_regressor() if keypoints is not None else None
+        verts, info = fit_to_image(out.vertices, self.faces, out.camera, mask, self.fit_operators(cfg),
+                                   keypoints=keypoints, regressor=regressor, cfg=cfg, warm=warm)
         return _after_stage(out, verts, "fit", time.perf_counter() - t0, fit_info=info)
 
     def refine(self, out: Reconstruction, image, mask=None, normals=None, cfg=None) -> Reconstruction:
         """``out`` with its vertices refined against a normal map (see ``reconstruct``); topology unchanged."""
-        from mgt.inference.refine import RefineConfig, fixed_vertices, read_normal_map
-        from mgt.inference.refine import refine as refine_mesh
+        img = read_image(image)
+        m = read_mask(mask, img.shape[:2])
+        target = self._normal_map(normals, img.shape[:2]) if normals is not None else None
+        return self.refine_arrays(out, img, mask=m, normals=target, cfg=cfg)
+
+    def refine_arrays(self, out: Reconstruction, image: np.ndarray, mask: np.ndarray | None = None,
+                      normals: np.ndarray | None = None, cfg=None) -> Reconstruction:
+        """``refine`` with the image (H, W, 3) uint8, mask (H, W) bool and normal map (H, W, 3) already read."""
+        from mgt.fitting.refine import RefineConfig, fixed_vertices
+        from mgt.fitting.refine import refine as refine_mesh
 
         if cfg is None:  # a map of the caller's own is trusted more than the shipped estimator's
             cfg = RefineConfig.for_given_map() if normals is not None else RefineConfig()
         t0 = time.perf_counter()
-        img = read_image(image)
-        m = read_mask(mask, img.shape[:2])
+        img, m = image, mask
         groups = tuple(cfg.exclude)
         if groups not in self._fixed:
             self._fixed[groups] = fixed_vertices(self.body_model, groups)
         fixed = self._fixed[groups]
         if normals is not None:
             cam = out.camera
-            target = read_normal_map(normals, img.shape[:2])
+            target = normals
         else:
             from mgt.nn.unet import estimate_normals
 
@@ -321,7 +379,7 @@ class Reconstructor:
         levels = tuple(cfg.levels)
         if levels not in self._refine_up:
             from mesh_ops.sampling import load_or_build_hierarchy
-            from mgt.inference.refine import refine_upsamplers
+            from mgt.fitting.refine import refine_upsamplers
 
             hierarchy = load_or_build_hierarchy(self.body_model.template_vertices, self.faces,
                                                 tuple(self.model.cfg.ratios)) if levels else None
@@ -330,38 +388,33 @@ class Reconstructor:
         return _after_stage(out, verts, "refine", time.perf_counter() - t0, refine_info=info)
 
     def prepare(self, image, body, camera=None, mask=None, name: str = "body") -> dict:
-        """Read and crop one input (the CPU-side work that ``reconstruct_batch`` does per frame)."""
+        """Read, check and crop one input (the CPU-side work that ``reconstruct_batch`` does per frame).
+
+        A network that reads the person mask (``needs_mask``) needs ``mask`` here (``body_masks.find`` finds the
+        detected person a body lies on)."""
         t0 = time.perf_counter()
         img = read_image(image)
         h, w = img.shape[:2]
         cam = read_camera(camera, w, h)
-        m = read_mask(mask, (h, w))  # validated here; colours use it later
+        m = read_mask(mask, (h, w))
         verts = body_vertices(body, self.body_model, name=name)
         check_body_in_view(verts, cam, name=name)
-        t_detect = None
-        if m is None and self.needs_mask:  # the network reads the mask: detect the person the body lies on
-            from mgt.inference.photo import mask_for_body
+        if m is None and self.needs_mask:
+            raise ValueError(f"{name}: this network reads the person mask (model.mask_input): give a mask")
+        return self._prepare_arrays(img, cam, verts, m, t_read=time.perf_counter() - t0)
 
-            t1 = time.perf_counter()
-            if self._detector is None:
-                from mgt.detect.detector import PoseDetector
-
-                self._detector = PoseDetector()
-            try:
-                m = mask_for_body(img, cam, verts, self._detector, name=name)
-            except ValueError as exc:  # nobody detected on the body: the body's own outline (no evidence either way)
-                from mgt.fitting.image_fit import silhouette
-
-                logging.getLogger(__name__).warning("%s; the network reads the body estimate's own silhouette "
-                                                    "instead (pass --mask for better results)", exc)
-                m = silhouette(verts, self.faces, cam)[0]
-            t_detect = time.perf_counter() - t1
+    def _prepare_arrays(self, img: np.ndarray, cam: Camera, verts: np.ndarray, mask: np.ndarray | None,
+                        t_read: float = 0.0) -> dict:
+        """The network's crop of an already read input: image (H, W, 3) uint8, its camera, body vertices (n, 3),
+        person mask (H, W) bool (read by networks with ``needs_mask``)."""
+        t0 = time.perf_counter()
         crop, K = crop_to_body(img, cam, verts, self.input_size)
         crop_mask = None
-        if m is not None and self.needs_mask:
-            crop_mask = warp_crop(m.astype(np.uint8), (K @ np.linalg.inv(cam.K))[:2], self.input_size, nearest=True)
-        return {"crop": crop, "K": K, "camera": cam, "body": verts, "mask_crop": crop_mask, "t_detect": t_detect,
-                "t_body": time.perf_counter() - t0}
+        if mask is not None and self.needs_mask:
+            crop_mask = warp_crop(mask.astype(np.uint8), (K @ np.linalg.inv(cam.K))[:2], self.input_size,
+                                  nearest=True)
+        return {"crop": crop, "K": K, "camera": cam, "body": verts, "mask_crop": crop_mask, "t_detect": None,
+                "t_body": t_read + time.perf_counter() - t0}
 
     @property
     def needs_mask(self) -> bool:
@@ -371,10 +424,16 @@ class Reconstructor:
     def reconstruct_batch(self, items) -> list[Reconstruction]:
         """Reconstruct several inputs in one network pass; ``items``: (image, body, camera, mask) tuples
         or dicts from ``prepare``."""
-        from mesh_ops import encode
 
         t_start = time.perf_counter()
         prepared = [it if isinstance(it, dict) else self.prepare(*it) for it in items]
+        return self._reconstruct_prepared(prepared, t_start)
+
+    def _reconstruct_prepared(self, prepared: list, t_start: float | None = None) -> list[Reconstruction]:
+        """The network pass over ``prepare``'s dicts."""
+        from mesh_ops import encode
+
+        t_start = time.perf_counter() if t_start is None else t_start
         if not prepared:
             return []
         bodies = np.stack([p["body"] for p in prepared])
@@ -408,6 +467,15 @@ class Reconstructor:
             timings={"body": p["t_body"], "encode": t_encode / n, "network": t_net / n, "total": total / n,
                      **({"detect_mask": p["t_detect"]} if p.get("t_detect") is not None else {})},
         ) for k, p in enumerate(prepared)]
+
+
+def with_verdict(out: Reconstruction, torso_turn: float | None = None) -> Reconstruction:
+    """``out`` with its ``verdict`` (``mgt.inference.verdict.judge`` of its photo and fit reports)."""
+    from dataclasses import replace
+
+    from mgt.inference.verdict import figures_of, judge
+
+    return replace(out, verdict=judge(figures_of(out.photo, out.fit_info, torso_turn)))
 
 
 def _after_stage(out: Reconstruction, vertices: np.ndarray, stage: str, seconds: float, **info) -> Reconstruction:

@@ -232,13 +232,13 @@ class Job:
         self.close()
 
 
-def start(fn: Callable, *args, inbox: bool = False, **kwargs) -> Job:
-    """``fn(*args, **kwargs)`` in a forked child where ``can_fork()``, else here; returns the ``Job``.
+def start(fn: Callable, *args, inbox: bool = False, fork: bool = True, **kwargs) -> Job:
+    """``fn(*args, **kwargs)`` in a forked child where ``fork`` and ``can_fork()``, else here; returns the ``Job``.
 
     With ``inbox``, ``fn`` is called as ``fn(receive, *args, **kwargs)``: ``receive()`` returns the next value this
     process hands over with ``Job.send`` (the child waits for it). The arguments are inherited by the child (no
     pickling); the result and the sent values travel pickled."""
-    return Job(fn, args, kwargs, can_fork(), inbox=inbox)
+    return Job(fn, args, kwargs, bool(fork) and can_fork(), inbox=inbox)
 
 
 __all__ = ["Job", "can_fork", "start"]

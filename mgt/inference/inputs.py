@@ -21,41 +21,12 @@ from pathlib import Path
 import numpy as np
 
 from mesh_ops.checks import check_array
-from mgt.io import as_rgb_image, decode_mask, imread, read_bytes
+from mgt.io import read_bytes, read_image, read_mask  # noqa: F401 - the image readers live in mgt.io (torch-free)
 from mgt.render.camera import Camera, centered_K, focal_from_fov
 from mgt.schemas import MAX_JSON_BYTES, parse_json_object, validate_body, validate_camera
 
 DEFAULT_FOV_DEG = 37.0  # horizontal; the geometric mean of the training cameras (35-85 mm full-frame)
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".off", ".stl")
-
-
-# ---------------------------------------------------------------------------------------------- images
-def read_image(image, name: str = "image") -> np.ndarray:
-    """An RGB image as (H, W, 3) uint8 from a path or an array ((H, W), (H, W, 3|4), uint8 or float in [0, 1])."""
-    if isinstance(image, (str, Path)):
-        return imread(image)
-    return as_rgb_image(image, name)
-
-
-def read_mask(mask, shape: tuple[int, int], name: str = "mask") -> np.ndarray | None:
-    """A person mask as (H, W) bool (non-zero = person) from a path or an array; None passes through."""
-    if mask is None:
-        return None
-    if isinstance(mask, (str, Path)):
-        path = Path(mask)
-        if not path.is_file() and not path.is_dir():
-            raise FileNotFoundError(f"{path}: no such mask file")
-        arr, name = decode_mask(read_bytes(path, "mask file"), str(path)), str(path)
-    else:
-        arr = np.asarray(mask)
-        if arr.ndim == 3:
-            arr = arr[..., 0]
-    if arr.shape != tuple(shape):
-        raise ValueError(f"{name}: mask is {arr.shape[1::-1] if arr.ndim == 2 else arr.shape} pixels (w, h), "
-                         f"the image is {tuple(shape)[::-1]}")
-    if not np.isfinite(arr.astype(np.float64)).all():
-        raise ValueError(f"{name}: contains NaN or inf")
-    return arr > 0
 
 
 # ---------------------------------------------------------------------------------------------- JSON

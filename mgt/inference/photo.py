@@ -1,25 +1,24 @@
-"""Reconstruction from a bare photo: detect -> fit the body -> network -> fit to the image, one call.
+"""The photo front end: from detected people to a fitted body (``photo_body``), the person mask a body lies on
+(``mask_for_body``), and the same per video frame (``video_bodies``).
 
-``reconstruct_photo`` runs ``mgt.detect`` (people, keypoints, mask), picks one person (``person_index``, default the
-largest), fits the body model to the detected COCO-17 keypoints, mask and world landmarks (``mgt.fitting.fit_body``),
-reconstructs with the network and fits the result to the mask and keypoints (``mgt.fitting.image_fit``). The returned
-``Reconstruction`` carries a ``photo`` report: every stage with its time, the people found, the chosen one, the
-parts cut off by the image border and the body fit's reprojection error; ``Reconstruction.save`` writes it into
-the report JSON.
+``photo_body`` picks one detected person (``person_index``, default the first) and fits the body model to its
+COCO-17 keypoints, mask and world landmarks (``mgt.fitting.fit_body``); the whole photo chain (detect -> body fit ->
+network -> fit to the image -> files) is ``mgt.inference.pipeline.PhotoPipeline``.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from mgt.detect.detector import NO_PERSON, PHOTO_HINT
-from mgt.inference.inputs import read_camera, read_image, read_mask
+from mgt.inference.inputs import read_camera
 
 
 def mask_for_body(image: np.ndarray, camera, vertices: np.ndarray, detector=None, name: str = "image") -> np.ndarray:
@@ -32,7 +31,7 @@ def mask_for_body(image: np.ndarray, camera, vertices: np.ndarray, detector=None
 
     people = detect_people(image, detector or PoseDetector(), name=name)
     if not people:
-        raise ValueError(f"{name}: the model reads the person mask and none was given; {NO_PERSON}; pass --mask")
+        raise ValueError(f"{name}: the model reads the person mask and none was given; {NO_PERSON}")
     h, w = image.shape[:2]
     uv, _ = camera.project(vertices)
     u = np.clip(np.round(uv[:, 0]).astype(int), 0, w - 1)
@@ -42,8 +41,34 @@ def mask_for_body(image: np.ndarray, camera, vertices: np.ndarray, detector=None
     best = int(np.argmax(cover))
     if cover[best] < 0.5:
         raise ValueError(f"{name}: the model reads the person mask and none was given; no detected person covers "
-                         f"the body (best {cover[best]:.0%} of its vertices); pass --mask")
+                         f"the body (best {cover[best]:.0%} of its vertices)")
     return masks[best]
+
+
+class BodyMasks:
+    """Finds the detected person a given body lies on (``mask_for_body``), for networks that read the person mask
+    when the user gave a body but no mask; the detector loads on first use and is kept. ``faces`` (m, 3): the
+    template's, for the body's own outline when nobody is detected on it."""
+
+    def __init__(self, faces: np.ndarray, detector=None):
+        self.faces = faces
+        self.detector = detector
+
+    def find(self, image: np.ndarray, camera, vertices: np.ndarray, name: str = "image") -> np.ndarray:
+        """(H, W) bool: the detected person under the body (n, 3) in ``image`` (H, W, 3) uint8; when nobody is
+        detected there, the body's own silhouette, with a warning (no evidence either way)."""
+        if self.detector is None:
+            from mgt.detect.detector import PoseDetector
+
+            self.detector = PoseDetector()
+        try:
+            return mask_for_body(image, camera, vertices, self.detector, name=name)
+        except ValueError as exc:
+            from mgt.fitting.image_fit import silhouette
+
+            logging.getLogger(__name__).warning("%s; the network reads the body estimate's own silhouette instead "
+                                                "(a person mask gives better results)", exc)
+            return silhouette(vertices, self.faces, camera)[0]
 
 
 PHOTO_BODY_MODEL = "anny"  # the body model the photo front end fits (the one with COCO-17 keypoints)
@@ -53,10 +78,9 @@ PHOTO_BODY_MODEL = "anny"  # the body model the photo front end fits (the one wi
 class PhotoBody:
     """What the photo front end found and fitted (``photo_body``): the inputs of the network and the report."""
 
-    image: np.ndarray | None  # (H, W, 3) uint8 RGB (None while it travels back to a process that has it)
-    camera: object  # the image's ``Camera``
-    people: list  # every detected ``mgt.detect`` person, largest first (the chosen one: report["person_index"])
-    keypoints: np.ndarray  # (17, 3) COCO-17 pixels + confidence used by the fits
+    camera: object  # the image's ``Camera`` (parsed here, once)
+    people: list  # every detected ``mgt.detect`` person, in ``detect_photo``'s order (the chosen one: report)
+    keypoints: np.ndarray  # (17, 3) COCO-17 pixels + confidence used by the fits (parsed here, once, when given)
     mask: np.ndarray  # (H, W) bool person mask used by the fits
     params: object  # the fitted ``BodyParams`` (batch 1)
     report: dict  # people_found, person_index, scores, cut_off, mask / keypoint source, body_fit
@@ -64,36 +88,34 @@ class PhotoBody:
     body_model: str  # the fitted body model's name
 
 
-def photo_body(body_model, image, camera=None, person_index: int | None = None, mask=None, keypoints=None,
-               detector=None, fit_body_cfg=None, max_people: int = 4, name: str | None = None,
-               phenotype=None, detected: tuple | None = None) -> PhotoBody:
-    """The front end of ``reconstruct_photo``: detect the people, pick one, fit ``body_model`` to it.
+def photo_body(body_model, image: np.ndarray, people: list, camera=None, person_index: int | None = None,
+               mask: np.ndarray | None = None, keypoints=None, fit_body_cfg=None, name: str = "image",
+               phenotype=None, detect_s: float = 0.0) -> PhotoBody:
+    """The body-fit stage of the photo pipeline: pick one detected person and fit ``body_model`` to it.
 
-    Arguments as ``reconstruct_photo``; ``detected``: ``mgt.detect.detector.detect_photo``'s (people, seconds)
-    of this image when already known (e.g. detected in another process). Returns a ``PhotoBody``. Raises
-    ValueError: no person found, ``person_index`` out of range, too few usable keypoints.
+    Args:
+        body_model: the ``BodyModel`` to fit (``PHOTO_BODY_MODEL``).
+        image: (H, W, 3) uint8 RGB, already read (``mgt.io.read_image``); people: ``detect_photo``'s people.
+        camera: camera JSON path / dict / ``Camera`` / None (a field-of-view guess), parsed here.
+        person_index: which of ``people`` (default 0); mask: (H, W) bool, already read, or None (the person's
+            detected mask); keypoints: COCO-17 keypoints (file / array) instead of the detected ones, parsed here.
+        fit_body_cfg: ``FitConfig`` of the body fit; phenotype: (P,) known phenotype values or None.
+        detect_s: the seconds the detection took (for the report).
+    Raises:
+        ValueError: nobody detected, ``person_index`` out of range, too few usable keypoints.
     """
-    from mgt.detect.detector import detect_photo, pick_person
+    from mgt.detect.detector import confidence, pick_person
     from mgt.detect.formats import coco17_world, fit_keypoints, missing_parts
     from mgt.fitting.fit import fit_body
     from mgt.fitting.keypoints import read_keypoints
 
-    if name is None:
-        name = str(image) if not isinstance(image, np.ndarray) else "image"
-    img = read_image(image, name=name)
-    h, w = img.shape[:2]
+    h, w = image.shape[:2]
     cam = read_camera(camera, w, h)
-    if person_index is not None and (isinstance(person_index, bool) or int(person_index) < 0):
-        raise ValueError(f"person_index: expected an integer >= 0, got {person_index!r}")
-    if detected is None:
-        people, t_detect = detect_photo(img, person_index, detector=detector, max_people=max_people, name=name)
-    else:
-        people, t_detect = detected
     k = pick_person(people, person_index, name, PHOTO_HINT)
     person = people[k]
     # the detected keypoints without the guessed joints of limbs cut off or not visible (fit_keypoints)
     kp = (read_keypoints(keypoints, image_size=(w, h)) if keypoints is not None else fit_keypoints(person))
-    m = read_mask(mask, (h, w)) if mask is not None else person.binary_mask()
+    m = mask if mask is not None else person.binary_mask()
 
     t0 = time.perf_counter()
     world = coco17_world(person) if keypoints is None else None  # 3D evidence only for the detected keypoints
@@ -108,15 +130,29 @@ def photo_body(body_model, image, camera=None, person_index: int | None = None, 
     t_fit_body = time.perf_counter() - t0
     report = {
         "people_found": len(people), "person_index": k, "detection_score": person.score,
-        "pose_presence": person.presence, "cut_off": missing_parts(person), "mask_area_px": int(m.sum()),
+        "pose_presence": person.presence, "detection_confidence": confidence(person),
+        "cut_off": missing_parts(person), "mask_area_px": int(m.sum()), "person_size_px": _person_size(kp, m),
         "mask_source": "given" if mask is not None else "detected",
         "keypoint_source": "given" if keypoints is not None else "detected",
         "body_fit": {"keypoints_used": info.get("keypoints_used"), "reprojection_px": info.get("reprojection_px"),
                      "depth_m": info.get("depth_m")},
     }
-    return PhotoBody(image=img, camera=cam, people=people, keypoints=kp, mask=m, params=params,
-                     report=report, seconds={"detect": t_detect, "fit_body": t_fit_body},
+    return PhotoBody(camera=cam, people=people, keypoints=kp, mask=m, params=params,
+                     report=report, seconds={"detect": detect_s, "fit_body": t_fit_body},
                      body_model=body_model.name)
+
+
+def _person_size(keypoints: np.ndarray, mask: np.ndarray) -> float:
+    """The person's size in pixels: the larger of the confident keypoints' box diagonal and the mask's box
+    diagonal (a scale for pixel errors)."""
+    sizes = [0.0]
+    ok = keypoints[:, 2] > 0
+    if ok.sum() >= 2:
+        sizes.append(float(np.linalg.norm(np.ptp(keypoints[ok, :2], axis=0))))
+    rows, cols = np.nonzero(mask)
+    if len(rows):
+        sizes.append(float(np.hypot(np.ptp(rows), np.ptp(cols))))
+    return max(max(sizes), 1.0)
 
 
 def photo_fit_config():
@@ -127,55 +163,6 @@ def photo_fit_config():
     from mgt.fitting.image_fit import ImageFitConfig
 
     return ImageFitConfig(translation_iters=10, refresh_every=15)
-
-
-def reconstruct_photo(recon, image, camera=None, person_index: int | None = None, mask=None, keypoints=None,
-                      fit: bool = True, refine: bool = False, normals=None, detector=None, fit_body_cfg=None,
-                      fit_cfg=None, max_people: int = 4, name: str | None = None, phenotype=None,
-                      front: PhotoBody | None = None):
-    """Reconstruct the person in ``image`` without a body estimate.
-
-    Args:
-        recon: a ``mgt.inference.api.Reconstructor``.
-        image: path or (H, W, 3) RGB array; camera: as ``Reconstructor.reconstruct`` (default: a field-of-view
-            guess).
-        person_index: which detected person (largest first); default 0.
-        mask / keypoints: your own person mask / COCO-17 keypoints (file or array) instead of the detected ones.
-        fit: fit the network's output to the mask (and keypoints); refine / normals: the normal-map stage.
-        detector: a loaded ``mgt.detect.PoseDetector`` (reused between calls); fit_body_cfg: ``FitConfig`` of the
-            body fit; fit_cfg: ``ImageFitConfig`` of the fit to the image (default ``photo_fit_config()``).
-        name: how errors refer to the image (default: its path, or "image" for an array).
-        phenotype: what is known of the person's phenotype (``recon.body_model.phenotype_labels`` values in [0, 1],
-            e.g. a child's age): the body fit starts from it and, with the default ``fit_body_cfg``, keeps it as
-            given (``fit_body(phenotype=...)``, ``fit_phenotype`` off); the photo cannot tell a child's size
-            (docs/experiments.md).
-        front: the front end's result (``photo_body`` of the same image and arguments, e.g. computed in another
-            process while the weights load): then detection and body fit are not run again.
-    Returns:
-        the ``Reconstruction``; ``photo`` holds the front end's report, ``photo_inputs`` the detected ``people``,
-        the fitted body ``params``, the ``keypoints`` (17, 3) and ``mask`` (H, W) used.
-    Raises:
-        ValueError: no person found, ``person_index`` out of range, or too few usable keypoints.
-    """
-    t_start = time.perf_counter()
-    if front is None:
-        front = photo_body(recon.body_model, image, camera=camera, person_index=person_index, mask=mask,
-                           keypoints=keypoints, detector=detector, fit_body_cfg=fit_body_cfg, max_people=max_people,
-                           name=name, phenotype=phenotype)
-        spent = 0.0
-    else:
-        if front.body_model != recon.body_model.name:
-            raise ValueError(f"front: a {front.body_model!r} body fit for a {recon.body_model.name!r} network")
-        spent = sum(front.seconds.values())  # already spent elsewhere, counted in the total
-    if fit_cfg is None:
-        fit_cfg = photo_fit_config()
-    out = recon.reconstruct(front.image, front.params, camera=front.camera, mask=front.mask, fit=fit,
-                            fit_cfg=fit_cfg, keypoints=front.keypoints, refine=refine, normals=normals)
-    timings = {**out.timings, **front.seconds, "total": time.perf_counter() - t_start + spent}
-    report = {**front.report, "stages_s": {f"{stage}_s": seconds for stage, seconds in timings.items()}}
-    return replace(out, timings=timings, photo=report,
-                   photo_inputs={"people": front.people, "params": front.params, "keypoints": front.keypoints,
-                                 "mask": front.mask})
 
 
 class _MaskFiles:
@@ -198,7 +185,7 @@ def video_bodies(body_model, video, out_dir, camera=None, person_index: int = 0,
                  progress: bool = True, cfg=None) -> dict:
     """Bodies and masks for ``mgt video`` without ``--bodies``: track the person, then fit every frame.
 
-    Frame by frame, ``mgt.detect.detector.track_person`` follows one person (the ``person_index``-th largest in the
+    Frame by frame, ``mgt.detect.detector.track_person`` follows one person (the ``person_index``-th surest in the
     first frame) and its COCO-17 keypoints, world landmarks and mask are kept; ``fit_sequence`` then fits the body
     to all frames with temporal smoothness (frames without the person copy a neighbour). Written into
     ``out_dir/detect/``: ``keypoints.jsonl`` (one ``mgt detect`` keypoints object per frame), ``masks/NNNNNN.png``,
@@ -278,7 +265,7 @@ def video_bodies(body_model, video, out_dir, camera=None, person_index: int = 0,
         shutil.rmtree(folder, ignore_errors=True)  # nothing of this failed run stays behind
         if not out_existed and folder.parent.is_dir() and not any(folder.parent.iterdir()):
             folder.parent.rmdir()
-        who = "no person" if int(person_index) == 0 else f"no person {person_index} (largest first, from 0)"
+        who = "no person" if int(person_index) == 0 else f"no person {person_index} (surest first, from 0)"
         raise ValueError(f"{video}: no frames could be read" if not kps else
                          f"{video}: {who} found in any of its {len(kps)} frames")
     text = "".join(line + "\n" for line in lines)

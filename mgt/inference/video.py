@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from mgt.config import to_dict
-from mgt.inference.inputs import JsonlFile, read_camera, read_json, read_jsonl
+from mgt.inference.inputs import JsonlFile, body_vertices, read_camera, read_json, read_jsonl
 from mgt.io import atomic_write, opencv_path, remove_stale_temporaries, require_free_space, sha256_file
 from mgt.schemas import validate_body
 
@@ -266,8 +266,12 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
                     raise ValueError(f"{video}: ended after {j} frames but {bodies} has {n_frames} bodies")
                 rgb = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
                 masks.append(mask_src.read(j) if mask_src is not None else None)
-                items.append(recon.prepare(rgb, body_rows[j], cams[j], mask=masks[-1] if recon.needs_mask else None,
-                                           name=f"{bodies}: frame {j}"))
+                where = f"{bodies}: frame {j}"
+                body, net_mask = body_rows[j], masks[-1] if recon.needs_mask else None
+                if recon.needs_mask and net_mask is None:  # the network reads a mask: the detected person's
+                    body = body_vertices(body, recon.body_model, name=where, video=True)
+                    net_mask = recon.body_masks.find(rgb, cams[j], body, name=where)
+                items.append(recon.prepare(rgb, body, cams[j], mask=net_mask, name=where))
             t1 = time.perf_counter()
             results = recon.reconstruct_batch(items)
             timing["prepare"] += t1 - t0

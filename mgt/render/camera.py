@@ -311,3 +311,72 @@ def sample_camera(rng: np.random.Generator, target_points, width: int, height: i
             return cam
         shift = shift * 0.5
     return make(np.zeros(2))
+
+
+def frame_camera(points, R, focal_px: float, width: int, height: int, *, box=(0.1, 0.1, 0.9, 0.9),
+                 anchor=(0.5, 0.5), iterations: int = 8) -> Camera:
+    """A camera of rotation ``R`` and focal length ``focal_px`` (principal point at the image centre) placed so that
+    the projection of ``points`` fills the image ``box`` in its limiting dimension.
+
+    The box is given in fractions of the image (0: the left / top edge, 1: the right / bottom edge) and may reach
+    beyond the image: a box whose bottom is 1.02 cuts the points just above their lowest projection (a crop). In the
+    other dimension the points sit at ``anchor`` (0: at the box's left / top side, 0.5: centred, 1: at its right /
+    bottom side). The camera first moves back until every point fits (``framing_distance``), then sideways in its
+    image plane (depths unchanged) until the projection's extremes sit where the box and anchor say (to a fraction
+    of a pixel), moving along its axis as needed to keep the fill.
+
+    Args:
+        points: (n, 3) world points (e.g. a body's vertices, or the part of them to keep in view).
+        R: (3, 3) world -> camera rotation; focal_px: focal length in pixels; width, height: image size.
+        box: (left, top, right, bottom) fractions with left < right and top < bottom.
+        anchor: (horizontal, vertical) placement in [0, 1] inside the box.
+        iterations: sideways corrections (each one projection of ``points``).
+    Returns:
+        Camera.
+    """
+    pts = _points(points, "points")
+    R = check_array(R, "R", (3, 3))
+    width, height = positive_int(width, "width"), positive_int(height, "height")
+    f = float(focal_px)
+    if not (math.isfinite(f) and f > 0):
+        raise ValueError(f"focal_px: expected a positive finite value, got {focal_px}")
+    try:
+        left, top, right, bottom = (float(x) for x in box)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"box: expected (left, top, right, bottom), got {box!r}") from e
+    if not (all(math.isfinite(x) for x in (left, top, right, bottom)) and left < right and top < bottom):
+        raise ValueError(f"box: expected finite left < right and top < bottom, got {box!r}")
+    a = np.asarray(anchor, dtype=np.float64)
+    if a.shape != (2,) or not np.isfinite(a).all() or (a < 0).any() or (a > 1).any():
+        raise ValueError(f"anchor: expected two values in [0, 1], got {anchor!r}")
+    iterations = positive_int(iterations, "iterations")
+    K = centered_K(f, width, height)
+    centre = 0.5 * (pts.min(0) + pts.max(0))
+    rel = (pts - centre) @ R.T
+    ax, ay = (right - left) * 0.5 * width / f, (bottom - top) * 0.5 * height / f
+    d = max(framing_distance(rel, ax, ay), float(np.max(-rel[:, 2])) + 0.05, 1e-3)
+    eye = centre - d * R[2]
+    box_lo = np.array([left * width, top * height]) - 0.5  # pixel edges: the image spans [-0.5, W - 0.5]
+    box_size = np.array([(right - left) * width, (bottom - top) * height])
+    cam = Camera(K=K, R=R, t=-R @ eye, width=width, height=height)
+    for _ in range(iterations):
+        uv, z = cam.project(pts)
+        lo_i, hi_i = uv.argmin(0), uv.argmax(0)
+        lo, hi = uv[lo_i, [0, 1]], uv[hi_i, [0, 1]]
+        fill = float(np.max((hi - lo) / box_size))  # 1: the limiting dimension spans the box
+        if abs(fill - 1.0) > 1e-3:  # move along the axis: the extent scales about as 1 / depth
+            z_ref = float(np.mean(z[np.r_[lo_i, hi_i]]))
+            step = min(z_ref * (1.0 - fill), float(z.min()) - 0.05)  # stay in front of every point
+            eye = eye + step * R[2]
+            cam = Camera(K=K, R=R, t=-R @ eye, width=width, height=height)
+            uv, z = cam.project(pts)
+            lo_i, hi_i = uv.argmin(0), uv.argmax(0)
+            lo, hi = uv[lo_i, [0, 1]], uv[hi_i, [0, 1]]
+        delta = box_lo + a * (box_size - (hi - lo)) - lo  # (2,) pixels to move the projection by
+        if np.abs(delta).max() < 0.05 and abs(fill - 1.0) <= 1e-3:
+            break
+        # moving the camera by -s along its x axis moves a point at depth z by +f s / z pixels
+        zs = z[lo_i]  # depths of the extreme points being placed
+        eye = eye - (delta[0] * zs[0] / f) * R[0] - (delta[1] * zs[1] / f) * R[1]
+        cam = Camera(K=K, R=R, t=-R @ eye, width=width, height=height)
+    return cam

@@ -115,3 +115,51 @@ def random_sh(rng: np.random.Generator) -> np.ndarray:
         sh += directional_sh(_direction(rng, -10.0, 50.0), fill * _tint(rng, 0.08), softness=rng.uniform(0.05, 0.3))
     mean_shading = float(sh[0].mean()) * Y00  # mean of E / pi over the sphere
     return sh * (rng.uniform(0.9, 1.15) / mean_shading)
+
+
+VARIED_LIGHTS = ("side", "back", "dim", "coloured")
+
+
+def varied_sh(rng: np.random.Generator, right, forward, mode: str | None = None) -> tuple[np.ndarray, str]:
+    """(9, 3) lighting of harder photos than ``random_sh``'s, in world coordinates (Z up), and its mode.
+
+    Modes: ``side`` (a hard key light from the camera's left or right, little ambient: one half of the person in
+    shadow), ``back`` (the key light behind the person, a dim front), ``dim`` (everything at 20-40 % of
+    ``random_sh``'s level) and ``coloured`` (a strongly tinted ambient and a key light of another tint: tungsten,
+    neon, sunset).
+
+    Args:
+        rng: numpy Generator; right, forward: (3,) the camera's right and viewing directions in world coordinates
+            (``Camera.R[0]``, ``Camera.R[2]``); mode: one of ``VARIED_LIGHTS`` (None: drawn uniformly).
+    Returns:
+        (sh (9, 3), mode).
+    """
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
+    right, forward = check_array(right, "right", (3,)), check_array(forward, "forward", (3,))
+    if mode is None:
+        mode = VARIED_LIGHTS[int(rng.integers(len(VARIED_LIGHTS)))]
+    if mode not in VARIED_LIGHTS:
+        raise ValueError(f"mode: expected one of {VARIED_LIGHTS} or None, got {mode!r}")
+    up = np.array([0.0, 0.0, 1.0])
+    if mode == "side":
+        side = right * rng.choice([-1.0, 1.0]) + forward * rng.uniform(-0.3, 0.3) + up * rng.uniform(0.0, 0.6)
+        sh = constant_sh(rng.uniform(0.08, 0.2)) + directional_sh(side, rng.uniform(1.1, 1.6), softness=0.0)
+    elif mode == "back":
+        back = forward + right * rng.uniform(-0.5, 0.5) + up * rng.uniform(0.2, 0.8)
+        sh = constant_sh(rng.uniform(0.15, 0.3)) + directional_sh(back, rng.uniform(1.0, 1.5), softness=0.02)
+    elif mode == "dim":
+        sh = random_sh(rng) * rng.uniform(0.2, 0.4)
+    else:
+        a, k = _strong_tint(rng), _strong_tint(rng)
+        sh = constant_sh(rng.uniform(0.4, 0.7) * a) + directional_sh(_direction(rng, 10.0, 60.0),
+                                                                    rng.uniform(0.4, 0.8) * k, softness=0.05)
+    return sh, mode
+
+
+def _strong_tint(rng: np.random.Generator) -> np.ndarray:
+    """(3,) RGB gain of mean 1 with one hue clearly dominant (saturation 0.4-0.8)."""
+    h = rng.uniform(0.0, 1.0)
+    c = np.array([abs(h * 6.0 - 3.0) - 1.0, 2.0 - abs(h * 6.0 - 2.0), 2.0 - abs(h * 6.0 - 4.0)]).clip(0.0, 1.0)
+    c = 1.0 - rng.uniform(0.4, 0.8) * (1.0 - c)
+    return c / c.mean()

@@ -10,6 +10,7 @@ aliasing into noise.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import cv2
@@ -328,3 +329,54 @@ def random_background(rng: np.random.Generator, height: int, width: int) -> np.n
     img = img * (1.0 - rng.uniform(0.0, 0.6) * r2)[..., None]
     img = img + rng.normal(0.0, rng.uniform(0.002, 0.015), img.shape)
     return np.clip(img, 0.0, 1.0)
+
+
+# scikit-image's bundled photographs without people (astronaut and camera show one): scenes, objects, textures
+PHOTO_BACKGROUNDS = ("coffee", "chelsea", "rocket", "hubble_deep_field", "immunohistochemistry", "brick", "grass",
+                     "gravel", "coins", "clock", "moon", "page")
+
+
+@functools.cache
+def _photo(name: str) -> np.ndarray:
+    """(h, w, 3) float32 RGB in [0, 1] of ``skimage.data.<name>`` (grey images repeated over the channels)."""
+    try:
+        from skimage import data
+    except ImportError as exc:  # pragma: no cover - the dev extra
+        raise ImportError("real photo backgrounds need scikit-image: pip install -e '.[dev]'") from exc
+    img = np.asarray(getattr(data, name)())
+    img = np.repeat(img[..., None], 3, axis=2) if img.ndim == 2 else img[..., :3]
+    out = img.astype(np.float32) / 255.0
+    out.setflags(write=False)
+    return out
+
+
+def photo_background(rng: np.random.Generator, height: int, width: int,
+                     names=PHOTO_BACKGROUNDS) -> tuple[np.ndarray, str]:
+    """(H, W, 3) float64 background in [0, 1] cut from a real photograph, and the photograph's name.
+
+    One of ``names`` (``skimage.data`` images; scikit-image is in the ``dev`` extra) is drawn uniformly; a random
+    crop of the image's aspect ``width / height`` and 40-100 % of the largest such crop, mirrored with probability
+    0.5, is resized to the output size (area filter when shrinking), then given a random brightness (0.8-1.1 x).
+    """
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
+    for label, v in (("height", height), ("width", width)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or int(v) < 1:
+            raise ValueError(f"{label}: expected a positive integer, got {v!r}")
+    names = tuple(names)
+    if not names or any(n not in PHOTO_BACKGROUNDS for n in names):
+        raise ValueError(f"names: expected a non-empty subset of {PHOTO_BACKGROUNDS}, got {names!r}")
+    height, width = int(height), int(width)
+    name = names[int(rng.integers(len(names)))]
+    img = _photo(name)
+    h, w = img.shape[:2]
+    ch, cw = (h, h * width / height) if h * width / height <= w else (w * height / width, w)
+    s = rng.uniform(0.4, 1.0)
+    ch, cw = max(2, int(round(ch * s))), max(2, int(round(cw * s)))
+    y0, x0 = int(rng.integers(0, h - ch + 1)), int(rng.integers(0, w - cw + 1))
+    crop = img[y0:y0 + ch, x0:x0 + cw]
+    if rng.random() < 0.5:
+        crop = crop[:, ::-1]
+    inter = cv2.INTER_AREA if ch > height else cv2.INTER_LINEAR
+    out = cv2.resize(np.ascontiguousarray(crop), (width, height), interpolation=inter).astype(np.float64)
+    return np.clip(out * rng.uniform(0.8, 1.1), 0.0, 1.0), name

@@ -1,0 +1,127 @@
+"""How sure a reconstruction is: each stage's quality figures and one verdict (``ok`` / ``doubtful`` / ``failed``)
+with its reasons (habit 13).
+
+``judge(figures) -> {"verdict", "reasons", "figures"}`` reads a flat dict of figures that the stages report
+(``figures_of``: from the photo front end's report, the fit's report and its checks, and the body's pose against
+the detected keypoints). A figure that is missing (e.g. no detection when a body was given) is simply not judged.
+The thresholds (``THRESHOLDS``) were set on the robustness conditions of ``scripts/eval_robust.py``
+(docs/experiments.md): "failed" where outputs were far off on most samples, "doubtful" where they were off on many.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+VERDICTS = ("ok", "doubtful", "failed")
+
+# figure -> (doubtful when beyond, failed when beyond, direction: "above" = bad when larger, "below" = bad when
+# smaller); None: that level is not used
+THRESHOLDS = {
+    "detection_confidence": (0.6, 0.3, "below"),  # detector score x pose presence (mgt.detect.detector.confidence)
+    "keypoints_used": (8, 5, "below"),  # COCO-17 keypoints the body fit used
+    "reprojection_rel": (0.05, 0.12, "above"),  # body-fit reprojection error over the person's size in pixels
+    "torso_turn_deg": (60.0, 100.0, "above"),  # the fitted torso's image direction against the detected one
+    "iou_final": (0.8, 0.5, "below"),  # the final mesh's silhouette IoU against the person mask
+    "stretched_share": (0.001, 0.01, "above"),  # faces with an edge stretched over 3x by the fit
+}
+
+REASONS = {
+    "detection_confidence": "the person detection is unsure (confidence {v:.2f})",
+    "keypoints_used": "only {v:.0f} body keypoints were usable (cut off or hidden)",
+    "reprojection_rel": "the fitted body misses the detected keypoints by {v:.0%} of the person's size",
+    "torso_turn_deg": "the fitted body's torso is turned {v:.0f} deg from the detected one (upside down or folded)",
+    "iou_final": "the mesh's outline matches the person mask poorly (IoU {v:.2f})",
+    "stretched_share": "{v:.2%} of the faces are stretched over 3x",
+}
+
+
+def _level(value: float, doubtful, failed, direction: str) -> int:
+    bad = (lambda x, t: x > t) if direction == "above" else (lambda x, t: x < t)
+    if failed is not None and bad(value, failed):
+        return 2
+    if doubtful is not None and bad(value, doubtful):
+        return 1
+    return 0
+
+
+def judge(figures: dict, thresholds: dict | None = None) -> dict:
+    """The verdict of one output from its figures (see ``THRESHOLDS`` for the names; others are kept, not judged).
+
+    Returns:
+        {"verdict": "ok" | "doubtful" | "failed", "reasons": [str, ...] (worst first), "figures": the figures}.
+    """
+    thresholds = THRESHOLDS if thresholds is None else thresholds
+    found = []
+    for name, (doubtful, failed, direction) in thresholds.items():
+        value = figures.get(name)
+        if value is None or not math.isfinite(float(value)):
+            continue
+        level = _level(float(value), doubtful, failed, direction)
+        if level:
+            found.append((level, REASONS.get(name, name + " {v}").format(v=float(value))))
+    for note in figures.get("notes", ()):  # a stage's own refusal (e.g. the fit kept the network's output)
+        found.append((1, note))
+    found.sort(key=lambda x: -x[0])
+    level = max((lv for lv, _ in found), default=0)
+    return {"verdict": VERDICTS[level], "reasons": [text for _, text in found],
+            "figures": {k: v for k, v in figures.items() if k != "notes"}}
+
+
+def torso_direction(keypoints: np.ndarray, min_confidence: float = 0.3) -> np.ndarray | None:
+    """(2,) unit image direction from the hips (or, cut off, the shoulders) up to the shoulders (or the face) of
+    COCO-17 keypoints (17, 3) pixels + confidence; None when neither pair is seen."""
+    kp = np.asarray(keypoints, dtype=np.float64)
+    ok = kp[:, 2] >= min_confidence
+
+    def mid(ids):
+        sel = [i for i in ids if ok[i]]
+        return kp[sel, :2].mean(0) if sel else None
+
+    shoulders, hips, face = mid((5, 6)), mid((11, 12)), mid((0, 1, 2, 3, 4))
+    lo, hi = (hips, shoulders) if hips is not None and shoulders is not None else (shoulders, face)
+    if lo is None or hi is None:
+        return None
+    d = hi - lo
+    n = float(np.linalg.norm(d))
+    return d / n if n > 1e-6 else None
+
+
+def turn_deg(a: np.ndarray | None, b: np.ndarray | None) -> float | None:
+    """The angle in degrees between two (2,) unit directions (None if either is missing)."""
+    if a is None or b is None:
+        return None
+    return float(np.degrees(np.arccos(np.clip(float(a @ b), -1.0, 1.0))))
+
+
+def figures_of(photo: dict | None, fit: dict | None, torso_turn: float | None = None) -> dict:
+    """The flat figures ``judge`` reads, from the photo front end's report (None: a body was given), the fit's
+    report (None: not fitted) and the fitted torso's turn against the detected keypoints (degrees)."""
+    out: dict = {"notes": []}
+    if photo is not None:
+        out["detection_confidence"] = photo.get("detection_confidence")
+        bf = photo.get("body_fit") or {}
+        out["keypoints_used"] = bf.get("keypoints_used")
+        size = photo.get("person_size_px")
+        if bf.get("reprojection_px") is not None and size:
+            out["reprojection_rel"] = float(bf["reprojection_px"]) / float(size)
+        out["reprojection_px"] = bf.get("reprojection_px")
+        if photo.get("cut_off"):
+            out["unseen"] = list(photo["cut_off"])
+    if torso_turn is not None:
+        out["torso_turn_deg"] = torso_turn
+    if fit is not None:
+        out["iou_before"] = fit.get("iou_before")
+        out["iou_final"] = fit.get("iou_after")
+        checks = fit.get("checks") or {}
+        if fit.get("accepted"):  # a refused fit's figures are not the output's (the network's output is)
+            for key in ("depth_change_m", "depth_change_rel", "scale", "stretched_share"):
+                if key in checks:
+                    out[key] = checks[key]
+        if not fit.get("accepted") and fit.get("reason"):
+            out["notes"].append("the fit to the image was not applied: " + fit["reason"])
+    return out
+
+
+__all__ = ["THRESHOLDS", "VERDICTS", "figures_of", "judge", "torso_direction", "turn_deg"]
