@@ -12,8 +12,7 @@ them), then for each sample, through the public API only (``Reconstructor.from_p
 * ``network``: ``rec.reconstruct(image, est_body_vertices, camera=Camera(K, R, t, w, h), fit=False)`` (the GT mask goes
   in only where the network reads one: ``rec.needs_mask``);
 * ``fit``: the same with ``mask=<GT mask>, fit=True``;
-* ``photo``: ``rec.reconstruct_photo(image, camera=camera)`` (or ``mgt.inference.pipeline.reconstruct_photo(rec, ...)``
-  where the API keeps it): detector on, no body given; a ``ValueError`` (no person found, too few keypoints) is
+* ``photo``: ``mgt.inference.pipeline.reconstruct_photo(rec, image, camera=camera)``: detector on, no body given; a ``ValueError`` (no person found, too few keypoints) is
   counted in ``photo_failed``.
 
 Figures per stage (cm unless said; GT = the sample's clothed mesh): ``chamfer`` and ``p2s`` (GT -> prediction) without
@@ -195,10 +194,7 @@ def evaluate_sample(rec, s: dict, regressor: np.ndarray, photo: bool, detector, 
 
 
 def photo_entry(rec):
-    """The photo chain's public entry: ``rec.reconstruct_photo(image, **kwargs)``, or the same call where the API keeps
-    it in ``mgt.inference.pipeline`` (``reconstruct_photo(rec, image, **kwargs)``)."""
-    if hasattr(rec, "reconstruct_photo"):
-        return rec.reconstruct_photo
+    """The photo chain's public entry: ``mgt.inference.pipeline.reconstruct_photo(rec, image, **kwargs)``."""
     from mgt.inference.pipeline import reconstruct_photo
 
     return functools.partial(reconstruct_photo, rec)

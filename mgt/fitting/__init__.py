@@ -1,6 +1,9 @@
-"""Fitting: body-model parameters from image evidence (2D keypoints, silhouettes).
+"""Fitting: body-model parameters from image evidence (2D keypoints, silhouettes), and the two stages after the
+network that fit its mesh to the image (``image_fit``: mask and keypoints; ``refine``: a normal map), with the
+figures of their "never worse" checks (``quality``).
 
-Owns keypoint-file readers and the keypoint / silhouette body fit (problem, optimiser, sequences).
+Owns keypoint-file readers, the keypoint / silhouette body fit (problem, optimiser, sequences), the post-network
+fits and ``media`` (image / video sizes of fit-body's inputs).
 May import mesh_ops, ``mgt.body``, ``mgt.render`` (cameras) and ``mgt.io``; never ``mgt.training``,
 ``mgt.inference``, ``mgt.evaluation`` or ``mgt.data``.
 
