@@ -12,7 +12,8 @@ them), then for each sample, through the public API only (``Reconstructor.from_p
 * ``network``: ``rec.reconstruct(image, est_body_vertices, camera=Camera(K, R, t, w, h), fit=False)`` (the GT mask goes
   in only where the network reads one: ``rec.needs_mask``);
 * ``fit``: the same with ``mask=<GT mask>, fit=True``;
-* ``photo``: ``mgt.inference.pipeline.reconstruct_photo(rec, image, camera=camera)``: detector on, no body given; a ``ValueError`` (no person found, too few keypoints) is
+* ``photo``: ``mgt.inference.pipeline.reconstruct_photo(rec, image, camera=camera)``: detector on, no body given;
+  a ``ValueError`` (no person found, too few keypoints) is
   counted in ``photo_failed``.
 
 Figures per stage (cm unless said; GT = the sample's clothed mesh): ``chamfer`` and ``p2s`` (GT -> prediction) without
