@@ -14,7 +14,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from mgt.inference.inputs import body_vertices, check_body_in_view, imread, read_camera, read_json
+from mgt.inference.inputs import body_vertices, check_body_in_view, read_camera, read_json
+from mgt.io import imread
 from mgt.render.camera import Camera
 from mgt.schemas import parse_json, validate_body, validate_camera
 

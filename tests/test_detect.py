@@ -653,3 +653,31 @@ def test_unseen_legs_stand_under_a_leaning_photographer(detector, body):
     assert on < 30.0 < off - 5.0, (on, off)
     assert "unseen_legs" in info_on["loss_terms"] and "unseen_legs" not in info_off["loss_terms"]
     assert info_on["reprojection_px"] < info_off["reprojection_px"] + 1.0
+
+
+def test_people_are_ranked_by_confidence_not_mask_area():
+    """A large unsure read (a false positive in a crowd: score 0.51) comes after a smaller sure person; sure people
+    go largest first (a decoy read surer than the photo's subject does not win); reads below MIN_CONFIDENCE are
+    dropped, but a lone unsure read is kept."""
+    from dataclasses import replace
+
+    from mgt.detect.detector import MIN_CONFIDENCE, SURE_CONFIDENCE, confidence, rank_people
+
+    def blob(rows, cols):
+        m = np.zeros((100, 100), np.float32)
+        m[rows[0]:rows[1], cols[0]:cols[1]] = 1.0
+        return m
+
+    base = _person(np.zeros((33, 2)), np.zeros((100, 100), bool))
+    big_unsure = replace(base, mask=blob((0, 90), (0, 60)), score=0.51, presence=0.7)
+    subject = replace(base, mask=blob((10, 60), (70, 90)), score=0.86, presence=1.0)
+    decoy = replace(subject, mask=blob((10, 40), (70, 90)), score=0.96)  # surer, half the size
+    noise = replace(base, mask=blob((0, 50), (0, 50)), score=0.5, presence=0.5)
+    assert confidence(big_unsure) == pytest.approx(0.357) and confidence(noise) < MIN_CONFIDENCE
+    assert confidence(subject) >= SURE_CONFIDENCE > confidence(big_unsure)
+    assert rank_people([big_unsure, decoy, noise, subject]) == [subject, decoy, big_unsure]  # noise dropped
+    assert rank_people([noise]) == [noise] and rank_people([]) == []
+    unsure_small = replace(big_unsure, mask=blob((0, 10), (0, 10)), score=0.7)
+    assert rank_people([big_unsure, unsure_small]) == [unsure_small, big_unsure]  # unsure: surest first
+    whole_image = replace(base, score=0.0, presence=0.9)  # the landmark model's read when the detector found nobody
+    assert confidence(whole_image) == pytest.approx(0.45)

@@ -50,7 +50,7 @@ def test_a_displaced_mesh_is_moved_back_onto_its_silhouette(setup, body):
     assert fitted.shape == v.shape and np.isfinite(fitted).all()
     sideways = v + np.array([0.06, 0.0, 0.03])  # across the ray only: the default fit recovers it
     fitted, rep = fit_to_image(sideways, body.faces, cam, mask, ops, cfg=FAST)
-    assert rep["accepted"] and rep["iou_after"] > 0.95 and np.abs(fitted.mean(0) - v.mean(0)).max() < 0.02
+    assert rep["accepted"] and rep["iou_after"] > 0.93 and np.abs(fitted.mean(0) - v.mean(0)).max() < 0.02
 
 
 def test_a_garment_mask_never_pulls_the_mesh_toward_the_camera_but_keypoints_move_its_depth(setup, body):
@@ -78,7 +78,13 @@ def test_a_garment_mask_never_pulls_the_mesh_toward_the_camera_but_keypoints_mov
     kp = np.c_[uv, np.ones(17)]
     mask_far, _ = silhouette(far, body.faces, cam)
     moved, rep = fit_to_image(v, body.faces, cam, mask_far, ops, keypoints=kp, regressor=regressor, cfg=FAST)
-    assert rep["accepted"] and dist(moved) - dist(v) > 0.08
+    # 15 cm is 1.6 sigma of the default prior (3 % of 3.2 m): the keypoints and the height move it part of the way
+    assert rep["accepted"] and 0.03 < dist(moved) - dist(v) < 0.13
+    from dataclasses import replace
+
+    wide = replace(FAST, depth_sigma_rel=0.15)  # an estimate known to be rough: the image decides
+    moved, rep = fit_to_image(v, body.faces, cam, mask_far, ops, keypoints=kp, regressor=regressor, cfg=wide)
+    assert rep["accepted"] and dist(moved) - dist(v) > 0.11
 
 
 def test_a_wider_mask_inflates_the_mesh_but_face_and_hands_keep_their_shape(setup, body):

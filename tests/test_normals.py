@@ -130,9 +130,3 @@ def test_float32_torch(rng):
     assert got.dtype == torch.float32
     np.testing.assert_allclose(got.numpy(), vertex_normals(v, f), atol=1e-5)
 
-
-def test_weights_alias_module_still_exports():
-    from mesh_ops import cotangent, normals, weights
-
-    assert weights.vertex_normals is normals.vertex_normals
-    assert weights.cotangent_weights is cotangent.cotangent_weights

@@ -72,3 +72,29 @@ def test_a_photo_command_decodes_the_image_and_reads_the_mask_once(astronaut, tm
         pipe.run(str(astronaut), person_index=-1)
     with pytest.raises(ValueError, match="phenotype shoe: not a phenotype"):
         pipe.run(str(astronaut), phenotype={"shoe": 1.0})
+
+
+def test_every_report_has_a_verdict_and_strict_exits_3_on_failed(astronaut, tmp_path, monkeypatch, capsys):
+    """The report JSON carries the verdict with its figures; a doubtful or failed one is printed as a warning, and
+    ``--strict`` makes a failed one exit 3 (the files are written either way)."""
+    from mgt.cli import main
+    from mgt.inference import verdict
+    from mgt.inference.inputs import read_json
+
+    out = tmp_path / "ok"
+    assert main(["reconstruct", str(astronaut), "--out", str(out), "--no-overlay", "--strict"]) == 0
+    rep = read_json(out / "reconstruction.json")
+    v = rep["verdict"]
+    assert v["verdict"] in verdict.VERDICTS and isinstance(v["reasons"], list)
+    fig = v["figures"]
+    assert {"detection_confidence", "keypoints_used", "reprojection_rel", "torso_turn_deg", "iou_final"} <= set(fig)
+    assert fig["torso_turn_deg"] < 30 and "left leg" in fig["unseen"]  # the astronaut: waist-up, upright
+    assert rep["photo"]["body_fit"]["torso_turn_deg"] == fig["torso_turn_deg"]
+    capsys.readouterr()
+    # the same photo judged against an impossible IoU line: failed, warned, exit 3 with --strict, 0 without
+    monkeypatch.setitem(verdict.THRESHOLDS, "iou_final", (1.5, 1.2, "below"))
+    assert main(["reconstruct", str(astronaut), "--out", str(tmp_path / "f"), "--no-overlay", "--strict"]) == 3
+    err = capsys.readouterr().err
+    assert "warning: the result is FAILED" in err and "outline matches the person mask poorly" in err
+    assert (tmp_path / "f" / "reconstruction.ply").is_file()
+    assert read_json(tmp_path / "f" / "reconstruction.json")["verdict"]["verdict"] == "failed"

@@ -10,11 +10,13 @@ from mgt.inference.verdict import THRESHOLDS, figures_of, judge, torso_direction
 
 def test_good_figures_are_ok_and_each_threshold_fires():
     good = {"detection_confidence": 0.95, "keypoints_used": 15, "reprojection_rel": 0.01, "torso_turn_deg": 5.0,
-            "iou_final": 0.95, "stretched_share": 0.0}
-    assert judge(good) == {"verdict": "ok", "reasons": [], "figures": good}
+            "iou_final": 0.95, "stretched_share": 0.0, "height_mismatch": 0.01, "outside_image_share": 0.0}
+    assert judge(good) == {"verdict": "ok", "reasons": [], "notes": [], "figures": good}
     for name, (doubtful, failed, direction) in THRESHOLDS.items():
         step = 1e-3 if direction == "above" else -1e-3
         for level, threshold in (("doubtful", doubtful), ("failed", failed)):
+            if threshold is None:  # no such level for this figure
+                continue
             fig = {**good, name: threshold + step}
             out = judge(fig)
             assert out["verdict"] == level, (name, level, out)
@@ -24,9 +26,9 @@ def test_good_figures_are_ok_and_each_threshold_fires():
 
 def test_missing_figures_are_not_judged_and_the_worst_reason_comes_first():
     assert judge({})["verdict"] == "ok"
-    out = judge({"iou_final": 0.7, "torso_turn_deg": 170.0, "notes": ["the fit was not applied"]})
+    out = judge({"iou_final": 0.65, "torso_turn_deg": 170.0, "notes": ["a doubtful note"], "info": ["said only"]})
     assert out["verdict"] == "failed" and "upside down" in out["reasons"][0] and len(out["reasons"]) == 3
-    assert "notes" not in out["figures"]
+    assert "notes" not in out["figures"] and out["notes"] == ["said only"]
 
 
 def test_figures_of_reads_the_stage_reports():
@@ -36,10 +38,13 @@ def test_figures_of_reads_the_stage_reports():
            "checks": {"stretched_share": 0.5}}
     fig = figures_of(photo, fit, torso_turn=10.0)
     assert fig["reprojection_rel"] == pytest.approx(0.05) and fig["unseen"] == ["left leg"]
-    assert "stretched_share" not in fig  # a refused fit's figures are not the output's
+    assert any("from the body prior: left leg" in n for n in fig["info"])
+    assert not figures_of({**photo, "cut_off": ["feet"]}, None)["info"]  # feet or an arm out of frame: common
     out = judge(fig)
-    assert out["verdict"] == "doubtful" and any("not applied" in r for r in out["reasons"])
-    assert figures_of(None, None) == {"notes": []}
+    # unsure detection: doubtful; the refused fit and the unseen leg are said, not judged
+    assert out["verdict"] == "doubtful" and len(out["reasons"]) == 1 and "unsure" in out["reasons"][0]
+    assert any("not applied" in n for n in out["notes"]) and "info" not in out["figures"]
+    assert figures_of(None, None) == {"notes": [], "info": []}
 
 
 def test_torso_direction_by_hand():

@@ -21,7 +21,7 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     pick_person(people, None, args.image)  # nobody found: the error that names the image
     files = write_detections(args.out, image, people, overlay=not args.no_overlay)
     print(f"{args.image}: {len(people)} {'person' if len(people) == 1 else 'people'} in {seconds:.2f} s "
-          "(surest first: detection score x pose presence; --person-index picks one downstream)")
+          "(sure reads first, largest first among them; --person-index picks one downstream)")
     for k, p in enumerate(people):
         cut = missing_parts(p)
         print(f"  person {k}: confidence {confidence(p):.2f} (detection score {p.score:.2f}, pose presence "
@@ -48,8 +48,8 @@ def add_parsers(sub) -> None:
                        "fetched once, see `mgt fetch-models`). Writes, in --out: keypoints.json (MediaPipe-33, "
                        "normalised, with world landmarks, scores and the parts cut off by the border), "
                        "keypoints_openpose.json (BODY_25), keypoints_coco.json (COCO-17), mask_K.png per person "
-                       "and overlay.png. People are ordered surest first (detection score x pose presence, then size); "
-                       "`mgt fit-body --person-index K` picks one.")
+                       "and overlay.png. People are ordered sure reads first (detection score x pose presence "
+                       ">= 0.75), largest first among them; `mgt fit-body --person-index K` picks one.")
     d.add_argument("image", help="input photo (PNG/JPEG/...)")
     d.add_argument("--out", type=output_folder, required=True, help="output folder")
     d.add_argument("--max-people", type=positive_int, default=4, help="stop after this many (default: %(default)s)")

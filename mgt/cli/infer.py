@@ -30,17 +30,33 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     recon = Reconstructor.from_pretrained(args.weights, normal_weights=args.normal_weights)
     out = recon.reconstruct(args.image, args.body, camera=args.camera, mask=args.mask, refine=args.refine,
                             normals=args.normals, fit=args.mask is not None and not args.no_fit,
-                            keypoints=args.keypoints)
+                            keypoints=args.keypoints, fit_cfg=_fit_config(args, None))
     files = out.save(args.out, image=args.image, mask=args.mask, overlay=not args.no_overlay)
     _print_result(args, out, files)
     return _exit_code(args, out)
 
 
+def _fit_config(args: argparse.Namespace, base):
+    """The fit's ``ImageFitConfig``: ``base`` (None: the defaults) with ``--depth-uncertainty``."""
+    if args.depth_uncertainty is None:
+        return base
+    from dataclasses import replace
+
+    from mgt.fitting.image_fit import ImageFitConfig
+
+    return replace(base if base is not None else ImageFitConfig(), depth_sigma_rel=args.depth_uncertainty)
+
+
 def _cmd_reconstruct_photo(args: argparse.Namespace) -> int:
     from mgt.inference.pipeline import PhotoPipeline
 
+    fit_cfg = None
+    if args.depth_uncertainty is not None:  # (mgt.inference.photo loads torch: only then, before the fork)
+        from mgt.inference.photo import photo_fit_config
+
+        fit_cfg = _fit_config(args, photo_fit_config())
     pipe = PhotoPipeline(args.weights, normal_weights=args.normal_weights, fit=not args.no_fit,
-                         refine=args.refine)
+                         refine=args.refine, fit_cfg=fit_cfg)
     try:
         out = pipe.run(args.image, camera=args.camera, mask=args.mask, keypoints=args.keypoints,
                        person_index=args.person_index, phenotype=args.phenotype, normals=args.normals)
@@ -161,6 +177,11 @@ def add_parsers(sub) -> None:
                     "trusted more than the shipped estimator's: weaker smoothness and position priors "
                     "(RefineConfig.for_given_map)")
     rc.add_argument("--normal-weights", default=None, help="normal-estimator weights (default: the shipped ones)")
+    rc.add_argument("--depth-uncertainty", type=positive_float, default=None, metavar="REL",
+                    help="how far off the body's distance from the camera may be, relative (default 0.03: a good "
+                    "estimator's). The fit to the mask never takes depth from how much garment the outline covers: "
+                    "only the keypoints and the person's height in the image move it, within this prior; raise it "
+                    "(e.g. 0.1) for an estimate whose size in the image is visibly off")
     rc.add_argument("--strict", action="store_true",
                     help="exit with code 3 when the result's verdict is 'failed' (the report's \"verdict\": each "
                     "stage's figures and the reasons; doubtful and failed results are always printed as warnings)")

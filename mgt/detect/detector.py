@@ -3,9 +3,10 @@
 ``PoseDetector`` holds the two LiteRT interpreters (built once, ~0.1 s); ``detect_people`` finds several people
 with a single-person-per-pass loop: detect on the letter-boxed image, run the landmark model on each new
 detection's ROI, paint the found people out (their masks, dilated, filled with grey) and detect again, until
-nothing new appears or ``max_people`` are found. People come out surest first (``rank_people``: detection score
-times pose presence, with a small bonus for size), not by mask area: a large false positive in a crowd (score
-0.51) must not outrank the person the photo is of; detections below ``MIN_CONFIDENCE`` are dropped.
+nothing new appears or ``max_people`` are found. People come out sure ones first (``rank_people``: detection score
+times pose presence at least ``SURE_CONFIDENCE``, largest first among them), then the unsure ones: a large false
+positive in a crowd (score 0.51) must not outrank the person the photo is of; reads below ``MIN_CONFIDENCE`` are
+dropped.
 """
 
 from __future__ import annotations
@@ -29,7 +30,10 @@ MIN_DETECTION_SCORE = 0.5
 MIN_PRESENCE = 0.5  # the landmark model's "a pose is in this ROI" probability
 MASK_THRESHOLD = 0.5
 MIN_CONFIDENCE = 0.3  # score x presence below this: dropped (unless it is the only read, see ``rank_people``)
-AREA_BONUS = 0.1  # the ranking's tie-breaker: this much confidence for the largest mask, less for smaller ones
+# sure reads (score x presence at least this) come first, largest first among them: the photo is of its largest
+# sure person. Measured: real people read 0.62-0.97 (the detector's score varies more than their size does: a
+# decoy 0.96 at half the size of the main person's 0.86), the press photo's crowd false positive 0.51
+SURE_CONFIDENCE = 0.75
 COVER_THRESHOLD = 0.3  # a pixel this likely a found person's is theirs when looking for the next person
 # The mirror check: the landmarks read from the mirrored image (mapped back) disagree with the direct ones when the
 # median landmark lies further apart than this fraction of the person's landmark-box height (agreeing reads differ
@@ -409,18 +413,18 @@ def confidence(person: Person) -> float:
     return float((person.score if person.score > 0 else 0.5) * person.presence)
 
 
-def rank_people(people: list[Person], min_confidence: float = MIN_CONFIDENCE) -> list[Person]:
-    """``people`` surest first: by ``confidence`` plus ``AREA_BONUS`` times the mask area over the largest one's
-    (two equally sure people: the larger first). People below ``min_confidence`` are dropped, except that the
-    surest one always stays (a lone unsure read is reported as such, not hidden)."""
+def rank_people(people: list[Person], min_confidence: float = MIN_CONFIDENCE,
+                sure: float = SURE_CONFIDENCE) -> list[Person]:
+    """``people`` in the order a photo's subject is looked for: the sure reads (``confidence`` >= ``sure``)
+    largest first, then the unsure ones surest first (a large false positive in a crowd never outranks a sure
+    person; of two sure people the larger is the photo's subject). Reads below ``min_confidence`` are dropped,
+    except that the first always stays (a lone unsure read is reported as such, not hidden)."""
     if not people:
         return []
-    areas = [p.area() for p in people]
-    top = max(max(areas), 1)
-    keys = [confidence(p) + AREA_BONUS * a / top for p, a in zip(people, areas, strict=True)]
-    order = sorted(range(len(people)), key=lambda k: -keys[k])
-    ranked = [people[k] for k in order]
-    return [ranked[0]] + [p for p in ranked[1:] if confidence(p) >= min_confidence]
+    conf = [confidence(p) for p in people]
+    keys = [(0, -p.area()) if c >= sure else (1, -c) for p, c in zip(people, conf, strict=True)]
+    order = sorted(range(len(people)), key=lambda k: keys[k])
+    return [people[order[0]]] + [people[k] for k in order[1:] if conf[k] >= min_confidence]
 
 
 def track_person(image, detector: PoseDetector, previous: Person | None = None, person_index: int = 0,

@@ -114,17 +114,26 @@ class ImageFitConfig:
     # Off: a network output too wide somewhere (a shape error, not depth) was pushed away (accurate-estimator test
     # sample 5: Chamfer without ICP 3.41 -> 4.40 cm with it, 3.44 without)
     depth_from_outside: bool = False
-    # the prior's width: a generic estimator's depth uncertainty (keypoints move the depth within it; accurate-
-    # estimator test 0-5 without keypoints: the same as 0.03; default test 0-5 with keypoints: 9.6 cm Chamfer
-    # without ICP vs 18.2 with 0.03, the network's 20.0)
-    depth_sigma_rel: float = 0.25
+    # the prior's width: the body estimate's depth uncertainty, relative (a good estimator's, ~3 %; raise it for an
+    # estimate whose projected size is off: the generator's default estimator, 5-15 % depth error, is best served
+    # by ~0.1, docs/experiments.md 2026-12-23)
+    depth_sigma_rel: float = 0.03
+    # the one silhouette figure that clothing hardly changes: the person's height in the image (head to soles; a
+    # coat or dress widens the mask, it does not lengthen it). Where the mask touches neither the top nor the bottom
+    # border, the ``height`` term pulls the vertical extent of the network's own shape (without the fit's offsets and
+    # limb turns), moved by the fit's translation, to the mask's:
+    # ``height_weight * 9 rho(r^2)`` with ``r = (h_mesh / h_mask - 1) / height_sigma_rel`` and rho Geman-McClure at 3
+    # (quadratic near 0, bounded); it moves the depth (neither the offsets nor the limbs can meet it by stretching or
+    # bending). Its noise (hair, shoes, the estimate's limb angles) is ~3 %, as large as a good estimate's depth error
+    height_weight: float = 1.0
+    height_sigma_rel: float = 0.03
     depth_weight: float = 1.0
     # "never worse" beyond the IoU (habit 9): the fit is refused, and the network's output kept, when it moves the
     # centroid along the ray by more than ``max_depth_change_rel`` of its distance, changes the size (RMS radius)
     # outside ``scale_range``, stretches more than ``max_stretched_share`` of the faces by an edge over
     # ``stretch_ratio`` times the network's length, or worsens the keypoint reprojection by more than
     # ``max_keypoint_worsening_px`` (pixels of the input image)
-    max_depth_change_rel: float = 0.1
+    max_depth_change_rel: float = 0.3
     scale_range: tuple[float, float] = (0.8, 1.35)
     stretch_ratio: float = 3.0
     # the ``stretch`` term: every edge longer than ``stretch_free`` times its length in the network's output costs
@@ -155,6 +164,7 @@ class ImageFitConfig:
         if not self.stretch_free >= 1:
             raise ValueError("stretch_free must be >= 1")
         for name in ("robust_px", "translation_robust_px", "offset_scale_m", "max_translation_m", "depth_sigma_rel",
+                     "height_sigma_rel",
                      "max_depth_change_rel", "stretch_ratio", "max_keypoint_worsening_px"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
@@ -165,7 +175,8 @@ class ImageFitConfig:
         if not 0 <= self.max_stretched_share <= 1:
             raise ValueError("max_stretched_share must be in [0, 1]")
         for name in ("rigid_weight", "outside_weight", "outline_weight", "cover_weight", "keypoint_weight",
-                     "smooth_weight", "offset_weight", "pose_weight", "depth_weight", "stretch_weight"):
+                     "smooth_weight", "offset_weight", "pose_weight", "depth_weight", "stretch_weight",
+                     "height_weight"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name} must be >= 0")
 
@@ -463,9 +474,16 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
     centre = -cam.R.T @ cam.t  # the camera centre, world coordinates
     ray = depth_sigma = None
     if cfg.keep_depth:
-        to_mesh = v0.mean(0) - centre
-        depth_sigma = cfg.depth_sigma_rel * float(np.linalg.norm(to_mesh))
-        ray = torch.from_numpy(to_mesh / max(np.linalg.norm(to_mesh), 1e-9))
+        # "depth" is along the camera's optical axis: a pinhole image scales with 1 / z_camera, and a move across
+        # the axis only shifts it (the ray through the centroid is not enough: a move across that ray that changes
+        # z_camera still rescales an off-centre body, and a size term then pulls the mesh sideways to do it)
+        axis = np.asarray(cam.R, dtype=np.float64)[2]  # the camera's z axis in world coordinates
+        depth_sigma = cfg.depth_sigma_rel * max(float((v0.mean(0) - centre) @ axis), 1e-3)
+        ray = torch.from_numpy(axis.copy())
+    height = None
+    rows_in = np.nonzero(m.any(axis=1))[0]
+    if cfg.keep_depth and cfg.height_weight > 0 and len(rows_in) and rows_in[0] > 0 and rows_in[-1] < m.shape[0] - 1:
+        height = {"px": float(max(rows_in[-1] - rows_in[0], 1))}  # first to last row centre, as the mesh's extent
     stretch = None
     if cfg.stretch_weight > 0 and operators.edges is not None and len(operators.edges):
         e = operators.edges
@@ -506,9 +524,12 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
         """The energy's parts at vertices ``v``; ``d`` / ``lap_d``: the offsets and their Laplacian when known."""
         s2 = robust["s"]
         v_kp = v
-        if ray is not None:  # the silhouette cannot tell depth: no gradient along the ray through the centroid
-            along = (trans @ ray) * ray
-            v = v - along + along.detach()
+        if ray is not None:  # the silhouette cannot tell depth: no gradient along the ray through the centroid,
+            along = (trans @ ray) * ray  # neither for the translation nor for the offsets (off-centre vertices
+            v = v - along + along.detach()  # brought nearer spread out in the image: a garment would pull them)
+            if d is not None:
+                along_d = (d @ ray)[:, None] * ray
+                v = v - along_d + along_d.detach()
         uv, _ = project(v, K, R, tc, min_depth=1e-3)
         uv_out = project(v_kp, K, R, tc, min_depth=1e-3)[0] if ray is not None and cfg.depth_from_outside else uv
         out = {"outside": geman_mcclure(_sample_map(sil_state.dist_out, uv_out) ** 2, s2).mean()}
@@ -545,12 +566,23 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
             out["stretch"] = (torch.relu(ratio - cfg.stretch_free) ** 2).sum()
         if ray is not None:
             out["depth"] = ((trans @ ray) / depth_sigma) ** 2
+        if height is not None:
+            # the network's own shape (no offsets, no turned limbs: they would meet the height by bending) moved by
+            # the translation: this term moves only the placement, in practice the depth
+            rows = project(base + trans, K, R, tc, min_depth=1e-3)[0][:, 1]
+            # the extreme vertices themselves (a soft maximum over the flat soles' many vertices sits pixels beyond)
+            extent = rows.max() - rows.min()
+            # robust (Geman-McClure at 3 sigma): a mask whose height is not the person's (a raised object, a
+            # second person below) cannot drag the depth far
+            r2 = (extent / height["px"] - 1.0) ** 2 / cfg.height_sigma_rel ** 2
+            out["height"] = 9.0 * geman_mcclure(r2, 3.0)
         return out
 
     weights = {"outside": cfg.outside_weight, "outline": cfg.outline_weight, "cover": cfg.cover_weight,
                "keypoints": cfg.keypoint_weight,
                "smooth": cfg.smooth_weight, "offset": cfg.offset_weight, "rigid": cfg.rigid_weight,
-               "pose": cfg.pose_weight, "depth": cfg.depth_weight, "stretch": cfg.stretch_weight}
+               "pose": cfg.pose_weight, "depth": cfg.depth_weight, "stretch": cfg.stretch_weight,
+               "height": cfg.height_weight}
 
     image_terms = ("outside", "outline", "cover", "keypoints")
 
@@ -663,6 +695,14 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
     iou_after = iou(silhouette(fitted, f, cam)[0], m)
     moved = float(np.linalg.norm(trans.detach().numpy()))
     checks = _checks(v0, fitted, f, centre, cfg, keypoints, regressor, camera)
+    uv0, z0 = camera.project(v0)  # the share of the mesh the image does not show (cut off by the frame)
+    checks["outside_image_share"] = float(np.mean((z0 <= 0) | (uv0[:, 0] < -0.5) | (uv0[:, 1] < -0.5)
+                                                  | (uv0[:, 0] > camera.width - 0.5)
+                                                  | (uv0[:, 1] > camera.height - 0.5)))
+    if height is not None:  # the network's own shape, placed: still taller / shorter than the person in the image?
+        with torch.no_grad():
+            r = project(base + trans, K, R, tc, min_depth=1e-3)[0][:, 1]
+        checks["height_ratio"] = float((r.max() - r.min()) / height["px"])
     reason = None
     if iou_after <= iou_before + cfg.min_iou_gain:
         reason = f"the silhouette IoU did not improve ({iou_before:.4f} -> {iou_after:.4f}); kept the network's output"

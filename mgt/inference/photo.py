@@ -127,6 +127,18 @@ def photo_body(body_model, image: np.ndarray, people: list, camera=None, person_
         fit_body_cfg = FitConfig(refine_silhouette=False, fit_phenotype=phenotype is None)
     params, info = fit_body(kp, cam, body_model, mask=m, cfg=fit_body_cfg, name=name, world=world,
                             phenotype=phenotype)
+    turn = torso_turn(body_model, params, cam, kp)
+    refit = None
+    if turn is not None and turn > MAX_TORSO_TURN_DEG:
+        # upside down or folded against the keypoints' own torso (seen on a waist-up press photo): fit again on the
+        # 2D keypoints alone (the world landmarks of a cut-off person are the likeliest culprit), keep it if upright
+        params2, info2 = fit_body(kp, cam, body_model, mask=m, cfg=fit_body_cfg, name=name, world=None,
+                                  phenotype=phenotype)
+        turn2 = torso_turn(body_model, params2, cam, kp)
+        refit = {"torso_turn_deg": turn, "refit_torso_turn_deg": turn2, "kept": "refit" if turn2 is not None and
+                 turn2 < turn else "first"}
+        if refit["kept"] == "refit":
+            params, info, turn = params2, info2, turn2
     t_fit_body = time.perf_counter() - t0
     report = {
         "people_found": len(people), "person_index": k, "detection_score": person.score,
@@ -135,11 +147,29 @@ def photo_body(body_model, image: np.ndarray, people: list, camera=None, person_
         "mask_source": "given" if mask is not None else "detected",
         "keypoint_source": "given" if keypoints is not None else "detected",
         "body_fit": {"keypoints_used": info.get("keypoints_used"), "reprojection_px": info.get("reprojection_px"),
-                     "depth_m": info.get("depth_m")},
+                     "depth_m": info.get("depth_m"), "torso_turn_deg": turn, "upright_refit": refit},
     }
     return PhotoBody(camera=cam, people=people, keypoints=kp, mask=m, params=params,
                      report=report, seconds={"detect": detect_s, "fit_body": t_fit_body},
                      body_model=body_model.name)
+
+
+MAX_TORSO_TURN_DEG = 90.0  # a fitted torso turned farther from the detected keypoints' one is fitted again
+
+
+def torso_turn(body_model, params, camera, keypoints: np.ndarray) -> float | None:
+    """Degrees between the fitted body's torso direction in the image and that of the keypoints (17, 3) it was
+    fitted to (``mgt.inference.verdict.torso_direction``, over the joints the keypoints show): ~180 upside down."""
+    import torch
+
+    from mgt.inference.verdict import torso_direction, turn_deg
+
+    with torch.no_grad():
+        vertices = body_model.pose(params)[0].double().numpy()
+    joints = np.asarray(body_model.keypoint_regressor(), dtype=np.float64) @ vertices  # (17, 3)
+    uv, _ = camera.project(joints)
+    seen = np.asarray(keypoints)[:, 2] > 0
+    return turn_deg(torso_direction(np.c_[uv, seen.astype(np.float64)]), torso_direction(keypoints))
 
 
 def _person_size(keypoints: np.ndarray, mask: np.ndarray) -> float:

@@ -190,7 +190,7 @@ class PhotoPipeline:
         out = replace(out, timings=timings, photo=report,
                       photo_inputs={"people": front.people, "params": front.params, "keypoints": front.keypoints,
                                     "mask": front.mask, "image": img})
-        return with_verdict(out, _torso_turn(recon.body_model, verts, front.camera, front.keypoints))
+        return with_verdict(out, front.report["body_fit"].get("torso_turn_deg"))
 
     def save(self, out, out_dir, overlay: bool = True) -> dict:
         """Write ``run``'s result into ``out_dir``: the meshes (OBJ, PLY, GLB with vertex colours), the overlay PNG,
@@ -210,18 +210,6 @@ class PhotoPipeline:
         det = write_detections(out_dir / "detect", image, inputs["people"], overlay=overlay)
         files.update({f"detect {k}": v for k, v in det.items() if k in ("keypoints", "overlay")})
         return files
-
-
-def _torso_turn(body_model, vertices: np.ndarray, camera, keypoints: np.ndarray) -> float | None:
-    """Degrees between the fitted body's torso direction in the image and the detected keypoints' one
-    (``mgt.inference.verdict.torso_direction``): about 180 for a body fitted upside down."""
-    from mgt.inference.verdict import torso_direction, turn_deg
-
-    joints = np.asarray(body_model.keypoint_regressor(), dtype=np.float64) @ vertices  # (17, 3)
-    uv, _ = camera.project(joints)
-    seen = np.asarray(keypoints)[:, 2] > 0
-    fitted = np.c_[uv, seen.astype(np.float64)]  # the same joints as the detected direction uses
-    return turn_deg(torso_direction(fitted), torso_direction(keypoints))
 
 
 def _phenotype(phenotype, body_model):
