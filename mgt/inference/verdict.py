@@ -142,7 +142,9 @@ def figures_of(photo: dict | None, fit: dict | None, torso_turn: float | None = 
             for key in ("depth_change_m", "depth_change_rel", "scale", "stretched_share"):
                 if key in checks:
                     out[key] = checks[key]
-        if checks.get("outside_image_share") is not None:
+        if checks.get("outside_image_share") is not None and photo is not None:
+            # judged for a body fitted to the photo (the unseen part is the prior's guess); a given body estimate
+            # brings its own (on the generator's crops, judging it flagged 16 of 93 good outputs)
             out["outside_image_share"] = checks["outside_image_share"]
         if checks.get("height_ratio") is not None:
             out["height_mismatch"] = abs(float(checks["height_ratio"]) - 1.0)
