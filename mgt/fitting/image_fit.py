@@ -118,6 +118,10 @@ class ImageFitConfig:
     # estimate whose projected size is off: the generator's default estimator, 5-15 % depth error, is best served
     # by ~0.1, docs/experiments.md 2026-12-23)
     depth_sigma_rel: float = 0.03
+    # the prior is quadratic near 0 and, beyond ``depth_robust`` sigmas, bounded (Geman-McClure; 0: quadratic): a
+    # small disagreement of the height with the estimate (noise: hair, shoes, limb angles) leaves the depth nearly
+    # as it was; a large one (the estimate's projected size plainly wrong) moves it as far as the evidence says
+    depth_robust: float = 2.0
     # the one silhouette figure that clothing hardly changes: the person's height in the image (head to soles; a
     # coat or dress widens the mask, it does not lengthen it). Where the mask touches neither the top nor the bottom
     # border, the ``height`` term pulls the vertical extent of the network's own shape (without the fit's offsets and
@@ -168,6 +172,8 @@ class ImageFitConfig:
                      "max_depth_change_rel", "stretch_ratio", "max_keypoint_worsening_px"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
+        if not self.depth_robust >= 0:
+            raise ValueError("depth_robust must be >= 0 (0: a quadratic prior)")
         if not self.pose_robust_px >= 0:
             raise ValueError("pose_robust_px must be >= 0 (0: robust_px)")
         if self.pose_iters < 0:
@@ -565,7 +571,9 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
             ratio = (v_kp[e[:, 0]] - v_kp[e[:, 1]]).norm(dim=1) / stretch["length"]
             out["stretch"] = (torch.relu(ratio - cfg.stretch_free) ** 2).sum()
         if ray is not None:
-            out["depth"] = ((trans @ ray) / depth_sigma) ** 2
+            r2 = ((trans @ ray) / depth_sigma) ** 2
+            c = cfg.depth_robust
+            out["depth"] = r2 if c <= 0 else c * c * geman_mcclure(r2, c)
         if height is not None:
             # the network's own shape (no offsets, no turned limbs: they would meet the height by bending) moved by
             # the translation: this term moves only the placement, in practice the depth
