@@ -22,21 +22,25 @@ def _upright(body, sign: float = 1.0):
 
 def test_an_upside_down_body_fit_is_fitted_again_without_world_landmarks(body, monkeypatch):
     from mgt.detect.detector import Person
+    from mgt.fitting.fit import body_keypoints
     from mgt.inference import photo
     from mgt.inference.inputs import read_camera
 
     cam = read_camera(None, 256, 256)
     up, down = _upright(body, 1.0), _upright(body, -1.0)
     with torch.no_grad():
-        joints = np.asarray(body.keypoint_regressor()) @ body.pose(up)[0].double().numpy()
-    uv, _ = cam.project(joints)
+        joints = {k: body_keypoints(body, p)[0].numpy() for k, p in (("up", up), ("down", down))}
+    uv, _ = cam.project(joints["up"])
     kp = np.c_[uv, np.ones(17)]
-    assert photo.torso_turn(body, up, cam, kp) < 5 and photo.torso_turn(body, down, cam, kp) > 170
+    assert photo.torso_turn(joints["up"], cam, kp) < 5 and photo.torso_turn(joints["down"], cam, kp) > 170
     calls = []
+
+    def info(which):
+        return {"keypoints_used": 17, "reprojection_px": 1.0, "depth_m": 3.0, "keypoints3d": joints[which].tolist()}
 
     def fake_fit_body(keypoints, camera, body_model, world=None, **kw):
         calls.append(world)
-        return (down if len(calls) == 1 else up), {"keypoints_used": 17, "reprojection_px": 1.0, "depth_m": 3.0}
+        return (down, info("down")) if len(calls) == 1 else (up, info("up"))
 
     import mgt.fitting.fit
 
@@ -54,6 +58,6 @@ def test_an_upside_down_body_fit_is_fitted_again_without_world_landmarks(body, m
     assert fit["torso_turn_deg"] < 5 and fit["upright_refit"]["kept"] == "refit"
     assert fit["upright_refit"]["torso_turn_deg"] > 170
     calls.clear()
-    monkeypatch.setattr(mgt.fitting.fit, "fit_body", lambda *a, **k: (calls.append(1) or up, {"keypoints_used": 17}))
+    monkeypatch.setattr(mgt.fitting.fit, "fit_body", lambda *a, **k: (calls.append(1) or up, info("up")))
     front = photo.photo_body(body, image, [person], keypoints=kp)
     assert len(calls) == 1 and front.report["body_fit"]["upright_refit"] is None  # upright at once: one fit

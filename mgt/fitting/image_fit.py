@@ -31,10 +31,11 @@ against the priors):
   squared size over ``offset_scale_m``, ``rigid``: squared offset differences along face and hand edges; the
   depth component of the offsets is only regularised.
 
-What the image cannot tell stays as it was (``keep_depth``): the silhouette terms move the translation only across
-the camera ray through the mesh's centroid; along that ray (depth, and so the projected size) only the keypoints
-move it, against a ``depth`` prior of ``depth_sigma_rel`` times the distance. Without this a garment's silhouette
-(a coat, a dress) pulled the whole mesh toward the camera to cover more pixels.
+What the image cannot tell stays as it was (``keep_depth``): the silhouette terms move the translation and the
+offsets only across the camera's optical axis; along it (depth, and so the projected size) only the keypoints and
+the ``height`` term (the person's height in the image, which clothing hardly changes) move it, against a ``depth``
+prior of ``depth_sigma_rel`` times the distance, bounded beyond ``depth_robust`` sigmas. Without this a garment's
+silhouette (a coat, a dress) pulled the whole mesh toward the camera to cover more pixels.
 
 The fit checks its own result (habit 9): when the silhouette IoU against the mask does not improve by
 ``min_iou_gain``, or the result fails one of the checks beyond the IoU (``report["checks"]``, figures of
@@ -105,15 +106,11 @@ class ImageFitConfig:
     min_start_iou: float = 0.2  # a mask overlapping the reconstruction less than this is not its person's
     max_translation_m: float = 1.5  # a fit that moves the mesh farther is refused (a wrong mask or camera)
     # depth and overall size are what a silhouette cannot tell (a coat or dress covers more pixels when the mesh
-    # comes nearer): with ``keep_depth`` the silhouette terms move the translation only across the camera ray
-    # through the mesh's centroid; along it, only the keypoints move it, against a prior of ``depth_sigma_rel``
-    # times the mesh's distance (the estimate's own uncertainty). Off: the translation follows the silhouette too
+    # comes nearer): with ``keep_depth`` the silhouette terms move the mesh only across the camera's optical axis;
+    # along it, only the keypoints and the height move it, against a prior of ``depth_sigma_rel`` times the mesh's
+    # distance (the estimate's own uncertainty). Off: the translation follows the silhouette too
     # (before 2026-12-23; a child pulled 42 cm toward the camera on a hold-out, docs/experiments.md)
     keep_depth: bool = True
-    # with ``keep_depth``: let the ``outside`` term (mesh pixels outside the mask) move the mesh along the ray too.
-    # Off: a network output too wide somewhere (a shape error, not depth) was pushed away (accurate-estimator test
-    # sample 5: Chamfer without ICP 3.41 -> 4.40 cm with it, 3.44 without)
-    depth_from_outside: bool = False
     # the prior's width: the body estimate's depth uncertainty, relative (a good estimator's, ~3 %; raise it for an
     # estimate whose projected size is off: the generator's default estimator, 5-15 % depth error, is best served
     # by ~0.1, docs/experiments.md 2026-12-23)
@@ -525,20 +522,26 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
     def current() -> torch.Tensor:
         return current_posed() + trans + offsets()
 
+    def placed_height() -> torch.Tensor:
+        """The vertical extent in pixels of the network's own shape (no offsets, no turned limbs: they would meet
+        the height by bending) moved by the translation, between its extreme vertices (a soft maximum over the flat
+        soles' many vertices sits pixels beyond): what the ``height`` term compares with the mask's."""
+        rows = project(base + trans, K, R, tc, min_depth=1e-3)[0][:, 1]
+        return rows.max() - rows.min()
+
     def terms(v: torch.Tensor, with_shape: bool, d: torch.Tensor | None = None,
               lap_d: torch.Tensor | None = None) -> dict:
         """The energy's parts at vertices ``v``; ``d`` / ``lap_d``: the offsets and their Laplacian when known."""
         s2 = robust["s"]
         v_kp = v
-        if ray is not None:  # the silhouette cannot tell depth: no gradient along the ray through the centroid,
+        if ray is not None:  # the silhouette cannot tell depth: no gradient along the optical axis (``ray``),
             along = (trans @ ray) * ray  # neither for the translation nor for the offsets (off-centre vertices
             v = v - along + along.detach()  # brought nearer spread out in the image: a garment would pull them)
             if d is not None:
                 along_d = (d @ ray)[:, None] * ray
                 v = v - along_d + along_d.detach()
         uv, _ = project(v, K, R, tc, min_depth=1e-3)
-        uv_out = project(v_kp, K, R, tc, min_depth=1e-3)[0] if ray is not None and cfg.depth_from_outside else uv
-        out = {"outside": geman_mcclure(_sample_map(sil_state.dist_out, uv_out) ** 2, s2).mean()}
+        out = {"outside": geman_mcclure(_sample_map(sil_state.dist_out, uv) ** 2, s2).mean()}
         if len(sil_state.rim):
             out["outline"] = geman_mcclure(_sample_map(sil_state.sdf, uv[sil_state.rim]) ** 2, s2).mean()
         else:
@@ -575,14 +578,9 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
             c = cfg.depth_robust
             out["depth"] = r2 if c <= 0 else c * c * geman_mcclure(r2, c)
         if height is not None:
-            # the network's own shape (no offsets, no turned limbs: they would meet the height by bending) moved by
-            # the translation: this term moves only the placement, in practice the depth
-            rows = project(base + trans, K, R, tc, min_depth=1e-3)[0][:, 1]
-            # the extreme vertices themselves (a soft maximum over the flat soles' many vertices sits pixels beyond)
-            extent = rows.max() - rows.min()
             # robust (Geman-McClure at 3 sigma): a mask whose height is not the person's (a raised object, a
             # second person below) cannot drag the depth far
-            r2 = (extent / height["px"] - 1.0) ** 2 / cfg.height_sigma_rel ** 2
+            r2 = (placed_height() / height["px"] - 1.0) ** 2 / cfg.height_sigma_rel ** 2
             out["height"] = 9.0 * geman_mcclure(r2, 3.0)
         return out
 
@@ -709,8 +707,7 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
                                                   | (uv0[:, 1] > camera.height - 0.5)))
     if height is not None:  # the network's own shape, placed: still taller / shorter than the person in the image?
         with torch.no_grad():
-            r = project(base + trans, K, R, tc, min_depth=1e-3)[0][:, 1]
-        checks["height_ratio"] = float((r.max() - r.min()) / height["px"])
+            checks["height_ratio"] = float(placed_height() / height["px"])
     reason = None
     if iou_after <= iou_before + cfg.min_iou_gain:
         reason = f"the silhouette IoU did not improve ({iou_before:.4f} -> {iou_after:.4f}); kept the network's output"

@@ -88,10 +88,10 @@ class Reconstruction:
         return self.save_arrays(out_dir, img, m, formats=formats, overlay=overlay, stem=stem)
 
     def save_arrays(self, out_dir: str | Path, image: np.ndarray | None = None, mask: np.ndarray | None = None,
-                    formats=("obj", "ply", "glb"), overlay: bool = True, stem: str = "reconstruction",
-                    report_extra: dict | None = None) -> dict[str, Path]:
+                    formats=("obj", "ply", "glb"), overlay: bool = True,
+                    stem: str = "reconstruction") -> dict[str, Path]:
         """``save`` with the image (H, W, 3) uint8 and mask (H, W) bool already read (``mgt.io.read_image`` /
-        ``read_mask``); ``report_extra``: more top-level keys for the report JSON (e.g. the verdict)."""
+        ``read_mask``)."""
         from concurrent.futures import ThreadPoolExecutor
 
         from mgt.inference.export import save_colored_mesh
@@ -123,7 +123,6 @@ class Reconstruction:
             report["photo"] = self.photo
         if self.verdict is not None:
             report["verdict"] = self.verdict
-        report.update(report_extra or {})
         files["report"] = atomic_write(out_dir / f"{stem}.json",
                                        lambda tmp: Path(tmp).write_text(json.dumps(report, indent=2)))
         return files
@@ -247,18 +246,14 @@ class Reconstructor:
         Every input is read and checked once, here.
         """
         t0 = time.perf_counter()
-        img = read_image(image)
-        h, w = img.shape[:2]
-        cam = read_camera(camera, w, h)
-        m = read_mask(mask, (h, w))
+        img, cam, m = self._read_image(image, camera, mask)
         if fit is None:
             fit = m is not None
         if fit and m is None:
             raise ValueError("fit: needs a person mask (mask=...)")
         kp = self._keypoints(keypoints, cam) if fit and keypoints is not None else None
         target = self._normal_map(normals, img.shape[:2]) if normals is not None else None
-        verts = body_vertices(body, self.body_model, name="body")
-        check_body_in_view(verts, cam, name="body")
+        verts = self._read_body(body, cam, name="body")
         m_net, t_detect = m, None
         if m is None and self.needs_mask:
             t1 = time.perf_counter()
@@ -393,15 +388,24 @@ class Reconstructor:
         A network that reads the person mask (``needs_mask``) needs ``mask`` here (``body_masks.find`` finds the
         detected person a body lies on)."""
         t0 = time.perf_counter()
-        img = read_image(image)
-        h, w = img.shape[:2]
-        cam = read_camera(camera, w, h)
-        m = read_mask(mask, (h, w))
-        verts = body_vertices(body, self.body_model, name=name)
-        check_body_in_view(verts, cam, name=name)
+        img, cam, m = self._read_image(image, camera, mask)
+        verts = self._read_body(body, cam, name=name)
         if m is None and self.needs_mask:
             raise ValueError(f"{name}: this network reads the person mask (model.mask_input): give a mask")
         return self._prepare_arrays(img, cam, verts, m, t_read=time.perf_counter() - t0)
+
+    @staticmethod
+    def _read_image(image, camera, mask) -> tuple[np.ndarray, Camera, np.ndarray | None]:
+        """The public boundary's readers: image (H, W, 3) uint8, its ``Camera``, the mask (H, W) bool or None."""
+        img = read_image(image)
+        h, w = img.shape[:2]
+        return img, read_camera(camera, w, h), read_mask(mask, (h, w))
+
+    def _read_body(self, body, camera: Camera, name: str) -> np.ndarray:
+        """(n, 3) float64 vertices of any body input, checked to lie in front of ``camera``."""
+        verts = body_vertices(body, self.body_model, name=name)
+        check_body_in_view(verts, camera, name=name)
+        return verts
 
     def _prepare_arrays(self, img: np.ndarray, cam: Camera, verts: np.ndarray, mask: np.ndarray | None,
                         t_read: float = 0.0) -> dict:

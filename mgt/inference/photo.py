@@ -127,14 +127,14 @@ def photo_body(body_model, image: np.ndarray, people: list, camera=None, person_
         fit_body_cfg = FitConfig(refine_silhouette=False, fit_phenotype=phenotype is None)
     params, info = fit_body(kp, cam, body_model, mask=m, cfg=fit_body_cfg, name=name, world=world,
                             phenotype=phenotype)
-    turn = torso_turn(body_model, params, cam, kp)
+    turn = torso_turn(info["keypoints3d"], cam, kp)
     refit = None
     if turn is not None and turn > MAX_TORSO_TURN_DEG:
         # upside down or folded against the keypoints' own torso (seen on a waist-up press photo): fit again on the
         # 2D keypoints alone (the world landmarks of a cut-off person are the likeliest culprit), keep it if upright
         params2, info2 = fit_body(kp, cam, body_model, mask=m, cfg=fit_body_cfg, name=name, world=None,
                                   phenotype=phenotype)
-        turn2 = torso_turn(body_model, params2, cam, kp)
+        turn2 = torso_turn(info2["keypoints3d"], cam, kp)
         refit = {"torso_turn_deg": turn, "refit_torso_turn_deg": turn2, "kept": "refit" if turn2 is not None and
                  turn2 < turn else "first"}
         if refit["kept"] == "refit":
@@ -157,17 +157,14 @@ def photo_body(body_model, image: np.ndarray, people: list, camera=None, person_
 MAX_TORSO_TURN_DEG = 90.0  # a fitted torso turned farther from the detected keypoints' one is fitted again
 
 
-def torso_turn(body_model, params, camera, keypoints: np.ndarray) -> float | None:
+def torso_turn(joints, camera, keypoints: np.ndarray) -> float | None:
     """Degrees between the fitted body's torso direction in the image and that of the keypoints (17, 3) it was
-    fitted to (``mgt.inference.verdict.torso_direction``, over the joints the keypoints show): ~180 upside down."""
-    import torch
-
+    fitted to (``mgt.inference.verdict.torso_direction``, over the joints the keypoints show): ~180 upside down.
+    ``joints``: the fitted body's (17, 3) COCO-17 joints in world coordinates (``fit_body``'s
+    ``info["keypoints3d"]``)."""
     from mgt.inference.verdict import torso_direction, turn_deg
 
-    with torch.no_grad():
-        vertices = body_model.pose(params)[0].double().numpy()
-    joints = np.asarray(body_model.keypoint_regressor(), dtype=np.float64) @ vertices  # (17, 3)
-    uv, _ = camera.project(joints)
+    uv, _ = camera.project(np.asarray(joints, dtype=np.float64).reshape(17, 3))
     seen = np.asarray(keypoints)[:, 2] > 0
     return turn_deg(torso_direction(np.c_[uv, seen.astype(np.float64)]), torso_direction(keypoints))
 

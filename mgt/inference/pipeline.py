@@ -38,24 +38,24 @@ from mgt.io import atomic_write, read_image, read_mask
 # process imports torch; the stages' modules load inside the functions that run them.
 
 
-def _body_stage(receive, camera, person_index, keypoints, phenotype, fit_body_cfg, name):
-    """The body fit (``photo_body``) on the photo front end's body model, given ``receive() -> (image, mask, people,
-    seconds)`` from the detection: run in a forked child while the parent loads the network (there with one torch
-    thread: the parent has the other core), or here."""
+def _body_stage(receive, body_model_name, camera, person_index, keypoints, phenotype, fit_body_cfg, name):
+    """The body fit (``photo_body``) on the body model named ``body_model_name`` (None: the photo front end's, the
+    network's not being known yet), given ``receive() -> (image, mask, people, seconds)`` from the detection: run in
+    a forked child while the parent loads the network (there with one torch thread: the parent has the other core),
+    or here."""
     import torch
 
     if multiprocessing.parent_process() is not None:
         torch.set_num_threads(1)
     from mgt.body import get_body_model
-    from mgt.body.labels import phenotype_vector
     from mgt.inference.photo import PHOTO_BODY_MODEL, photo_body
 
-    body = get_body_model(PHOTO_BODY_MODEL)
+    body = get_body_model(body_model_name or PHOTO_BODY_MODEL)
     body.keypoint_regressor()  # built while the detection runs elsewhere
     image, mask, people, seconds = receive()
     return photo_body(body, image, people, camera=camera, person_index=person_index, mask=mask,
                       keypoints=keypoints, fit_body_cfg=fit_body_cfg, name=name,
-                      phenotype=phenotype_vector(phenotype, body.phenotype_labels), detect_s=seconds)
+                      phenotype=_phenotype(phenotype, body), detect_s=seconds)
 
 
 class PhotoPipeline:
@@ -132,7 +132,8 @@ class PhotoPipeline:
             raise ValueError(f"person_index: expected an integer >= 0, got {person_index!r}")
         t_start = time.perf_counter()
         fresh = self._recon is None  # the weights still have to load: worth overlapping with the body fit
-        with forked.start(_body_stage, camera, person_index, keypoints, phenotype, self.fit_body_cfg, name,
+        known = None if fresh else self._recon.body_model.name  # loaded: fit the network's own body model
+        with forked.start(_body_stage, known, camera, person_index, keypoints, phenotype, self.fit_body_cfg, name,
                           inbox=True, fork=self.overlap and fresh) as job:
             from mgt.detect.detector import PHOTO_HINT, detect_photo, pick_person
 
@@ -159,7 +160,7 @@ class PhotoPipeline:
                 front = job.result()
                 recon = self.reconstructor
         self.last_front_end = "child process" if job.forked else "this process"
-        if front.body_model != recon.body_model.name:  # weights of another body model: fit that one here
+        if front.body_model != recon.body_model.name:  # fresh weights of another body model: fit that one here
             from mgt.inference.photo import photo_body
 
             front = photo_body(recon.body_model, img, people, camera=camera, person_index=person_index, mask=m,
@@ -170,12 +171,10 @@ class PhotoPipeline:
     def _network_and_fit(self, recon, img: np.ndarray, front, normals, t_start: float):
         """Network, fit and refinement on the front end's parsed inputs; the timings and the photo report."""
         from mgt.inference.api import with_verdict
-        from mgt.inference.inputs import body_vertices, check_body_in_view
         from mgt.inference.photo import photo_fit_config
 
         t0 = time.perf_counter()
-        verts = body_vertices(front.params, recon.body_model, name="body fit")
-        check_body_in_view(verts, front.camera, name="body fit")
+        verts = recon._read_body(front.params, front.camera, name="body fit")
         prepared = recon._prepare_arrays(img, front.camera, verts, front.mask)
         out = recon._reconstruct_prepared([prepared], t0)[0]
         if self.fit:
