@@ -681,3 +681,53 @@ def test_people_are_ranked_by_confidence_not_mask_area():
     assert rank_people([big_unsure, unsure_small]) == [unsure_small, big_unsure]  # unsure: surest first
     whole_image = replace(base, score=0.0, presence=0.9)  # the landmark model's read when the detector found nobody
     assert confidence(whole_image) == pytest.approx(0.45)
+
+
+class _FrameShyDetector:
+    """A stand-in detector that finds a person only when the image is larger than ``size`` (the frame no longer
+    full of them), reading them at the same place of the original image (landmarks at pixel (20, 30) + the border,
+    a mask over the original image's pixels)."""
+
+    def __init__(self, size):
+        self.size, self.calls = size, []
+
+    def _border(self, image):
+        return (image.shape[0] - self.size[0]) // 2
+
+    def detections(self, image, min_score):
+        self.calls.append(image.shape[:2])
+        if image.shape[:2] == self.size:
+            return []
+        b = self._border(image)
+        return [(np.array([b, b, b + 40.0, b + 60.0]), np.array([[b + 20.0, b + 30.0], [b + 20.0, b + 5.0]]), 0.9)]
+
+    def person(self, image, roi, score=1.0, box=None, min_presence=0.5):
+        from dataclasses import replace
+
+        b = self._border(image)
+        if image.shape[:2] == self.size:
+            return replace(_person(np.zeros((33, 2)), np.zeros(image.shape[:2], bool)), presence=0.0)
+        pts = np.tile([20.0 + b, 30.0 + b], (33, 1))
+        mask = np.zeros(image.shape[:2], bool)
+        mask[b:b + self.size[0], b:b + self.size[1]] = True
+        mask[:b] = True  # whatever the read puts in the border is cut away
+        return replace(_person(pts, mask), roi=(np.array([20.0 + b, 30.0 + b]), 50.0, 0.0), score=score,
+                       box=np.asarray(box, np.float64))
+
+
+def test_a_person_filling_the_frame_is_found_inside_a_border_and_mapped_back():
+    from mgt.detect.detector import PAD_RETRIES, detect_people, shifted
+
+    image = np.zeros((80, 60, 3), np.uint8)
+    assert detect_people(image, _FrameShyDetector((80, 60)), mirror_check=False, pad_retries=()) == []
+    det = _FrameShyDetector((80, 60))
+    people = detect_people(image, det, max_people=1, mirror_check=False)
+    assert len(people) == 1
+    p = people[0]
+    assert np.allclose(p.landmarks[:, :2], [20.0, 30.0]) and np.allclose(p.roi[0], [20.0, 30.0])
+    assert p.mask.shape == (80, 60) and p.mask.all()
+    pad = int(round(PAD_RETRIES[0] * 80))
+    assert np.allclose(p.box, [0.0, 0.0, 40.0, 60.0]) and (80 + 2 * pad, 60 + 2 * pad) in det.calls
+    # by hand: a read 7 px into a border of 7 is at the origin
+    q = shifted(_person(np.full((33, 2), 7.0), np.ones((20, 20), bool)), 7, 6, 6)
+    assert np.allclose(q.landmarks[:, :2], 0.0) and q.mask.shape == (6, 6) and np.allclose(q.aux[:, :2], -7.0)

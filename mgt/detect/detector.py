@@ -48,6 +48,11 @@ MIRROR_SAME_PERSON = 0.5
 # below the hips is set aside: the other detections, the whole-image read and the mirror check then find the person,
 # and the set-aside read is used only where none does (a photo turned upside down, a handstand).
 TURNED_ROI_DEG = 90.0
+# When nobody is found, the image is tried again inside a black border of these fractions of its longer side (each
+# side): the detector keys on a face and a torso seen whole, and misses a person cut by the frame (waist-up,
+# chest-up) whom it finds once the frame is no longer full of them. On 52 generated waist-up / chest-up crops:
+# found 39 -> 48 (scripts/eval_robust.py; docs/experiments.md)
+PAD_RETRIES = (0.25, 0.5)
 
 
 def _mirror_permutation() -> np.ndarray:
@@ -294,6 +299,23 @@ def mirror_checked(person: Person, mirrored: list[Person]) -> tuple[Person, bool
     return replace(q, score=person.score), True
 
 
+def shifted(person: Person, offset: int, height: int, width: int) -> Person:
+    """A person read from the image inside a border of ``offset`` pixels on every side, in the original (height,
+    width) image's terms: pixel coordinates (landmarks, auxiliary landmarks, box, ROI centre) moved back by
+    ``offset``, the mask cut back to the image."""
+    d = float(offset)
+    lms = person.landmarks.copy()
+    lms[:, :2] -= d
+    aux = None
+    if person.aux is not None:
+        aux = person.aux.copy()
+        aux[:, :2] -= d
+    centre, side, rotation = person.roi
+    mask = np.ascontiguousarray(person.mask[offset:offset + height, offset:offset + width])
+    return replace(person, landmarks=lms, aux=aux, mask=mask, box=np.asarray(person.box, np.float64) - d,
+                   roi=(np.asarray(centre, np.float64) - d, side, rotation))
+
+
 def fuse(person: Person, other: Person) -> Person:
     """The mean of two reads of one person (e.g. the direct and the mirrored one, mapped back): landmark positions
     and depths (columns 0-2), world landmarks and mask averaged; visibility, presence, box, ROI and scores are
@@ -343,7 +365,8 @@ def pick_person(people: list, index: int | None, name: str = "image", hint: str 
 
 def detect_people(image, detector: PoseDetector | None = None, max_people: int = 4,
                   min_score: float = MIN_DETECTION_SCORE, min_presence: float = MIN_PRESENCE,
-                  whole_image: bool = True, name: str = "image", mirror_check: bool = True) -> list[Person]:
+                  whole_image: bool = True, name: str = "image", mirror_check: bool = True,
+                  pad_retries: tuple = PAD_RETRIES) -> list[Person]:
     """Every person in ``image``, surest first (``rank_people``).
 
     Args:
@@ -356,6 +379,8 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
         mirror_check: detect again in the mirrored image and check every person against it
             (``mirror_checked``; the detection work runs twice): fixes left-right confusions, and averages the two
             reads where they agree.
+        pad_retries: when nobody is found, look again in the image inside a black border of each of these
+            fractions of its longer side, in turn, until someone is found (``PAD_RETRIES``: people cut by the frame).
     Returns:
         list of ``Person`` (possibly empty).
     """
@@ -387,14 +412,29 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
         if not added or len(people) >= max_people:
             break
         work = _paint_out(image, people)
+    h, w = image.shape[:2]
     if not people and whole_image:
         # the detector keys on the face: a person seen from behind, crouched or with the head down can be missed;
         # the landmark model on the whole image (its second pass re-crops on the person) finds them when the
         # photo holds one person (9 of the 10 misses of 200 test renders; docs/experiments.md)
-        h, w = image.shape[:2]
         person = detector.person(image, bp.letterbox_roi(w, h), score=0.0, min_presence=min_presence)
         if person.presence >= min_presence and person.area() > 0:
             people.append(person)
+    for frac in pad_retries if not people else ():
+        pad = max(int(round(float(frac) * max(h, w))), 1)
+        framed = np.ascontiguousarray(np.pad(image, ((pad, pad), (pad, pad), (0, 0))))
+        found = detect_people(framed, detector, max_people=max_people, min_score=min_score,
+                              min_presence=min_presence, whole_image=whole_image, name=name, mirror_check=False,
+                              pad_retries=())
+        for q in (shifted(q, pad, h, w) for q in found):
+            if q.area() == 0:
+                continue
+            # a turned ROI's upside-down read stays the last resort here too (a waist-up render read so inside a
+            # border came out upside down)
+            (turned if abs(math.degrees(q.roi[2])) > TURNED_ROI_DEG and upside_down(q) else people).append(q)
+        if people:
+            log.debug("found %d person(s) inside a %d px border", len(people), pad)
+            break
     for person in turned:  # e.g. a photo turned upside down, or a handstand: nothing but the turned read sees them
         if len(people) < max_people and not _is_known(person.landmarks[23:25, :2].mean(0), people):
             people.append(person)
@@ -402,7 +442,7 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
         w = image.shape[1]
         mirrored = detect_people(np.ascontiguousarray(image[:, ::-1]), detector, max_people=max_people,
                                  min_score=min_score, min_presence=min_presence, whole_image=whole_image, name=name,
-                                 mirror_check=False)
+                                 mirror_check=False, pad_retries=pad_retries)
         people = [mirror_checked(p, [unmirror(m, w) for m in mirrored])[0] for p in people]
     return rank_people(people)
 
