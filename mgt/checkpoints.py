@@ -90,7 +90,36 @@ def load_checkpoint(path: str | Path, model_key: str = MGT_KEY, what: str = "an 
     if bad:
         raise CheckpointError(f"{path}: corrupt weights: NaN or inf in {', '.join(bad[:3])}"
                               + (f" and {len(bad) - 3} more" if len(bad) > 3 else ""))
+    dead = dead_tensors(state)
+    if dead:
+        import logging
+
+        logging.getLogger(__name__).warning(
+            "%s: damaged weights? %s; the results will be poor. Use the original file (or retrain)", path,
+            "; ".join(dead[:3]) + (f"; and {len(dead) - 3} more" if len(dead) > 3 else ""))
     return ckpt
+
+
+MAX_WEIGHT_MAGNITUDE = 1e4  # trained layers stay far below this (the shipped ones below 100)
+
+
+def dead_tensors(state: dict) -> list[str]:
+    """``"NAME: why"`` for each tensor of a state dict that no training leaves so: a weight matrix (2+ axes) that is
+    all zero or one constant, a scale (``*.weight``) that is all zero, or values over ``MAX_WEIGHT_MAGNITUDE``
+    (biases and running means start at zero and are left alone)."""
+    out = []
+    for name, v in state.items():
+        if not v.is_floating_point() or v.numel() < 2:
+            continue
+        v = v.detach().float()
+        peak = float(v.abs().max())
+        if peak == 0.0 and (v.ndim >= 2 or name.endswith(".weight")):
+            out.append(f"{name} {tuple(v.shape)} is all zero")
+        elif v.ndim >= 2 and float(v.min()) == float(v.max()):
+            out.append(f"{name} {tuple(v.shape)} holds one value ({float(v.min()):g}) everywhere")
+        elif peak > MAX_WEIGHT_MAGNITUDE:
+            out.append(f"{name} {tuple(v.shape)} has values up to {peak:.3g}")
+    return out
 
 
 def save_checkpoint(path: str | Path, state: dict) -> Path:
@@ -131,7 +160,10 @@ def load_state(model: torch.nn.Module, state: dict, path) -> None:
             k = shapes[0]
             parts.append(f"shape of {k}: {tuple(state[k].shape)} in the file, {tuple(own[k].shape)} in the model")
         raise CheckpointError(f"{path}: weights do not match the model config stored with them ({'; '.join(parts)})")
-    model.load_state_dict({k: v.to(own[k].dtype) if v.is_floating_point() else v for k, v in state.items()})
+    try:
+        model.load_state_dict({k: v.to(own[k].dtype) if v.is_floating_point() else v for k, v in state.items()})
+    except (RuntimeError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: weights cannot be loaded into the model ({str(exc).splitlines()[0]})") from None
 
 
 def stored_model_config(ckpt: dict) -> dict:
@@ -166,9 +198,15 @@ def model_from_checkpoint(path: str | Path, template=None, ckpt: dict | None = N
         name = ckpt.get("body_model", "anny")
         if not isinstance(name, str):
             raise CheckpointError(f"{path}: 'body_model' must be a name, got {type(name).__name__}")
-        body = get_body_model(name)
+        try:
+            body = get_body_model(name)
+        except ValueError as exc:
+            raise CheckpointError(f"{path}: {exc}") from None
         template = (body.template_vertices, body.faces)
-    model = MGTNet(cfg, template[0], template[1])
+    try:
+        model = MGTNet(cfg, template[0], template[1])
+    except (ValueError, TypeError, RuntimeError, IndexError) as exc:
+        raise CheckpointError(f"{path}: its model_config does not build a network ({exc})") from None
     check_same_mesh(ckpt, model, path)
     load_state(model, ckpt[MGT_KEY], path)
     return model.eval()
@@ -206,7 +244,10 @@ def normal_model_from_checkpoint(path: str | Path, ckpt: dict | None = None):
         cfg = from_dict(NormalNetConfig, ckpt["model_config"])
     except (TypeError, ValueError) as exc:
         raise CheckpointError(f"{path}: invalid model_config ({exc})") from None
-    model = NormalNet(cfg)
+    try:
+        model = NormalNet(cfg)
+    except (ValueError, TypeError, RuntimeError, IndexError) as exc:
+        raise CheckpointError(f"{path}: its model_config does not build a network ({exc})") from None
     load_state(model, ckpt[NORMAL_KEY], path)
     return model.eval()
 

@@ -246,6 +246,27 @@ CAMERA = {
 VIDEO_CAMERA = {**CAMERA, "frame": Field("int", low=0)}
 
 
+PHENOTYPE_RANGE = (0.0, 1.0)  # Anny's phenotype values, the range --phenotype checks
+PHENOTYPE_RANGES = {"smpl": (-5.0, 5.0)}  # SMPL's betas: about N(0, 1); beyond 5 sigma is no human shape
+
+
+def check_phenotype_range(value, where: str, labels: list[str] | None = None, model: str | None = None) -> None:
+    """Raise ``ValueError`` naming ``where``, the key and the entry (its label where known) when a phenotype value
+    lies outside the body model's range (``PHENOTYPE_RANGES``, else ``PHENOTYPE_RANGE``): a body far outside what
+    the model was built for, e.g. 1e6 or -50."""
+    import numpy as np
+
+    arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    low, high = PHENOTYPE_RANGES.get(model or "", PHENOTYPE_RANGE)
+    bad = np.flatnonzero((arr < low) | (arr > high))
+    if bad.size:
+        i = int(bad[0])
+        label = f" ({labels[i]})" if labels is not None and i < len(labels) else ""
+        note = ", as --phenotype takes them" if (low, high) == PHENOTYPE_RANGE else f" for {model}"
+        raise ValueError(f"{where}: phenotype[{i}]{label} is {arr[i]:g}, outside [{low:g}, {high:g}] (phenotype "
+                         f"values lie in [{low:g}, {high:g}]{note}); fix the body file")
+
+
 def validate_body(obj, where: str, body_model=None, video: bool = False, vertex_count: bool = True) -> dict:
     """Check a body object (``docs/formats.md``): parameters or ``vertices``, shapes from ``body_model``
     (``vertex_count=False`` leaves the number of vertex rows to the caller)."""
@@ -254,6 +275,11 @@ def validate_body(obj, where: str, body_model=None, video: bool = False, vertex_
         dims = {"n": body_model.n_vertices if vertex_count else None, "bones": len(body_model.bone_labels),
                 "phenotype": len(body_model.phenotype_labels)}
     validate(obj, VIDEO_BODY if video else BODY, where, dims)
+    if "phenotype" in obj:
+        model = body_model.name if body_model is not None else obj.get("body_model")
+        check_phenotype_range(obj["phenotype"], where,
+                              None if body_model is None else list(body_model.phenotype_labels),
+                              model if isinstance(model, str) else None)
     if "vertices" in obj:
         extra = [k for k in BODY_PARAMS if k in obj]
         if extra:

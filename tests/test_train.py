@@ -176,15 +176,33 @@ def _with_nan(src: Path, dst: Path, split: str) -> Path:
     return dst
 
 
-def test_non_finite_losses_stop_with_the_step(data, tmp_path):
+def test_non_finite_data_is_named_and_non_finite_losses_stop_with_the_step(data, tmp_path, monkeypatch):
     from mgt.errors import TrainingError
+    from mgt.training import train as train_module
 
-    bad_train = _with_nan(data, tmp_path / "bad_train", "train")
-    with pytest.raises(TrainingError, match=r"non-finite training loss at step \d+"):
-        train(_cfg(bad_train), tmp_path / "r1", progress=False)
-    bad_val = _with_nan(data, tmp_path / "bad_val", "val")
+    # NaN in the data: refused when the data set is opened, naming the shard, the sample and the field
+    for split, run in (("train", "r1"), ("val", "r2")):
+        bad = _with_nan(data, tmp_path / f"bad_{split}", split)
+        named = r"corrupt shard .*shard_\d+: sample 0 \(index \d+\): gt_vertices holds NaN"
+        with pytest.raises(ValueError, match=named):
+            train(_cfg(bad), tmp_path / run, progress=False)
+    # a loss that turns non-finite in training (e.g. too high a learning rate) or in validation stops with the step
+    loss, validate = train_module.MGTTask.loss, train_module.MGTTask.validate
+    calls = {"n": 0}
+
+    def nan_at_step_2(self, net, batch):
+        out, parts = loss(self, net, batch)
+        calls["n"] += 1
+        return (out * float("nan"), {**parts, "loss": float("nan")}) if calls["n"] == 2 else (out, parts)
+
+    monkeypatch.setattr(train_module.MGTTask, "loss", nan_at_step_2)
+    with pytest.raises(TrainingError, match=r"non-finite training loss at step 2"):
+        train(_cfg(data), tmp_path / "r3", progress=False)
+    monkeypatch.setattr(train_module.MGTTask, "loss", loss)
+    monkeypatch.setattr(train_module.MGTTask, "validate",
+                        lambda self, model, val_ds: {**validate(self, model, val_ds), "p2s": float("nan")})
     with pytest.raises(TrainingError, match=r"non-finite validation value at step 3 .*'val' split"):
-        train(_cfg(bad_val), tmp_path / "r2", progress=False)
+        train(_cfg(data), tmp_path / "r4", progress=False)
 
 
 @pytest.mark.parametrize("kw, match", [

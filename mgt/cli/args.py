@@ -32,6 +32,45 @@ def nonnegative_int(text: str) -> int:
     return value
 
 
+def int_in(low: int, high: int):
+    """An argparse type: an integer in [low, high] (every numeric option has an upper bound: a huge value is an error
+    naming the flag, never a crash or an hour-long run)."""
+
+    def parse(text: str) -> int:
+        value = _int(text)
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low} and <= {high}, got {value}")
+        return value
+
+    parse.__name__ = f"integer {low}..{high}"
+    return parse
+
+
+def float_in(low: float, high: float, low_open: bool = False):
+    """An argparse type: a finite number in [low, high] (or (low, high] with ``low_open``)."""
+
+    def parse(text: str) -> float:
+        value = _finite(text, low, strict=low_open)
+        if value > high:
+            raise argparse.ArgumentTypeError(f"expected a number {'>' if low_open else '>='} {low:g} and <= {high:g}, "
+                                             f"got {text}")
+        return value
+
+    parse.__name__ = f"number {low:g}..{high:g}"
+    return parse
+
+
+# the bounds of the options shared by several commands
+MAX_SEED = 2**31 - 1
+seed_int = int_in(0, MAX_SEED)
+threads_int = int_in(1, 256)  # interpreter / torch threads (a huge count crashes the runtime)
+workers_int = int_in(1, 256)  # worker processes
+count_int = int_in(1, 10_000_000)  # samples
+person_index_int = int_in(0, 63)  # which person (the detector looks for at most 64)
+iterations_int = int_in(1, 100_000)
+batch_int = int_in(1, 1024)
+
+
 def size_px(text: str) -> int:
     """An image side in pixels, 16 to 8192."""
     value = _int(text)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from mgt.cli.args import image_path, nonnegative_int, output_folder, positive_int, size_px
+from mgt.cli.args import count_int, image_path, int_in, output_folder, seed_int, size_px, workers_int
 
 
 def _condition(text: str) -> str:
@@ -43,7 +43,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 
     cfg = load_config(GenerateConfig, args.config, generate_overrides(args.estimator, args.condition) + args.set)
     m = generate_split(args.data, args.split, args.count, args.seed, cfg, workers=args.workers,
-                       progress=not args.no_progress)
+                       progress=not args.no_progress, ray=args.ray)
     total = sum(s["count"] for s in m["shards"])
     run = m["last_run"]
     rate = run["generated"] / run["seconds"] if run["seconds"] > 0 else float("nan")
@@ -86,9 +86,12 @@ def add_parsers(sub) -> None:
     )
     gen.add_argument("data", help="output data folder")
     gen.add_argument("--split", default="train", help="split name (default: %(default)s)")
-    gen.add_argument("--count", type=positive_int, default=2000, help="number of samples (default: %(default)s)")
-    gen.add_argument("--seed", type=nonnegative_int, default=0, help="base random seed (default: %(default)s)")
-    gen.add_argument("--workers", type=positive_int, default=2, help="worker processes (default: %(default)s)")
+    gen.add_argument("--count", type=count_int, default=2000, help="number of samples (default: %(default)s)")
+    gen.add_argument("--seed", type=seed_int, default=0, help="base random seed (default: %(default)s)")
+    gen.add_argument("--workers", type=workers_int, default=2, help="worker processes (default: %(default)s)")
+    gen.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                     help="shards as tasks on a Ray cluster instead of --workers (the same bytes; no ADDRESS: a local "
+                     "cluster; DATA on storage every node sees); needs pip install 'mgt[ray]' (docs/cluster.md)")
     gen.add_argument("--config", default=None, help="YAML file over the generator defaults")
     gen.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                      help="config overrides, e.g. width=512 clothing.fold_max=0.01")
@@ -106,8 +109,8 @@ def add_parsers(sub) -> None:
     prev.add_argument("data", help="data folder given to `mgt generate`")
     prev.add_argument("--split", default="train")
     prev.add_argument("--out", required=True, type=image_path, help="output PNG path")
-    prev.add_argument("--count", type=positive_int, default=16, help="samples (default: %(default)s)")
-    prev.add_argument("--columns", type=positive_int, default=2, help="samples per row (default: %(default)s)")
+    prev.add_argument("--count", type=int_in(1, 1024), default=16, help="samples (default: %(default)s)")
+    prev.add_argument("--columns", type=int_in(1, 64), default=2, help="samples per row (default: %(default)s)")
     prev.add_argument("--size", type=size_px, default=128, help="panel size in pixels (default: %(default)s)")
     prev.set_defaults(func=_cmd_preview)
 
@@ -116,6 +119,6 @@ def add_parsers(sub) -> None:
                          "(the layout `RegisteredDataset` reads; see datasets/README.md).")
     exp.add_argument("data")
     exp.add_argument("--split", default="test")
-    exp.add_argument("--count", type=positive_int, default=2, help="samples (default: %(default)s)")
+    exp.add_argument("--count", type=int_in(1, 10_000), default=2, help="samples (default: %(default)s)")
     exp.add_argument("--out", type=output_folder, required=True, help="output folder")
     exp.set_defaults(func=_cmd_export_registered)

@@ -12,7 +12,7 @@ import json
 import time
 from pathlib import Path
 
-from mgt.cli.args import nonnegative_float, nonnegative_int, output_folder
+from mgt.cli.args import float_in, output_folder, seed_int
 from mgt.data.random_bodies import random_params  # light: torch loads on the first call
 from mgt.io import atomic_write, save_mesh, write_image
 
@@ -182,7 +182,7 @@ def add_parsers(sub) -> None:
         "ICP), print the metrics. Without weights: the deformation-representation round trip on a random body.",
     )
     demo.add_argument("--out", type=output_folder, default="outputs/demo", help="output folder (default: %(default)s)")
-    demo.add_argument("--seed", type=nonnegative_int, default=0, help="random seed of the body (default: %(default)s)")
+    demo.add_argument("--seed", type=seed_int, default=0, help="random seed of the body (default: %(default)s)")
     demo.add_argument("--weights", default=None,
                       help="trained weights or checkpoint; default: the shipped weights if present, else the "
                       "deformation-representation demo")
@@ -190,7 +190,7 @@ def add_parsers(sub) -> None:
     demo.add_argument("--body", default=None, help="body estimate for --image (docs/formats.md)")
     demo.add_argument("--camera", default=None, help="camera JSON for --image (default: a field-of-view guess)")
     demo.add_argument("--mask", default=None, help="person mask for --image")
-    demo.add_argument("--bone-sigma", type=nonnegative_float, default=0.3,
+    demo.add_argument("--bone-sigma", type=float_in(0.0, 10.0), default=0.3,
                       help="per-axis std of the random bone rotations in radians (default: %(default)s)")
     demo.set_defaults(func=_cmd_demo)
 

@@ -3,23 +3,34 @@
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
-from mgt.cli.args import output_folder, positive_int
+from mgt.cli.args import int_in, output_folder, threads_int
 
 
 def _cmd_detect(args: argparse.Namespace) -> int:
+    from mgt.inference.batch import is_batch  # torch-free
+
+    if is_batch(args.image):
+        return _cmd_detect_batch(args)
+    args.image = args.image[0]
     from mgt.detect.detector import PoseDetector, confidence, detect_people, pick_person
     from mgt.detect.formats import missing_parts, write_detections
     from mgt.io import imread  # not mgt.inference.inputs.read_image (the same for a path): that loads torch
+    from mgt.outputs import check_output_paths, write_outputs
 
+    check_output_paths(args.out, DETECT_OUTPUTS)  # before any work: nothing is in the way of the files
     t0 = time.perf_counter()
     image = imread(args.image)
     detector = PoseDetector(threads=args.threads)
     people = detect_people(image, detector, max_people=args.max_people, name=args.image)
     seconds = time.perf_counter() - t0
     pick_person(people, None, args.image)  # nobody found: the error that names the image
-    files = write_detections(args.out, image, people, overlay=not args.no_overlay)
+    # written aside and renamed into place; of the earlier files only those an earlier `mgt detect` listed in the
+    # folder's manifest (mask_K.png of people not found now) are deleted, never a user's own mask_K.png
+    files = write_outputs(args.out, "detect", lambda stage: write_detections(stage, image, people,
+                                                                             overlay=not args.no_overlay))
     print(f"{args.image}: {len(people)} {'person' if len(people) == 1 else 'people'} in {seconds:.2f} s "
           "(sure reads first, largest first among them; --person-index picks one downstream)")
     for k, p in enumerate(people):
@@ -30,6 +41,25 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     for kind, path in files.items():
         print(f"wrote {kind:9s} {path}")
     return 0
+
+
+def _cmd_detect_batch(args: argparse.Namespace) -> int:
+    """Several photos, a folder or a glob: ``mgt.inference.batch.detect_batch`` (OUT/<name>/ each, summary files)."""
+    from mgt.inference.batch import detect_batch
+
+    rep = detect_batch(args.image, args.out, max_people=args.max_people, threads=args.threads,
+                       overlay=not args.no_overlay, progress=not args.no_progress)
+    c = rep.counts
+    print(f"{len(rep.rows)} images: {c['done']} detected, {c['skipped']} finished earlier (skipped), {c['failed']} "
+          f"failed in {rep.seconds:.1f} s")
+    for row in rep.rows:
+        if row["status"] == "failed":
+            print(f"error: {row['error']}", file=sys.stderr)
+    print(f"wrote summary {rep.summary_csv}\nwrote summary {rep.summary_json}")
+    return 2 if c["failed"] else 0
+
+
+DETECT_OUTPUTS = ("keypoints.json", "keypoints_openpose.json", "keypoints_coco.json", "overlay.png")
 
 
 def _cmd_fetch_models(args: argparse.Namespace) -> int:
@@ -50,11 +80,16 @@ def add_parsers(sub) -> None:
                        "keypoints_openpose.json (BODY_25), keypoints_coco.json (COCO-17), mask_K.png per person "
                        "and overlay.png. People are ordered sure reads first (detection score x pose presence "
                        ">= 0.75), largest first among them; `mgt fit-body --person-index K` picks one.")
-    d.add_argument("image", help="input photo (PNG/JPEG/...)")
+    d.add_argument("image", nargs="+",
+                   help="input photo (PNG/JPEG/...); several photos, a folder or a glob pattern (quoted) make a batch: "
+                   "OUT/<name>/ per photo, OUT/summary.csv and summary.json; finished photos are skipped on a rerun")
     d.add_argument("--out", type=output_folder, required=True, help="output folder")
-    d.add_argument("--max-people", type=positive_int, default=4, help="stop after this many (default: %(default)s)")
-    d.add_argument("--threads", type=positive_int, default=2, help="interpreter threads (default: %(default)s)")
+    d.add_argument("--max-people", type=int_in(1, 64), default=4,
+                   help="stop after this many, 1 to 64 (default: %(default)s)")
+    d.add_argument("--threads", type=threads_int, default=2,
+                   help="interpreter threads, 1 to 256 (default: %(default)s)")
     d.add_argument("--no-overlay", action="store_true", help="skip overlay.png")
+    d.add_argument("--no-progress", action="store_true", help="batch: no progress bar")
     d.set_defaults(func=_cmd_detect)
 
     f = sub.add_parser("fetch-models", help="download and verify the detector's model files (once, needs network)",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from mgt.cli.args import nonnegative_int, output_folder, positive_int
+from mgt.cli.args import count_int, int_in, output_folder, seed_int
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
@@ -33,10 +33,10 @@ def add_parsers(sub) -> None:
     ev.add_argument("--split", default="test")
     ev.add_argument("--model", action="append", default=[], metavar="[NAME=]CHECKPOINT",
                     help="a checkpoint to evaluate (repeatable)")
-    ev.add_argument("--count", type=positive_int, default=None, help="COUNT samples (default: all)")
-    ev.add_argument("--start", type=nonnegative_int, default=0,
+    ev.add_argument("--count", type=count_int, default=None, help="COUNT samples (default: all)")
+    ev.add_argument("--start", type=int_in(0, 10_000_000), default=0,
                     help="first sample index (default 0); disjoint ranges in several processes split the work")
-    ev.add_argument("--heatmaps", type=nonnegative_int, nargs="*", default=[], metavar="INDEX",
+    ev.add_argument("--heatmaps", type=int_in(0, 10_000_000), nargs="*", default=[], metavar="INDEX",
                     help="samples to draw heat maps of")
     ev.add_argument("--no-upper-bound", action="store_true", help="skip the ground-truth-body runs")
     ev.add_argument("--out", type=output_folder, default="outputs/evaluate")
@@ -44,7 +44,7 @@ def add_parsers(sub) -> None:
                     help="degrade every input as a photograph would arrive, with the training augmentation's "
                     "settings (e.g. blur=1.2 noise=0.03 jpeg=50 mask_jitter=2 brightness=0.25); the same degraded "
                     "inputs for every model, seeded by --degrade-seed")
-    ev.add_argument("--degrade-seed", type=nonnegative_int, default=0, help="seed of --degrade (default 0)")
+    ev.add_argument("--degrade-seed", type=seed_int, default=0, help="seed of --degrade (default 0)")
     ev.add_argument("--no-progress", action="store_true")
     ev.set_defaults(func=_cmd_evaluate)
 

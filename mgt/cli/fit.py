@@ -13,7 +13,7 @@ import argparse
 import json
 from pathlib import Path
 
-from mgt.cli.args import phenotype_setting, phenotype_vector
+from mgt.cli.args import iterations_int, person_index_int, phenotype_setting, phenotype_vector
 from mgt.fitting.media import VIDEO_SUFFIXES, media_size
 
 
@@ -88,6 +88,10 @@ def run_fit_body(args: argparse.Namespace) -> int:
     init = read_json(args.init) if args.init else None
     if init is not None and init.get("body_model", body.name) != body.name:
         raise ValueError(f"{args.init}: body_model {init['body_model']!r}, but the fit uses {body.name!r}")
+    if init is not None and "phenotype" in init:
+        from mgt.schemas import check_phenotype_range
+
+        check_phenotype_range(init["phenotype"], args.init, list(body.phenotype_labels), body.name)
     phenotype = phenotype_vector(args.phenotype, body.phenotype_labels,
                                  base=_init_phenotype(init, body, args.init) if init is not None else None)
     if phenotype is not None:
@@ -151,13 +155,13 @@ def add_parser(sub) -> argparse.ArgumentParser:
     p.add_argument("--camera", default=None,
                    help="camera JSON (K or fov_deg or focal_px, optional R, t; .jsonl: one per frame); default: a 37 "
                    "degree horizontal field of view with the body in camera coordinates (as mgt reconstruct)")
-    p.add_argument("--person-index", type=int, default=None,
+    p.add_argument("--person-index", type=person_index_int, default=None,
                    help="which person of the keypoint file (default: the largest; in videos, then the best overlap)")
     p.add_argument("--format", default="auto", choices=("auto", *KEYPOINT_FORMATS),
                    help="keypoint format (default: auto)")
     p.add_argument("--init", default=None, help="body JSON to start from (parameters, as written by fit-body)")
     p.add_argument("--body-model", default="anny", help="body model (default: %(default)s)")
-    p.add_argument("--iterations", type=int, default=None,
+    p.add_argument("--iterations", type=iterations_int, default=None,
                    help="L-BFGS iterations of the pose stage (default 100; the other stages scale with it)")
     p.add_argument("--no-phenotype", action="store_true", help="keep the average phenotype (fit the pose only)")
     p.add_argument("--phenotype", nargs="+", type=phenotype_setting, default=None, metavar="NAME=VALUE",

@@ -6,17 +6,25 @@ import argparse
 import sys
 
 from mgt.cli.args import (
-    nonnegative_float,
-    nonnegative_int,
+    batch_int,
+    float_in,
     output_folder,
+    person_index_int,
     phenotype_setting,
-    positive_float,
-    positive_int,
     size_px,
 )
 
 
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
+    from mgt.inference.batch import is_batch  # torch-free
+
+    if args.avatar or args.rest_pose:  # before any work: the avatar needs one image and the body's parameters
+        from mgt.cli.avatar import check_avatar_args
+
+        check_avatar_args(args, is_batch(args.image) or args.ray is not None)
+    if is_batch(args.image) or args.ray is not None:
+        return _cmd_reconstruct_batch(args)
+    args.image = args.image[0]
     if args.body is None:
         return _cmd_reconstruct_photo(args)
     from mgt.inference.api import Reconstructor
@@ -27,11 +35,20 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
         raise ValueError("--phenotype: sets the body fitted from the photo; with --body the body is given")
     if args.keypoints is not None and (args.mask is None or args.no_fit):
         raise ValueError("--keypoints: used by the fit to the mask; give --mask (and not --no-fit)")
+    from mgt.inference.pipeline import photo_output_paths
+    from mgt.outputs import check_output_paths, write_outputs
+
+    check_output_paths(args.out, photo_output_paths(not args.no_overlay, photo=False))  # before any work
     recon = Reconstructor.from_pretrained(args.weights, normal_weights=args.normal_weights)
     out = recon.reconstruct(args.image, args.body, camera=args.camera, mask=args.mask, refine=args.refine,
                             normals=args.normals, fit=args.mask is not None and not args.no_fit,
                             keypoints=args.keypoints, fit_cfg=_fit_config(args, None))
-    files = out.save(args.out, image=args.image, mask=args.mask, overlay=not args.no_overlay)
+    files = write_outputs(args.out, "reconstruct", lambda stage: out.save(
+        stage, image=args.image, mask=args.mask, overlay=not args.no_overlay), reports=("reconstruction.json",))
+    if args.avatar or args.rest_pose:  # rigged, textured avatar files (mgt.avatar)
+        from mgt.cli.avatar import reconstruction_avatar
+
+        files.update(reconstruction_avatar(args, out))
     _print_result(args, out, files)
     return _exit_code(args, out)
 
@@ -48,7 +65,10 @@ def _fit_config(args: argparse.Namespace, base):
 
 
 def _cmd_reconstruct_photo(args: argparse.Namespace) -> int:
-    from mgt.inference.pipeline import PhotoPipeline
+    from mgt.inference.pipeline import PhotoPipeline, photo_output_paths
+    from mgt.outputs import check_output_paths
+
+    check_output_paths(args.out, photo_output_paths(not args.no_overlay))  # before any work (again before writing)
 
     fit_cfg = None
     if args.depth_uncertainty is not None:  # (mgt.inference.photo loads torch: only then, before the fork)
@@ -65,6 +85,10 @@ def _cmd_reconstruct_photo(args: argparse.Namespace) -> int:
         raise ValueError("--" + text if text.startswith("phenotype ") else
                          text) from None
     files = pipe.save(out, args.out, overlay=not args.no_overlay)
+    if args.avatar or args.rest_pose:  # rigged, textured avatar files (mgt.avatar)
+        from mgt.cli.avatar import reconstruction_avatar
+
+        files.update(reconstruction_avatar(args, out))
     rep = out.photo
     cut = f"; cut off or not visible: {', '.join(rep['cut_off'])}" if rep["cut_off"] else ""
     print(f"{args.image}: {rep['people_found']} {'person' if rep['people_found'] == 1 else 'people'} found, "
@@ -72,6 +96,39 @@ def _cmd_reconstruct_photo(args: argparse.Namespace) -> int:
           f"{out.timings['fit_body']:.2f} s, reprojection {rep['body_fit']['reprojection_px']:.1f} px{cut})")
     _print_result(args, out, files)
     return _exit_code(args, out)
+
+
+def _cmd_reconstruct_batch(args: argparse.Namespace) -> int:
+    """Several images, a folder or a glob: ``mgt.inference.batch.run_batch`` (one folder per input, summary files)."""
+    from mgt.inference.batch import BatchOptions, run_batch
+
+    for flag in ("body", "mask", "keypoints", "normals"):
+        if getattr(args, flag) is not None:
+            raise ValueError(f"--{flag}: belongs to one image; a batch (several images, a folder, a glob or --ray) "
+                             "is photo-only and takes no per-image files")
+    options = BatchOptions(weights=args.weights, normal_weights=args.normal_weights, fit=not args.no_fit,
+                           refine=args.refine, depth_uncertainty=args.depth_uncertainty, camera=args.camera,
+                           person_index=args.person_index, phenotype=args.phenotype, overlay=not args.no_overlay)
+    rep = run_batch(args.image, args.out, options, progress=not args.no_progress, ray=args.ray)
+    c = rep.counts
+    n = len(rep.rows)
+    print(f"{n} images: {c['done']} reconstructed, {c['skipped']} finished earlier (skipped), {c['failed']} failed "
+          f"in {rep.seconds:.1f} s ({60 * c['done'] / max(rep.seconds, 1e-9):.1f} images/min; front end: "
+          f"{rep.front_end})")
+    for row in rep.rows:
+        if row["status"] == "failed":
+            said = row["error"] if row["input"] in row["error"] else f"{row['input']}: {row['error']}"
+            print(f"error: {said}", file=sys.stderr)
+        elif row["verdict"] not in (None, "ok"):
+            print(f"warning: {row['input']}: the result is {row['verdict'].upper()}: " + "; ".join(row["warnings"]),
+                  file=sys.stderr)
+    print(f"wrote summary {rep.summary_csv}\nwrote summary {rep.summary_json}")
+    if c["failed"]:
+        return 2
+    if args.strict and any(r["verdict"] == "failed" for r in rep.rows):
+        print("--strict: a verdict is FAILED (see the warnings above and the summary); exit code 3", file=sys.stderr)
+        return 3
+    return 0
 
 
 def _print_result(args: argparse.Namespace, out, files: dict) -> None:
@@ -103,10 +160,22 @@ def _exit_code(args: argparse.Namespace, out) -> int:
 
 
 def _cmd_video(args: argparse.Namespace) -> int:
+    from mgt.inference.video import output_paths
+    from mgt.outputs import OutputLock, check_output_paths
+
+    smooth = {"min_cutoff": args.min_cutoff, "beta": args.beta} if args.smooth else None
+    photo_only = args.bodies is None
+    check_output_paths(args.out, output_paths(args.ply) + (["detect/masks/", "detect/bodies.jsonl"] if photo_only
+                                                          else []))  # before any work
+    with OutputLock(args.out, "video"):  # one run at a time; a killed run's leftovers go (OUT/detect/ too)
+        return _video(args, smooth)
+
+
+def _video(args: argparse.Namespace, smooth) -> int:
+    """``mgt video`` under the output folder's lock."""
     from mgt.inference.api import Reconstructor
     from mgt.inference.video import run_video
 
-    smooth = {"min_cutoff": args.min_cutoff, "beta": args.beta} if args.smooth else None
     recon = Reconstructor.from_pretrained(args.weights)
     bodies, masks = args.bodies, args.masks
     if bodies is None:
@@ -116,7 +185,7 @@ def _cmd_video(args: argparse.Namespace) -> int:
             raise ValueError("--masks: without --bodies the masks come from the detector; give both or neither")
         front = video_bodies(recon.body_model, args.video, args.out, camera=args.camera,
                              person_index=args.person_index or 0, progress=not args.no_progress)
-        bodies, masks = front["bodies"], front["masks"]
+        bodies, masks = front["bodies"], front["mask_files"]
         print(f"{front['frames']} frames: person tracked"
               + (f", missing in {len(front['missing'])}" if front["missing"] else "")
               + (" (detections and bodies reused from an earlier run)" if front["reused"] else
@@ -143,10 +212,13 @@ def add_parsers(sub) -> None:
                         "Writes OBJ, PLY and GLB with vertex colours sampled from the image where visible, an "
                         "overlay PNG and a JSON report (every stage and its time); photo-only runs add body.json "
                         "and detect/ (keypoints, masks, overlay).")
-    rc.add_argument("image", help="input image (PNG/JPEG/...)")
+    rc.add_argument("image", nargs="+",
+                    help="input image (PNG/JPEG/...); several images, a folder or a glob pattern (quoted) make a "
+                    "batch: OUT/<name>/ per image, OUT/summary.csv and summary.json; finished images are skipped on "
+                    "a rerun")
     rc.add_argument("--body", default=None,
                     help="body JSON (parameters or vertices) or mesh file; default: detect and fit it from the photo")
-    rc.add_argument("--person-index", type=nonnegative_int, default=None,
+    rc.add_argument("--person-index", type=person_index_int, default=None,
                     help="without --body: which detected person (surest first, as `mgt detect` lists them; default 0)")
     rc.add_argument("--camera", default=None,
                     help="camera JSON (K or fov_deg, optional R, t); default: a 37 degree horizontal field of view "
@@ -177,7 +249,7 @@ def add_parsers(sub) -> None:
                     "trusted more than the shipped estimator's: weaker smoothness and position priors "
                     "(RefineConfig.for_given_map)")
     rc.add_argument("--normal-weights", default=None, help="normal-estimator weights (default: the shipped ones)")
-    rc.add_argument("--depth-uncertainty", type=positive_float, default=None, metavar="REL",
+    rc.add_argument("--depth-uncertainty", type=float_in(0.0, 1.0, low_open=True), default=None, metavar="REL",
                     help="how far off the body's distance from the camera may be, relative (default 0.03: a good "
                     "estimator's). The fit to the mask never takes depth from how much garment the outline covers: "
                     "only the keypoints and the person's height in the image move it, within this prior; raise it "
@@ -185,6 +257,16 @@ def add_parsers(sub) -> None:
     rc.add_argument("--strict", action="store_true",
                     help="exit with code 3 when the result's verdict is 'failed' (the report's \"verdict\": each "
                     "stage's figures and the reasons; doubtful and failed results are always printed as warnings)")
+    rc.add_argument("--ray", nargs="?", const="local", default=None, metavar="ADDRESS",
+                    help="batch: spread the images over a Ray cluster (chunks of images as tasks); no ADDRESS: a "
+                    "local cluster; needs the extra: pip install 'mgt[ray]' (docs/cluster.md)")
+    rc.add_argument("--no-progress", action="store_true", help="batch: no progress bar")
+    rc.add_argument("--avatar", action="store_true",
+                    help="also write the rigged avatar: avatar.glb (the body model's skeleton and skin, the mesh as "
+                    "reconstructed, texture baked from the photo) and avatar.obj / .mtl / .png (docs/avatar.md)")
+    rc.add_argument("--rest-pose", action="store_true",
+                    help="also write the avatar unposed into the body model's rest pose, clothing kept "
+                    "(avatar_rest.glb, avatar_rest.obj; implies --avatar)")
     rc.set_defaults(func=_cmd_reconstruct)
 
     vd = sub.add_parser("video", help="reconstruct every frame of a video (one topology, resumable)",
@@ -198,17 +280,17 @@ def add_parsers(sub) -> None:
     vd.add_argument("video", help="input video (any format OpenCV reads)")
     vd.add_argument("--bodies", default=None,
                     help="JSON Lines file, one body per frame; default: detect, track and fit from the video")
-    vd.add_argument("--person-index", type=nonnegative_int, default=None,
+    vd.add_argument("--person-index", type=person_index_int, default=None,
                     help="without --bodies: which person of the first frame to track (surest first; default 0)")
     vd.add_argument("--camera", default=None, help="camera JSON for all frames, or .jsonl with one per frame")
     vd.add_argument("--out", type=output_folder, required=True, help="output folder")
     vd.add_argument("--weights", default=None, help="weights or checkpoint (default: the shipped weights)")
-    vd.add_argument("--batch", type=positive_int, default=4, help="frames per network pass (default: %(default)s)")
+    vd.add_argument("--batch", type=batch_int, default=4, help="frames per network pass (default: %(default)s)")
     vd.add_argument("--ply", action="store_true", help="also write frames/NNNNNN.ply")
     vd.add_argument("--smooth", action="store_true", help="One-Euro filter on the vertex trajectories")
-    vd.add_argument("--min-cutoff", type=positive_float, default=1.0,
+    vd.add_argument("--min-cutoff", type=float_in(0.0, 1000.0, low_open=True), default=1.0,
                     help="One-Euro min cutoff in Hz (default: %(default)s)")
-    vd.add_argument("--beta", type=nonnegative_float, default=0.5,
+    vd.add_argument("--beta", type=float_in(0.0, 1000.0), default=0.5,
                     help="One-Euro speed coefficient (default: %(default)s)")
     vd.add_argument("--overlay-size", type=size_px, default=512,
                     help="longer side of the overlay video in pixels (default: %(default)s)")

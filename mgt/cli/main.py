@@ -8,13 +8,30 @@ import sys
 
 from mgt.cli import startup
 
-GROUPS = ("demo", "data", "train", "evaluate", "infer", "detect", "fit")  # modules of mgt.cli, in --help order
+GROUPS = ("demo", "data", "train", "evaluate", "infer", "detect", "fit", "avatar")  # mgt.cli modules, --help order
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one addition: when a word starting with ``-`` that is no option of the command made the
+    parse fail (``mgt detect -photo.png``), the error says so and how to name such a file."""
+
+    argv: list[str] = []  # the words being parsed (set by ``main``)
+
+    def error(self, message: str):
+        known = set(self._option_string_actions) | {"-v", "-h", "--verbose", "--help"}  # the top level's too
+        odd = [w for w in self.argv if w.startswith("-") and w not in ("-", "--") and w.split("=")[0] not in known
+               and not self._negative_number_matcher.match(w) and not w.startswith("--")]
+        if odd and ("required" in message or "unrecognized" in message):
+            w = odd[0]
+            message += (f"; {w!r} was read as an option, not a file name: write ./{w} (or put -- before it) to name "
+                        "a file whose name starts with '-'")
+        super().error(message)
 
 
 def build_parser() -> argparse.ArgumentParser:
     import importlib
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="mgt",
         description="Topology-consistent clothed-human reconstruction (multi-scale graph transformation networks).",
     )
@@ -36,6 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     installed torch) and a ``QUICK_EXIT`` command ends the process itself (``exit_now``)."""
     if argv is None:
         startup.activate()  # a command's own process, before anything imports torch (a no-op where it would not do)
+    _Parser.argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="[mgt] %(message)s")
     code = _run(args)
@@ -53,13 +71,16 @@ def exit_now(code: int) -> None:
 
 
 def _run(args) -> int:
+    from mgt.cli.signals import exit_code, handle_signals, signal_name
     from mgt.errors import MgtError
 
     try:
-        return args.func(args)
-    except KeyboardInterrupt:
-        print(f"mgt {args.command}: interrupted (finished outputs are kept; rerun to resume)", file=sys.stderr)
-        return 130
+        with handle_signals():  # SIGTERM / SIGINT: an exception, so that the clean-up on the way out runs
+            return args.func(args)
+    except KeyboardInterrupt as exc:
+        print(f"mgt {args.command}: interrupted ({signal_name(exc)}); rerun the same command to resume (finished "
+              "outputs are kept, temporary files removed)", file=sys.stderr)
+        return exit_code(exc)
     except (MgtError, ValueError, OSError) as exc:
         print(f"mgt {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from mgt.cli.args import positive_int, weights_path
+from mgt.cli.args import int_in, weights_path
 
 
 def _run_config(args: argparse.Namespace, cls):
@@ -29,7 +29,15 @@ def _main_rank() -> bool:
 def _read_metrics(path):
     from mgt.inference.inputs import read_json
 
-    return read_json(path) if path else None
+    if not path:
+        return None
+    from mgt.checkpoints import _check_metrics
+
+    metrics = read_json(path)
+    try:
+        return _check_metrics(metrics)
+    except ValueError as exc:
+        raise ValueError(f"--metrics {path}: {exc}") from None
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -76,7 +84,8 @@ def _add_run_arguments(p: argparse.ArgumentParser, config_help: str, default_run
     p.add_argument("--config", default=None, help=config_help)
     p.add_argument("--run-dir", default=default_run_dir, help="output folder of a new run (default: %(default)s)")
     p.add_argument("--resume", default=None, metavar="RUN_DIR", help="continue the run in RUN_DIR exactly")
-    p.add_argument("--stop-after", type=positive_int, default=None, metavar="N", help="stop after N steps of this run")
+    p.add_argument("--stop-after", type=int_in(1, 1_000_000_000), default=None, metavar="N",
+                   help="stop after N steps of this run")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 

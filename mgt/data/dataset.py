@@ -237,6 +237,7 @@ class ShardDataset(Dataset):
         self.input_body = input_body
         self.seed = seed
         self.epoch = 0
+        self.defects = check_images(self.shards)  # [(shard path, sample, why)], each warned about once here
 
     def __len__(self) -> int:
         return int(self.offsets[-1])
@@ -266,6 +267,21 @@ class ShardDataset(Dataset):
             rng = np.random.default_rng(np.random.SeedSequence([self.seed, i, epoch]))
             sample = self.augment(sample, rng)
         return to_tensors(sample, index=meta.get("index", i))
+
+
+def check_images(shards) -> list[tuple[str, str, str]]:
+    """Warn (``logging``) about every sample whose image is blank or partly blank (``Shard.image_defects``),
+    naming its shard and sample; returns ``[(shard path, sample name, why)]``."""
+    import logging
+
+    found = [(str(sh.path), sh.sample_name(i), why) for sh in shards for i, why in sh.image_defects()]
+    log = logging.getLogger(__name__)
+    for path, sample, why in found[:10]:
+        log.warning("%s: %s: %s; training or evaluating on it is meaningless (regenerate the shard or remove it)",
+                    path, sample, why)
+    if len(found) > 10:
+        log.warning("... and %d more damaged images in %s", len(found) - 10, Path(found[0][0]).parent)
+    return found
 
 
 def to_tensors(sample: dict, index: int = 0) -> dict:

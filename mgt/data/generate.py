@@ -219,17 +219,21 @@ def _with_defaults(saved: dict, defaults: dict) -> dict:
 
 
 def generate_split(root: str | Path, split: str, count: int, seed: int, cfg: GenerateConfig,
-                   workers: int = 1, progress: bool = True) -> dict:
+                   workers: int = 1, progress: bool = True, ray: str | None = None) -> dict:
     """Generate (or resume) ``count`` samples of ``split`` under ``root``; returns the split manifest.
 
     Finished shards are kept and skipped; leftovers of an interrupted run are removed first. The manifest
     (``<root>/<split>/manifest.json``, atomic) is written before the first shard with the run's settings
     (``"complete": false``) and again at the end with the shard list; a rerun with other settings is refused.
+    With ``ray`` ("local": a local Ray cluster, or a Ray address; ``ray_shards``) the shards are Ray tasks instead of
+    ``workers`` processes: the same bytes, ``root`` on storage every node sees.
     """
     from tqdm import tqdm
 
     from mgt.body import get_body_model
 
+    if ray is not None:
+        ray_module()  # not installed: one line naming the extra, before anything is written
     if count < 1:
         raise ValueError(f"--count must be >= 1, got {count}")
     if workers < 1:
@@ -280,7 +284,11 @@ def generate_split(root: str | Path, split: str, count: int, seed: int, cfg: Gen
     made = 0
     bar = tqdm(total=count, initial=count - sum(j[4] - j[3] for j in jobs), unit="sample", desc=f"generate {split}",
                disable=not progress)
-    if workers == 1 or len(jobs) <= 1:
+    if ray is not None and jobs:
+        made = ray_shards(jobs, ray, on_shard=bar.update)
+        for p in remove_partial_shards(split_dir):  # an attempt killed mid-write (its task was run again)
+            log.info("removed the unfinished shard %s", p)
+    elif workers == 1 or len(jobs) <= 1:
         for job in jobs:
             made += _shard_job(job)[1]
             bar.update(job[4] - job[3])
@@ -301,3 +309,35 @@ def generate_split(root: str | Path, split: str, count: int, seed: int, cfg: Gen
                 "bytes": int(size), "last_run": {"generated": made, "seconds": round(elapsed, 2)}}
     atomic_write(manifest_path, lambda tmp: Path(tmp).write_text(json.dumps(manifest, indent=2)))
     return manifest
+
+
+RAY_HINT = "pip install 'mgt[ray]' (or: pip install 'ray>=2.9')"
+
+
+def ray_module():
+    """The ``ray`` module, or a one-line ``ValueError`` saying how to install it."""
+    try:
+        import ray
+    except ImportError:
+        raise ValueError(f"--ray: Ray is not installed; {RAY_HINT}") from None
+    return ray
+
+
+def ray_shards(jobs: list[tuple], address: str | None, on_shard=None, max_retries: int = 3) -> int:
+    """Run ``_shard_job`` over ``jobs`` as Ray tasks (one CPU each; a task whose worker dies is run again, up to
+    ``max_retries`` times: a shard is written whole or not at all, so a retry neither loses nor doubles samples).
+    Connects to ``address`` ("local" or None: a local cluster; else e.g. "auto") unless Ray is already initialised.
+    ``on_shard(n)`` as each shard is finished; returns the samples made."""
+    ray = ray_module()
+    if not ray.is_initialized():
+        ray.init(**({} if address in (None, "", "local") else {"address": address}), log_to_driver=False)
+    task = ray.remote(num_cpus=1, max_retries=max_retries)(_shard_job)
+    pending = [task.remote(job) for job in jobs]
+    made = 0
+    while pending:
+        ready, pending = ray.wait(pending, num_returns=1)
+        _, n = ray.get(ready[0])
+        made += n
+        if on_shard is not None:
+            on_shard(n)
+    return made

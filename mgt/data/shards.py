@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 SHARD_FORMAT = 1
+BLANK_LINES = 0.25  # an image with more of its rows (or columns) constant than this is reported as partly blank
 SHARD_PREFIX = "shard_"
 TMP_MARK = ".tmp-"
 
@@ -143,11 +144,51 @@ class Shard:
         return self._arrays[key]
 
     def get(self, i: int, keys=None) -> dict:
-        """Sample ``i`` as a dict of (copied) numpy arrays plus its metadata under ``"meta"``."""
+        """Sample ``i`` as a dict of (copied) numpy arrays plus its metadata under ``"meta"``.
+
+        Raises:
+            ValueError: naming the shard, the sample and the field, when a float field holds NaN or inf.
+        """
         if not 0 <= i < self.count:
             raise IndexError(f"shard {self.path}: index {i} out of range [0, {self.count})")
         out = {k: np.array(self.array(k)[i]) for k in (keys or self.fields)}
+        for k, v in out.items():
+            if np.issubdtype(v.dtype, np.floating) and not np.isfinite(v).all():
+                raise ValueError(f"corrupt shard {self.path}: {self.sample_name(i)}: {k} holds NaN or inf "
+                                 f"({int((~np.isfinite(v)).sum())} values); regenerate the shard or remove it")
         out["meta"] = self.samples[i]
+        return out
+
+    def sample_name(self, i: int) -> str:
+        """``"sample K (index N)"``: sample ``i`` of this shard with its data-set index where the metadata has it."""
+        meta = self.samples[i] if 0 <= i < len(self.samples) else None
+        index = meta.get("index") if isinstance(meta, dict) else None
+        return f"sample {i}" + (f" (index {index})" if index is not None else "")
+
+    def image_defects(self, key: str = "image") -> list[tuple[int, str]]:
+        """``(i, why)`` for each sample whose ``key`` image is blank (one value everywhere) or partly blank (over
+        ``BLANK_LINES`` of its rows or columns hold one value): what no render gives (every background carries
+        pixel noise), but a damaged or truncated shard does. Reads the images once, shard by shard."""
+        if key not in self.fields:
+            return []
+        images = self.array(key)
+        if images.ndim != 4 or images.shape[0] == 0:
+            return []
+        out = []
+        for start in range(0, images.shape[0], 64):  # bounded memory for large shards
+            block = np.asarray(images[start:start + 64])
+            lo_r, hi_r = block.min(axis=(2, 3)), block.max(axis=(2, 3))  # (b, H)
+            lo_c, hi_c = block.min(axis=(1, 3)), block.max(axis=(1, 3))  # (b, W)
+            for j in range(block.shape[0]):
+                if int(lo_r[j].min()) == int(hi_r[j].max()):
+                    out.append((start + j, f"its {key} is blank (every pixel {int(lo_r[j].min())})"))
+                    continue
+                rows = float(np.mean(lo_r[j] == hi_r[j]))
+                cols = float(np.mean(lo_c[j] == hi_c[j]))
+                if max(rows, cols) > BLANK_LINES:
+                    what = "rows" if rows >= cols else "columns"
+                    out.append((start + j, f"its {key} is partly blank ({100 * max(rows, cols):.0f} % of its "
+                                           f"{what} hold one value)"))
         return out
 
     def validate(self) -> None:

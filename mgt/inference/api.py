@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mgt.inference.inputs import body_vertices, check_body_in_view, read_camera
+from mgt.inference.inputs import body_vertices, check_body_in_view, check_body_on_mask, read_camera
 from mgt.io import read_image, read_mask
 from mgt.render.camera import Camera
 
@@ -204,20 +204,29 @@ class Reconstructor:
         """
         from mgt.body import get_body_model
         from mgt.checkpoints import DEFAULT_WEIGHTS, load_checkpoint, model_from_checkpoint
+        from mgt.errors import CheckpointError
 
         path = Path(path) if path is not None else DEFAULT_WEIGHTS
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no weights file (train with `mgt train`, export with "
                                     "`mgt export-weights`, or pass a checkpoint path)")
         meta = load_checkpoint(path)
-        body = get_body_model(meta.get("body_model", "anny"))
+        body_name, input_size = meta.get("body_model", "anny"), meta.get("input_size", INPUT_SIZE)
+        if not isinstance(body_name, str):
+            raise CheckpointError(f"{path}: 'body_model' must be a name, got {type(body_name).__name__}")
+        if isinstance(input_size, bool) or not isinstance(input_size, int) or not 16 <= input_size <= 4096:
+            raise CheckpointError(f"{path}: 'input_size' must be an integer of 16 to 4096 pixels, got {input_size!r}")
+        try:
+            body = get_body_model(body_name)
+        except ValueError as exc:
+            raise CheckpointError(f"{path}: {exc}") from None
         model = model_from_checkpoint(path, template=(body.template_vertices, body.faces), ckpt=meta)
         normal_model = None
         if normal_weights is not None:
             from mgt.checkpoints import load_normal_model
 
             normal_model = load_normal_model(normal_weights)
-        return cls(model, body, input_size=int(meta.get("input_size", INPUT_SIZE)), source=str(path),
+        return cls(model, body, input_size=int(input_size), source=str(path),
                    normal_model=normal_model)
 
     @property
@@ -253,18 +262,32 @@ class Reconstructor:
             raise ValueError("fit: needs a person mask (mask=...)")
         kp = self._keypoints(keypoints, cam) if fit and keypoints is not None else None
         target = self._normal_map(normals, img.shape[:2]) if normals is not None else None
-        verts = self._read_body(body, cam, name="body")
+        body_name = str(body) if isinstance(body, (str, Path)) else "body"
+        verts = self._read_body(body, cam, name=body_name)
         m_net, t_detect = m, None
-        if m is None and self.needs_mask:
+        if m is not None:
+            check_body_on_mask(verts, cam, m, name=body_name, mask_name=f"the mask {mask}" if isinstance(
+                mask, (str, Path)) else "the mask")
+        elif self.needs_mask:
             t1 = time.perf_counter()
-            m_net = self.body_masks.find(img, cam, verts, name="image")
+            m_net = self.body_masks.find(img, cam, verts, name=image if isinstance(image, (str, Path)) else "image")
             t_detect = time.perf_counter() - t1
+            if self.body_masks.last_source == "detected":
+                check_body_on_mask(verts, cam, m_net, name=body_name, mask_name="the detected person")
+        else:
+            check_body_on_mask(verts, cam, None, name=body_name)  # warns about a body tiny in the image
         prepared = self._prepare_arrays(img, cam, verts, m_net, t_read=time.perf_counter() - t0)
         if t_detect is not None:
             prepared["t_detect"] = t_detect
         out = self._reconstruct_prepared([prepared])[0]
         if fit:
             out = self.fit_arrays(out, m, keypoints=kp, cfg=fit_cfg)
+            if kp is not None and out.fit_info is not None:  # given keypoints: on the given person's mask?
+                from dataclasses import replace
+
+                from mgt.inference.keypoint_match import keypoint_match
+
+                out = replace(out, fit_info={**out.fit_info, "keypoint_match": keypoint_match(kp, m)})
         if refine or target is not None:
             out = self.refine_arrays(out, img, mask=m, normals=target, cfg=refine_cfg)
         return with_verdict(out)

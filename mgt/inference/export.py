@@ -29,6 +29,21 @@ from pathlib import Path
 import numpy as np
 
 from mesh_ops.checks import check_faces, check_finite, check_mesh, check_real, to_numpy
+from mgt.avatar.gltf import (
+    ARRAY_BUFFER,
+    CHUNK_BIN,
+    CHUNK_JSON,
+    ELEMENT_ARRAY_BUFFER,
+    FLOAT,
+    GLB_MAGIC,
+    TRIANGLES,
+    UINT8,
+    UINT32,
+    floats,
+    pad4,
+    parse_glb,
+    read_accessor,
+)
 from mgt.io import atomic_write
 
 __all__ = ["MAX_ANIMATION_FRAMES", "read_animated_glb", "save_colored_mesh", "write_animated_glb"]
@@ -38,16 +53,11 @@ MAX_ANIMATION_FRAMES = 5000
 
 _MESH_SUFFIXES = ("obj", "ply", "glb")
 
-_GLB_MAGIC = 0x46546C67  # b"glTF"
-_CHUNK_JSON = 0x4E4F534A  # b"JSON"
-_CHUNK_BIN = 0x004E4942  # b"BIN\0"
-
-_FLOAT, _UINT8, _UINT16, _UINT32 = 5126, 5121, 5123, 5125
-_ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER = 34962, 34963
-_TRIANGLES = 4
-_COMPONENT_DTYPES = {5120: np.int8, _UINT8: np.uint8, 5122: np.int16, _UINT16: np.uint16, _UINT32: np.uint32,
-                     _FLOAT: np.float32}
-_TYPE_SIZES = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
+# the GLB container's constants and helpers are shared with the rigged-avatar writer (mgt.avatar.gltf)
+_GLB_MAGIC, _CHUNK_JSON, _CHUNK_BIN = GLB_MAGIC, CHUNK_JSON, CHUNK_BIN
+_FLOAT, _UINT8, _UINT32 = FLOAT, UINT8, UINT32
+_ARRAY_BUFFER, _ELEMENT_ARRAY_BUFFER, _TRIANGLES = ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, TRIANGLES
+_pad4, _floats, _read_accessor = pad4, floats, read_accessor
 
 
 # ---------------------------------------------------------------------------- input checks
@@ -150,15 +160,6 @@ def _obj_bytes(v: np.ndarray, f: np.ndarray, c: np.ndarray | None) -> bytes:
 
 
 # ---------------------------------------------------------------------------- animated GLB
-
-
-def _pad4(n: int) -> int:
-    return (n + 3) & ~3
-
-
-def _floats(a: np.ndarray) -> list[float]:
-    """float32 values as JSON-exact Python floats (a float32 converts to float64 without rounding)."""
-    return [float(x) for x in np.asarray(a, dtype=np.float32)]
 
 
 def _displacement(frames: np.ndarray, k: int, base32: np.ndarray) -> np.ndarray:
@@ -371,28 +372,7 @@ def read_animated_glb(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray, 
 
 
 def _parse_glb(data: bytes) -> tuple[np.ndarray, np.ndarray, float]:
-    if len(data) < 20:
-        raise ValueError(f"file of {len(data)} bytes is too short for a GLB header")
-    magic, version, length = struct.unpack_from("<III", data, 0)
-    if magic != _GLB_MAGIC:
-        raise ValueError("bad magic (not a binary glTF file)")
-    if version != 2:
-        raise ValueError(f"glTF container version {version}, expected 2")
-    if length != len(data):
-        raise ValueError(f"header says {length} bytes, file has {len(data)}")
-    json_len, json_type = struct.unpack_from("<II", data, 12)
-    if json_type != _CHUNK_JSON or 20 + json_len > len(data):
-        raise ValueError("first chunk is not a complete JSON chunk")
-    gltf = json.loads(data[20:20 + json_len].decode("utf-8"))
-    if not isinstance(gltf, dict):
-        raise ValueError("JSON chunk is not an object")
-    binary = b""
-    pos = 20 + _pad4(json_len)
-    if pos + 8 <= len(data):
-        bin_len, bin_type = struct.unpack_from("<II", data, pos)
-        if bin_type != _CHUNK_BIN or pos + 8 + bin_len > len(data):
-            raise ValueError("second chunk is not a complete BIN chunk")
-        binary = data[pos + 8:pos + 8 + bin_len]
+    gltf, binary = parse_glb(data)
 
     mesh_index = 0
     nodes = gltf.get("nodes", [])
@@ -453,34 +433,3 @@ def _parse_glb(data: bytes) -> tuple[np.ndarray, np.ndarray, float]:
         if times is not None and len(times) >= 2 and times[1] > times[0]:
             fps = 1.0 / float(times[1] - times[0])
     return frames, faces, float(fps)
-
-
-def _read_accessor(gltf: dict, binary: bytes, index: int) -> np.ndarray:
-    """Accessor ``index`` as a (count, components) (or (count,) for SCALAR) array; normalized ints scaled to [0, 1]."""
-    if isinstance(index, bool) or not isinstance(index, int):
-        raise ValueError(f"accessor index {index!r} is not an integer")
-    acc = gltf["accessors"][index]
-    if "sparse" in acc:
-        raise ValueError(f"accessor {index}: sparse accessors are not supported")
-    dtype = np.dtype(_COMPONENT_DTYPES[acc["componentType"]]).newbyteorder("<")
-    ncomp = _TYPE_SIZES[acc["type"]]
-    count = int(acc["count"])
-    shape = (count,) if ncomp == 1 else (count, ncomp)
-    if "bufferView" not in acc:
-        return np.zeros(shape, dtype=dtype)
-    view = gltf["bufferViews"][acc["bufferView"]]
-    if view.get("buffer", 0) != 0:
-        raise ValueError(f"accessor {index}: only the GLB's own buffer 0 is supported")
-    view_start = int(view.get("byteOffset", 0))
-    view_len = int(view["byteLength"])
-    elem = dtype.itemsize * ncomp
-    stride = int(view.get("byteStride", elem))
-    start = view_start + int(acc.get("byteOffset", 0))
-    need = stride * (count - 1) + elem if count else 0
-    if count < 0 or stride < elem or start + need > view_start + view_len or view_start + view_len > len(binary):
-        raise ValueError(f"accessor {index}: data lies outside its bufferView or the BIN chunk")
-    arr = np.ndarray((count, ncomp), dtype=dtype, buffer=binary, offset=start, strides=(stride, dtype.itemsize))
-    arr = arr.reshape(shape).copy()
-    if acc.get("normalized") and dtype.kind in "iu":
-        arr = arr.astype(np.float32) / np.float32(np.iinfo(dtype).max)
-    return arr

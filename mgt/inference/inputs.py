@@ -189,8 +189,68 @@ def check_body_in_view(vertices: np.ndarray, camera: Camera, name: str = "body")
     lo, hi = uv[inside].min(0), uv[inside].max(0)
     area = float(np.prod(np.maximum(hi - lo, 0.0)))
     if area < MIN_COVERED_PIXELS:
+        if camera.width * camera.height < 16 * MIN_COVERED_PIXELS:
+            raise ValueError(f"{name}: the image is only {camera.width} x {camera.height} pixels, too small to "
+                             "reconstruct a person from; give a larger photo")
         raise ValueError(f"{name}: the body covers only {area:.0f} pixels of the image (about {hi[0] - lo[0]:.1f} x "
                          f"{hi[1] - lo[1]:.1f}); it is too far from the camera or the focal length is wrong")
+
+
+MIN_BOX_OVERLAP = 0.1  # a body whose image box overlaps the person mask's box less than this share (of the smaller
+# box) lies off the person
+MAX_SIZE_RATIO = 4.0  # a body this many times taller (or shorter) in the image than the person is misplaced
+WARN_SIZE_RATIO = 2.0  # ... and beyond this, suspect (warned)
+SMALL_BODY_SHARE = 0.05  # a body shorter in the image than this share of its height (and 32 px) is warned about
+
+
+def _box(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return np.array([u.min(), v.min(), u.max(), v.max()], dtype=np.float64)
+
+
+def check_body_on_mask(vertices: np.ndarray, camera: Camera, mask: np.ndarray | None, name: str = "body",
+                       mask_name: str = "the person mask") -> dict:
+    """Compare where a given body (n, 3) projects with the person ``mask`` (H, W) bool: raise ``ValueError``
+    naming ``name`` when the body lies off the person (boxes overlapping under ``MIN_BOX_OVERLAP``) or its height in
+    the image is ``MAX_SIZE_RATIO`` times the person's or more (its distance from the camera is off, e.g. a body
+    50 m away); warn beyond ``WARN_SIZE_RATIO``, and about a body that is tiny in the image. Returns the figures
+    ``{"box_iou", "size_ratio"}`` (None without a mask)."""
+    import logging
+
+    log = logging.getLogger(__name__)
+    uv, z = camera.project(vertices)
+    front = z > 1e-6
+    u = np.clip(uv[front, 0], -0.5, camera.width - 0.5)
+    v = np.clip(uv[front, 1], -0.5, camera.height - 0.5)
+    body = _box(u, v)
+    body_h = body[3] - body[1]
+    if body_h < max(32.0, SMALL_BODY_SHARE * camera.height) and mask is None:
+        log.warning("%s: the body is only %.0f pixels tall in the %d x %d image: is its distance from the camera "
+                    "(translation, %.1f m) right? The reconstruction will be coarse", name, body_h, camera.width,
+                    camera.height, float(np.median(z)))
+    if mask is None or not np.asarray(mask).any():
+        return {"box_iou": None, "size_ratio": None}
+    rows, cols = np.nonzero(mask)
+    person = np.array([cols.min() - 0.5, rows.min() - 0.5, cols.max() + 0.5, rows.max() + 0.5])
+    inter = np.maximum(0.0, np.minimum(body[2:], person[2:]) - np.maximum(body[:2], person[:2]))
+    area = lambda b: max(0.0, b[2] - b[0]) * max(0.0, b[3] - b[1])  # noqa: E731
+    union = area(body) + area(person) - inter[0] * inter[1]
+    iou = float(inter[0] * inter[1] / union) if union > 0 else 0.0
+    # overlap over the smaller box: a body 50 m too far is a tiny figure inside the person's box (told by its size)
+    overlap = float(inter[0] * inter[1] / max(min(area(body), area(person)), 1e-9))
+    ratio = float(max(body_h, 1e-6) / max(person[3] - person[1], 1.0))
+    where = (f"body u {body[0]:.0f}..{body[2]:.0f}, v {body[1]:.0f}..{body[3]:.0f}; person u {person[0]:.0f}.."
+             f"{person[2]:.0f}, v {person[1]:.0f}..{person[3]:.0f}")
+    if overlap < MIN_BOX_OVERLAP:
+        raise ValueError(f"{name}: the body does not lie on the person in {mask_name} (their boxes overlap "
+                         f"{overlap:.0%}: {where}); check the body's translation and the camera, or the mask")
+    if not 1.0 / MAX_SIZE_RATIO < ratio < MAX_SIZE_RATIO:
+        raise ValueError(f"{name}: the body is {ratio:.2g} x the person's height in {mask_name} ({where}); its "
+                         f"distance from the camera (median depth {float(np.median(z[front])):.1f} m) or the camera's "
+                         "focal length is off")
+    if not 1.0 / WARN_SIZE_RATIO < ratio < WARN_SIZE_RATIO:
+        log.warning("%s: the body is %.2g x the person's height in %s (%s): its distance from the camera or its "
+                    "size may be off", name, ratio, mask_name, where)
+    return {"box_iou": iou, "size_ratio": ratio}
 
 
 # ---------------------------------------------------------------------------------------------- cameras

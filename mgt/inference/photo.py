@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import logging
-import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from mgt.detect.detector import NO_PERSON, PHOTO_HINT
+from mgt.errors import MgtError
 from mgt.inference.inputs import read_camera
 
 
@@ -53,21 +53,37 @@ class BodyMasks:
     def __init__(self, faces: np.ndarray, detector=None):
         self.faces = faces
         self.detector = detector
+        self.unavailable: str | None = None  # why the detector could not be loaded (then every body uses its outline)
+        self.last_source: str | None = None  # "detected" or "outline": where the last ``find``'s mask came from
 
     def find(self, image: np.ndarray, camera, vertices: np.ndarray, name: str = "image") -> np.ndarray:
         """(H, W) bool: the detected person under the body (n, 3) in ``image`` (H, W, 3) uint8; when nobody is
-        detected there, the body's own silhouette, with a warning (no evidence either way)."""
-        if self.detector is None:
+        detected there, or the detector's model files are missing (offline), the body's own silhouette, with a
+        warning (no evidence either way)."""
+        from mgt.fitting.image_fit import silhouette
+
+        log = logging.getLogger(__name__)
+        if self.detector is None and self.unavailable is None:
             from mgt.detect.detector import PoseDetector
 
-            self.detector = PoseDetector()
+            try:
+                self.detector = PoseDetector()
+            except (MgtError, ImportError, OSError) as exc:
+                self.unavailable = str(exc).split(". ")[0]
+                log.warning("no person mask was given and the person detector is not available (%s); the network "
+                            "reads the body estimate's own silhouette instead. Give --mask, or run `mgt "
+                            "fetch-models` once online, for better results", self.unavailable)
+        if self.unavailable is not None:
+            self.last_source = "outline"
+            return silhouette(vertices, self.faces, camera)[0]
         try:
-            return mask_for_body(image, camera, vertices, self.detector, name=name)
+            mask = mask_for_body(image, camera, vertices, self.detector, name=name)
+            self.last_source = "detected"
+            return mask
         except ValueError as exc:
-            from mgt.fitting.image_fit import silhouette
-
-            logging.getLogger(__name__).warning("%s; the network reads the body estimate's own silhouette instead "
-                                                "(a person mask gives better results)", exc)
+            log.warning("%s: is the body placed right (its translation and the camera)? The network reads the "
+                        "body estimate's own silhouette instead (a person mask gives better results)", exc)
+            self.last_source = "outline"
             return silhouette(vertices, self.faces, camera)[0]
 
 
@@ -125,8 +141,12 @@ def photo_body(body_model, image: np.ndarray, people: list, camera=None, person_
         # the last pose stage on keypoints alone (half the time; the fit to the image follows and handles the
         # silhouette; same MPJPE on 40 val renders, docs/experiments.md)
         fit_body_cfg = FitConfig(refine_silhouette=False, fit_phenotype=phenotype is None)
-    params, info = fit_body(kp, cam, body_model, mask=m, cfg=fit_body_cfg, name=name, world=world,
-                            phenotype=phenotype)
+    try:
+        params, info = fit_body(kp, cam, body_model, mask=m, cfg=fit_body_cfg, name=name, world=world,
+                                phenotype=phenotype)
+    except ValueError as exc:
+        raise ValueError(_in_the_users_words(str(exc), name, k, len(people), mask is not None,
+                                             keypoints is not None)) from None
     turn = torso_turn(info["keypoints3d"], cam, kp)
     refit = None
     if turn is not None and turn > MAX_TORSO_TURN_DEG:
@@ -149,9 +169,34 @@ def photo_body(body_model, image: np.ndarray, people: list, camera=None, person_
         "body_fit": {"keypoints_used": info.get("keypoints_used"), "reprojection_px": info.get("reprojection_px"),
                      "depth_m": info.get("depth_m"), "torso_turn_deg": turn, "upright_refit": refit},
     }
+    if keypoints is not None:  # given keypoints: do they belong to this person (not another image's)?
+        from mgt.inference.keypoint_match import keypoint_match
+
+        report["keypoint_match"] = keypoint_match(kp, m, fit_keypoints(person))
     return PhotoBody(camera=cam, people=people, keypoints=kp, mask=m, params=params,
                      report=report, seconds={"detect": detect_s, "fit_body": t_fit_body},
                      body_model=body_model.name)
+
+
+def _in_the_users_words(text: str, name: str, k: int, n_people: int, mask_given: bool, keypoints_given: bool) -> str:
+    """A body-fit error reworded for what the user gave: the fit's "are the mask and the keypoints from the same
+    image and person?" speaks of inputs that, in a photo-only run, the detector made (a false detection: a
+    background blob read as a person), so it names the detected person and ``--person-index`` instead."""
+    if "lie on or near the mask" not in text:
+        return text
+    head = text.split(";")[0]
+    others = (f"{n_people} people were found: try --person-index {1 if k == 0 else 0}" if n_people > 1 else
+              "only one was found")
+    if not mask_given and not keypoints_given:
+        return (f"{head}: detected person {k}'s keypoints and outline disagree, so it is probably not a person (a "
+                f"false detection, e.g. in the background); {others} (`mgt detect {name} --out DIR` lists them), or "
+                "give --mask, --keypoints or --body")
+    given = "--keypoints" if keypoints_given and not mask_given else "--mask" if mask_given and not keypoints_given \
+        else "--mask and --keypoints"
+    other = ("the detected person's outline" if keypoints_given and not mask_given else
+             "the detected person's keypoints" if mask_given and not keypoints_given else "each other")
+    return (f"{head}: {given} and {other} disagree; are they of this image and of person {k}? With several people, "
+            f"--person-index picks another ({others}; `mgt detect {name} --out DIR` lists them)")
 
 
 MAX_TORSO_TURN_DEG = 90.0  # a fitted torso turned farther from the detected keypoints' one is fitted again
@@ -216,13 +261,65 @@ def video_bodies(body_model, video, out_dir, camera=None, person_index: int = 0,
     first frame) and its COCO-17 keypoints, world landmarks and mask are kept; ``fit_sequence`` then fits the body
     to all frames with temporal smoothness (frames without the person copy a neighbour). Written into
     ``out_dir/detect/``: ``keypoints.jsonl`` (one ``mgt detect`` keypoints object per frame), ``masks/NNNNNN.png``,
-    ``bodies.jsonl`` and ``done.json``; a later run with the same video, camera and person reuses them.
+    ``bodies.jsonl`` and ``done.json``; a later run with the same video, camera and person reuses them. The files
+    are written into a staging folder and renamed into place once all of them are done (``mgt.outputs``): an
+    earlier run's detections stay until then, and of the files in ``detect/`` only those an earlier run of this
+    stage listed in the manifest are ever deleted (a user's own files there stay).
 
     Returns:
-        {"bodies": path, "masks": folder, "frames", "missing" (frames without the person), "redetected" (frames
-        where tracking restarted from a detection), "copied" (frames whose body copies a neighbour), "detect_s",
-        "fit_body_s", "seconds", "reused"}.
+        {"bodies": path, "masks": folder, "mask_files": [one path per frame], "frames", "missing" (frames without the
+        person), "redetected" (frames where tracking restarted from a detection), "copied" (frames whose body copies
+        a neighbour), "detect_s", "fit_body_s", "seconds", "reused"}.
     """
+    from mgt.inference.video import _digest
+    from mgt.io import atomic_write
+    from mgt.outputs import OutputLock, StagedOutputs, check_output_paths
+
+    video, out_dir = Path(video), Path(out_dir)
+    folder = out_dir / "detect"
+    if not video.is_file():
+        raise FileNotFoundError(f"{video}: no such video file")
+    key = {"video": _digest(video), "camera": None if camera is None else _digest(Path(camera)),
+           "person_index": int(person_index), "body_model": body_model.name, "version": 1}
+    reused = _reuse_detections(folder, key)
+    if reused is not None:
+        return reused
+    check_output_paths(out_dir, VIDEO_DETECT_OUTPUTS)
+    with OutputLock(out_dir, "video"), StagedOutputs(out_dir, "video detect") as stage:
+        report, mask_paths = _detect_and_fit(body_model, video, stage.stage / "detect", camera, person_index,
+                                             detector, progress, cfg)
+        text = json.dumps({"key": key, "report": report}, indent=1)
+        atomic_write(stage.stage / "detect" / "done.json", lambda tmp: Path(tmp).write_text(text))
+        mask_files = [stage.final(p) for p in mask_paths]
+        stage.commit()
+    return {**report, "bodies": folder / "bodies.jsonl", "masks": folder / "masks", "mask_files": mask_files,
+            "reused": False}
+
+
+VIDEO_DETECT_OUTPUTS = ("detect/keypoints.jsonl", "detect/bodies.jsonl", "detect/done.json", "detect/masks/")
+
+
+def _reuse_detections(folder: Path, key: dict) -> dict | None:
+    """``video_bodies``' result from an earlier run's ``folder`` (``OUT/detect``) of the same ``key`` (video, camera,
+    person, body model) with every file still there; else None."""
+    try:
+        done = json.loads((folder / "done.json").read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+    if not isinstance(done, dict) or done.get("key") != key or not isinstance(done.get("report"), dict):
+        return None
+    report = done["report"]
+    mask_files = [folder / "masks" / f"{k:06d}.png" for k in range(int(report.get("frames", 0)))]
+    if not (folder / "bodies.jsonl").is_file() or not mask_files or not all(p.is_file() for p in mask_files):
+        return None
+    return {**report, "bodies": folder / "bodies.jsonl", "masks": folder / "masks", "mask_files": mask_files,
+            "reused": True}
+
+
+def _detect_and_fit(body_model, video: Path, folder: Path, camera, person_index: int, detector, progress: bool,
+                    cfg) -> tuple[dict, list]:
+    """Track the person through ``video`` and fit every frame, writing keypoints.jsonl, masks/ and bodies.jsonl
+    into ``folder`` (a staging folder). Returns (the report, the mask files)."""
     import cv2
     from tqdm import tqdm
 
@@ -230,26 +327,10 @@ def video_bodies(body_model, video, out_dir, camera=None, person_index: int = 0,
     from mgt.detect.formats import coco17_world, fit_keypoints, people_json
     from mgt.fitting.fit import fit_sequence, params_to_json
     from mgt.fitting.keypoints import N_KEYPOINTS
-    from mgt.inference.video import _cameras, _digest, _open_video
+    from mgt.inference.video import _cameras, _open_video
     from mgt.io import atomic_write, write_image
 
-    video, folder = Path(video), Path(out_dir) / "detect"
-    if not video.is_file():
-        raise FileNotFoundError(f"{video}: no such video file")
-    key = {"video": _digest(video), "camera": None if camera is None else _digest(Path(camera)),
-           "person_index": int(person_index), "body_model": body_model.name, "version": 1}
-    done_path = folder / "done.json"
-    if done_path.is_file():
-        try:
-            done = json.loads(done_path.read_text())
-        except ValueError:
-            done = {}
-        if done.get("key") == key and (folder / "bodies.jsonl").is_file():
-            return {**done["report"], "bodies": folder / "bodies.jsonl", "masks": folder / "masks", "reused": True}
     t0 = time.perf_counter()
-    out_existed = folder.parent.exists()
-    if folder.exists():  # another job's detections (the key differs): start clean, no stale masks
-        shutil.rmtree(folder)
     cap = _open_video(video)
     bar = None
     try:
@@ -288,10 +369,7 @@ def video_bodies(body_model, video, out_dir, camera=None, person_index: int = 0,
         if bar is not None:
             bar.close()
         cap.release()
-    if not kps or len(missing) == len(kps):
-        shutil.rmtree(folder, ignore_errors=True)  # nothing of this failed run stays behind
-        if not out_existed and folder.parent.is_dir() and not any(folder.parent.iterdir()):
-            folder.parent.rmdir()
+    if not kps or len(missing) == len(kps):  # (the staging folder goes, and the output folder if it was made here)
         who = "no person" if int(person_index) == 0 else f"no person {person_index} (surest first, from 0)"
         raise ValueError(f"{video}: no frames could be read" if not kps else
                          f"{video}: {who} found in any of its {len(kps)} frames")
@@ -302,8 +380,7 @@ def video_bodies(body_model, video, out_dir, camera=None, person_index: int = 0,
     bodies, info = fit_sequence(np.stack(kps), cams, body_model, masks=_MaskFiles(mask_paths), world=worlds,
                                 cfg=cfg, progress=progress, name=str(video))
     rows = "".join(json.dumps({"frame": t, **params_to_json(p, body_model)}) + "\n" for t, p in enumerate(bodies))
-    bodies_path = atomic_write(folder / "bodies.jsonl", lambda tmp: Path(tmp).write_text(rows))
+    atomic_write(folder / "bodies.jsonl", lambda tmp: Path(tmp).write_text(rows))
     report = {"frames": len(kps), "missing": missing, "redetected": int(redetected), "copied": info["copied"],
               "detect_s": t_detect, "fit_body_s": info["seconds"], "seconds": time.perf_counter() - t0}
-    atomic_write(done_path, lambda tmp: Path(tmp).write_text(json.dumps({"key": key, "report": report}, indent=1)))
-    return {**report, "bodies": bodies_path, "masks": folder / "masks", "reused": False}
+    return report, mask_paths

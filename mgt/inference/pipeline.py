@@ -194,21 +194,53 @@ class PhotoPipeline:
     def save(self, out, out_dir, overlay: bool = True) -> dict:
         """Write ``run``'s result into ``out_dir``: the meshes (OBJ, PLY, GLB with vertex colours), the overlay PNG,
         the report JSON (``Reconstruction.save_arrays``), ``body.json`` (the fitted body, for ``mgt reconstruct
-        --body``) and ``detect/`` (every detected person's keypoints, the overlay). Returns {kind: path}."""
+        --body``) and ``detect/`` (every detected person's keypoints, the overlay). Returns {kind: path}.
+
+        Every path is checked first and the files are written into a staging folder, then renamed into place
+        (``mgt.outputs``): a run that fails leaves the previous outputs as they were, and only files an earlier
+        ``mgt reconstruct`` listed in ``OUT/.mgt-manifest.json`` are deleted (``detect/mask_3.png`` when fewer
+        people are found now), never a user's own.
+
+        Raises:
+            OSError: a path is in the way (``detect`` is a file, ``body.json`` a folder, ...), before any output is
+            written.
+        """
         from mgt.detect.formats import write_detections
         from mgt.fitting.fit import params_to_json
+        from mgt.outputs import check_output_paths, write_outputs
 
         inputs = out.photo_inputs
         if inputs is None:
             raise ValueError("out: not a photo pipeline result (no photo_inputs)")
         out_dir = Path(out_dir)
         image = inputs["image"]
-        files = out.save_arrays(out_dir, image, inputs["mask"], overlay=overlay)
+        check_output_paths(out_dir, [*photo_output_paths(overlay),
+                                     *(f"detect/mask_{k}.png" for k in range(len(inputs["people"])))])
         body = json.dumps(params_to_json(inputs["params"], self.reconstructor.body_model), indent=1) + "\n"
-        files["body fit"] = atomic_write(out_dir / "body.json", lambda tmp: Path(tmp).write_text(body))
-        det = write_detections(out_dir / "detect", image, inputs["people"], overlay=overlay)
-        files.update({f"detect {k}": v for k, v in det.items() if k in ("keypoints", "overlay")})
-        return files
+
+        def write(stage: Path) -> dict:
+            files = out.save_arrays(stage, image, inputs["mask"], overlay=overlay)
+            files["body fit"] = atomic_write(stage / "body.json", lambda tmp: Path(tmp).write_text(body))
+            det = write_detections(stage / "detect", image, inputs["people"], overlay=overlay)
+            files.update({f"detect {k}": v for k, v in det.items() if k in ("keypoints", "overlay")})
+            return files
+
+        return write_outputs(out_dir, "reconstruct", write, reports=("reconstruction.json",))
+
+
+RECONSTRUCTION_OUTPUTS = ("reconstruction.obj", "reconstruction.ply", "reconstruction.glb", "body_estimate.obj",
+                          "reconstruction.json")  # ``Reconstruction.save_arrays``' files (+ the overlay PNG)
+PHOTO_OUTPUTS = ("body.json", "detect/keypoints.json", "detect/keypoints_openpose.json", "detect/keypoints_coco.json")
+
+
+def photo_output_paths(overlay: bool = True, photo: bool = True) -> list[str]:
+    """The paths (relative to the output folder) ``mgt reconstruct`` writes (``photo``: photo-only, with body.json
+    and detect/; the ``detect/mask_K.png`` files depend on how many people are found), for
+    ``mgt.outputs.check_output_paths``."""
+    paths = [*RECONSTRUCTION_OUTPUTS, *(["reconstruction_overlay.png"] if overlay else [])]
+    if photo:
+        paths += [*PHOTO_OUTPUTS, *(["detect/overlay.png"] if overlay else [])]
+    return paths
 
 
 def _phenotype(phenotype, body_model):

@@ -41,6 +41,11 @@ THRESHOLDS = {
     # (a 7-12 % mismatch was the generator's default estimator's depth error on half the samples, with the shape
     # after ICP as good as the rest: only a larger one is judged)
     "height_mismatch": (0.15, None, "above"),
+    # given keypoints against the image's person (mgt.inference.keypoint_match): the share on its mask, and their
+    # median offset from the detected keypoints over the person's size (another detector on the same person: under
+    # 0.05; another image's keypoints: mostly off the mask, offsets 0.3 and more)
+    "keypoints_in_mask": (0.8, 0.5, "below"),
+    "keypoint_offset_rel": (0.15, 0.3, "above"),
 }
 
 REASONS = {
@@ -53,6 +58,10 @@ REASONS = {
     "height_mismatch": "the body is {v:.0%} off the person's height in the image (its depth or size is off; a larger "
                        "depth uncertainty lets the fit move it)",
     "outside_image_share": "{v:.0%} of the body is outside the image (its shape there is a guess)",
+    "keypoints_in_mask": "only {v:.0%} of the given keypoints lie on the person (keypoints of another image or "
+                         "person? with several people, --person-index picks one; `mgt detect` lists them)",
+    "keypoint_offset_rel": "the given keypoints lie {v:.0%} of the person's size away from the detected person's "
+                           "(keypoints of another image or person? --person-index picks another person)",
 }
 
 
@@ -127,6 +136,10 @@ def figures_of(photo: dict | None, fit: dict | None, torso_turn: float | None = 
         if bf.get("reprojection_px") is not None and size:
             out["reprojection_rel"] = float(bf["reprojection_px"]) / float(size)
         out["reprojection_px"] = bf.get("reprojection_px")
+        match = photo.get("keypoint_match") or {}  # only where keypoints were given
+        for key, name in (("in_mask", "keypoints_in_mask"), ("offset_rel", "keypoint_offset_rel")):
+            if match.get(key) is not None:
+                out[name] = match[key]
         if photo.get("cut_off"):
             out["unseen"] = list(photo["cut_off"])
             guessed = [p for p in out["unseen"] if p in INVENTED_PARTS]
@@ -135,6 +148,8 @@ def figures_of(photo: dict | None, fit: dict | None, torso_turn: float | None = 
     if torso_turn is not None:
         out["torso_turn_deg"] = torso_turn
     if fit is not None:
+        if photo is None and (fit.get("keypoint_match") or {}).get("in_mask") is not None:
+            out["keypoints_in_mask"] = fit["keypoint_match"]["in_mask"]  # a given body's fit to given keypoints
         out["iou_before"] = fit.get("iou_before")
         out["iou_final"] = fit.get("iou_after")
         checks = fit.get("checks") or {}

@@ -3,7 +3,11 @@
 Frames are read with OpenCV one at a time and reconstructed in batches (the network's cost per frame drops
 with batching); raw per-frame vertices go to a memory-mapped array in ``OUT/.partial/`` and a small progress
 file is replaced atomically after every batch, so an interrupted run continues from the last finished frame
-(the same command again). When all frames are done the outputs are written, each atomically:
+(the same command again). Each batch's warm-start state of the fit to the masks (the last frame's, for the next
+frame) is saved beside it, so a resumed run gives the same outputs, bit for bit, as one that was never interrupted
+(the fit's only random draws are seeded per frame). When all frames are done the outputs are written into a staging
+folder and renamed into place (``mgt.outputs``: a failed run leaves the previous outputs as they were, and only files
+an earlier ``mgt video`` listed in ``OUT/.mgt-manifest.json`` are ever deleted):
 
     vertices.npz      frames x n x 3 float32 ``vertices``, the shared ``faces``, ``fps``
     sequence.glb      one mesh with a morph target per frame and a step animation (``mgt.inference.export``)
@@ -29,10 +33,61 @@ import numpy as np
 
 from mgt.config import to_dict
 from mgt.inference.inputs import JsonlFile, body_vertices, read_camera, read_json, read_jsonl
-from mgt.io import atomic_write, opencv_path, remove_stale_temporaries, require_free_space, sha256_file
+from mgt.io import atomic_write, opencv_path, require_free_space, sha256_file, temp_prefix
+from mgt.outputs import OutputLock, StagedOutputs, check_output_paths
 from mgt.schemas import validate_body
 
 PARTIAL = ".partial"
+OUTPUTS = ("vertices.npz", "sequence.glb", "overlay.mp4", "report.json", f"{PARTIAL}/")  # checked before any work
+FAULT_ENV = "MGT_FAULT_AFTER_FRAME"  # fault injection for the resume tests: "N:SIGTERM" (SIGINT, SIGKILL, ...)
+
+
+def output_paths(ply: bool = False) -> list[str]:
+    """The paths (relative to ``--out``) a video run writes, for ``mgt.outputs.check_output_paths``."""
+    return [*OUTPUTS, *(["frames/"] if ply else [])]
+
+
+def _fault_injection(first: int, end: int) -> None:
+    """With ``MGT_FAULT_AFTER_FRAME=N:SIGNAL`` set, send ``SIGNAL`` to this process once frame N (in ``first`` ..
+    ``end - 1``, the batch just saved) is saved: a real signal at a chosen frame, for the resume tests."""
+    spec = os.environ.get(FAULT_ENV)
+    if not spec:
+        return
+    import signal
+
+    frame, _, name = spec.partition(":")
+    if first <= int(frame) < end:
+        os.kill(os.getpid(), getattr(signal, name or "SIGTERM"))
+
+
+def _save_warm(path: Path, warm: dict | None) -> str | None:
+    """Write the fit's warm-start state (``fit_info["state"]``: translation, coarse offsets, limb rotations) to
+    ``path`` (npz, exact float64); returns the file's name, or None (and no file) when there is no state."""
+    if warm is None:
+        return None
+    arrays = {"translation": np.asarray(warm["translation"], dtype=np.float64)}
+    for i, c in enumerate(warm["coarse"]):
+        arrays[f"coarse_{i}"] = np.asarray(c, dtype=np.float64)
+    if warm.get("rotations") is not None:
+        arrays["rotations"] = np.asarray(warm["rotations"], dtype=np.float64)
+    atomic_write(path, lambda tmp: np.savez(tmp, **arrays))
+    return path.name
+
+
+def _load_warm(path: Path) -> dict:
+    """The warm-start state ``_save_warm`` wrote, as the torch tensors the fit returned."""
+    import torch
+
+    try:
+        with np.load(path) as data:
+            arrays = {k: data[k] for k in data.files}
+        coarse = [torch.from_numpy(arrays[f"coarse_{i}"]) for i in range(sum(k.startswith("coarse_")
+                                                                          for k in arrays))]
+        return {"translation": torch.from_numpy(arrays["translation"]), "coarse": coarse,
+                "rotations": torch.from_numpy(arrays["rotations"]) if "rotations" in arrays else None}
+    except (OSError, ValueError, KeyError) as exc:
+        raise ValueError(f"{path}: unreadable warm-start state of an unfinished run ({exc}); rerun with --restart "
+                         "to start over") from None
 
 
 def _open_video(path: Path):
@@ -123,12 +178,20 @@ def _natural(path: Path) -> list:
 
 
 class _Masks:
-    """Per-frame person masks from a folder of images (sorted by name) or a mask video, read in frame order."""
+    """Per-frame person masks from a folder of images (sorted by name), a list of image files (one per frame) or a
+    mask video, read in frame order."""
 
-    def __init__(self, source: Path, n_frames: int):
+    def __init__(self, source, n_frames: int):
         from mgt.io import IMAGE_SUFFIXES
 
-        self.source, self.cap, self.files = source, None, None
+        self.cap, self.files = None, None
+        if isinstance(source, (list, tuple)):
+            self.source, self.files = Path(source[0]).parent if source else Path("."), [Path(f) for f in source]
+            if len(self.files) != n_frames:
+                raise ValueError(f"{self.source}: {len(self.files)} mask images for {n_frames} frames")
+            self.next = 0
+            return
+        source = self.source = Path(source)
         if source.is_dir():
             self.files = sorted((p for p in source.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES), key=_natural)
             if len(self.files) != n_frames:
@@ -171,8 +234,7 @@ class _Masks:
 
 def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path, camera=None, batch: int = 4,
               ply: bool = False, smooth: dict | None = None, overlay: bool = True, overlay_size: int = 512,
-              progress: bool = True, restart: bool = False, masks: str | Path | None = None,
-              fit_cfg=None) -> dict:
+              progress: bool = True, restart: bool = False, masks=None, fit_cfg=None) -> dict:
     """Reconstruct all frames of ``video``; see the module docstring for the outputs.
 
     Args:
@@ -181,23 +243,58 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
         batch: frames per network pass; smooth: None, or One-Euro parameters (``min_cutoff``, ``beta``,
             ``d_cutoff``) for the vertex trajectories.
         restart: discard an unfinished run in ``out_dir`` instead of resuming it.
-        masks: per-frame person masks (a folder of images, sorted by name, or a mask video): each frame's result
-            is fitted to its mask (``mgt.fitting.image_fit``), warm-started from the previous frame's fit.
+        masks: per-frame person masks (a folder of images, sorted by name, a list of image files, or a mask video):
+            each frame's result is fitted to its mask (``mgt.fitting.image_fit``), warm-started from the previous
+            frame's fit.
         fit_cfg: the ``ImageFitConfig`` of that fit.
 
     Resuming needs the same job: the contents of the video, bodies, camera and weights files and every
-    option that changes an output; anything else is refused with a message naming what differs.
+    option that changes an output; anything else is refused with a message naming what differs. A resumed run
+    restores the saved warm-start state, so its outputs equal an uninterrupted run's bit for bit.
     Returns:
         the report (also written to ``out_dir/report.json``).
+    Raises:
+        OSError: an output path is in the way (a folder where a file goes, ...) or another run writes into
+            ``out_dir``: before anything is written.
     """
-    import cv2
-    from tqdm import tqdm
-
-    video, bodies, out_dir = Path(video), Path(bodies), Path(out_dir)
+    out_dir = Path(out_dir)
     if batch < 1:
         raise ValueError(f"batch: expected >= 1, got {batch}")
     if overlay_size < 16:
         raise ValueError(f"overlay_size: expected >= 16 pixels, got {overlay_size}")
+    check_output_paths(out_dir, output_paths(ply))
+    with OutputLock(out_dir, "video"):
+        return _run_video(recon, Path(video), Path(bodies), out_dir, camera, batch, ply, smooth, overlay,
+                          overlay_size, progress, restart, masks, fit_cfg)
+
+
+def _read_progress(state_path: Path, job: dict) -> dict:
+    """The progress file of an unfinished run of the same ``job`` ({"done", "warm", "fit"}); refuses another job's."""
+    try:
+        state = json.loads(state_path.read_text())
+        old, done = state["job"], int(state["done"])
+    except (ValueError, KeyError, TypeError):
+        raise ValueError(f"{state_path}: unreadable progress file of an unfinished run; rerun with "
+                         "--restart to start over") from None
+    if old != job:
+        what = ", ".join(k for k in sorted(set(job) | set(old)) if old.get(k) != job.get(k))
+        raise ValueError(f"{state_path.parent.parent}: holds an unfinished run of another job ({what} differ); rerun "
+                         "with --restart to start over, or choose another --out")
+    return {"done": done, "warm": state.get("warm", "absent"), "fit": state.get("fit")}
+
+
+def _new_fit_report() -> dict:
+    return {"frames": 0, "accepted": 0, "iou_before": [], "iou_after": []}
+
+
+def _run_video(recon, video: Path, bodies: Path, out_dir: Path, camera, batch: int, ply: bool, smooth, overlay: bool,
+               overlay_size: int, progress: bool, restart: bool, masks, fit_cfg) -> dict:
+    """``run_video`` under the output folder's lock."""
+    import logging
+
+    import cv2
+    from tqdm import tqdm
+
     body_rows = _bodies(bodies, recon.body_model)
     mask_src = None
     cap = _open_video(video)
@@ -209,7 +306,7 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
         if counted > 0 and counted != n_frames:
             raise ValueError(f"{video} has {counted} frames but {bodies} has {n_frames} bodies")
         cams = _cameras(camera, n_frames, width, height)
-        mask_src = _Masks(Path(masks), n_frames) if masks is not None else None
+        mask_src = _Masks(masks, n_frames) if masks is not None else None
         n, faces = recon.body_model.n_vertices, recon.faces
         job = {"video": _digest(video), "bodies": _digest(bodies),
                "camera": None if camera is None else _digest(Path(camera)),
@@ -220,40 +317,33 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
                "fit": None if mask_src is None else to_dict(fit_cfg) if fit_cfg is not None else "default"}
         part = out_dir / PARTIAL
         state_path = part / "progress.json"
-        done = 0
+        done, warm, fit_report = 0, None, _new_fit_report()
         if restart and part.exists():
             shutil.rmtree(part)
         if state_path.is_file():
-            try:
-                state = json.loads(state_path.read_text())
-                old, done = state["job"], int(state["done"])
-            except (ValueError, KeyError, TypeError):
-                raise ValueError(f"{state_path}: unreadable progress file of an unfinished run; rerun with "
-                                 "--restart to start over") from None
-            if old != job:
-                what = ", ".join(k for k in sorted(set(job) | set(old)) if old.get(k) != job.get(k))
-                raise ValueError(f"{out_dir}: holds an unfinished run of another job ({what} differ); rerun "
-                                 "with --restart to start over, or choose another --out")
+            state = _read_progress(state_path, job)
+            done, fit_report = state["done"], state["fit"] or fit_report
+            if state["warm"] == "absent" and mask_src is not None and done:  # written by an older version
+                logging.getLogger(__name__).warning("%s: the unfinished run saved no warm-start state: its next "
+                                                    "frame starts cold", state_path)
+            elif isinstance(state["warm"], str):
+                warm = _load_warm(part / state["warm"])
         part.mkdir(parents=True, exist_ok=True)
-        for folder in (out_dir, out_dir / "frames"):
-            remove_stale_temporaries(folder)
         raw_path = part / "vertices.npy"
         if done == 0 or not raw_path.is_file():
-            done = 0
+            done, warm, fit_report = 0, None, _new_fit_report()
             raw = np.lib.format.open_memmap(raw_path, mode="w+", dtype=np.float32, shape=(n_frames, n, 3))
             _reserve(raw_path, raw.offset + raw.nbytes)
         else:
             raw = np.load(raw_path, mmap_mode="r+")
         if ply:
-            (out_dir / "frames").mkdir(parents=True, exist_ok=True)
+            (part / "frames").mkdir(parents=True, exist_ok=True)
         t_start = time.perf_counter()
         for j in range(done if done < n_frames else 0):  # skip finished frames without decoding them
             if not cap.grab():
                 raise ValueError(f"{video}: ended at frame {j} while resuming ({n_frames} bodies)")
         if mask_src is not None:
             mask_src.skip(done if done < n_frames else 0)
-        warm = None  # the previous frame's fit (a resumed run starts its first frame cold)
-        fit_report = {"frames": 0, "accepted": 0, "iou_before": [], "iou_after": []}
         bar = tqdm(total=n_frames, initial=done, unit="frame", desc="video", disable=not progress)
         k = done
         timing = {"network": 0.0, "prepare": 0.0, "fit": 0.0}
@@ -295,9 +385,10 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
                 from mgt.inference.export import save_colored_mesh
 
                 for j, r in enumerate(results):
-                    save_colored_mesh(out_dir / "frames" / f"{k + j:06d}.ply", r.vertices, faces)
-            k += len(results)
-            atomic_write(state_path, lambda tmp, k=k: Path(tmp).write_text(json.dumps({"job": job, "done": k})))
+                    save_colored_mesh(part / "frames" / f"{k + j:06d}.ply", r.vertices, faces)
+            first, k = k, k + len(results)
+            _save_progress(part, job, k, warm, fit_report)
+            _fault_injection(first, k)
             bar.update(len(results))
             bar.set_postfix(fps=f"{(k - done) / max(time.perf_counter() - t_start, 1e-9):.2f}")
         bar.close()
@@ -306,24 +397,46 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
         cap.release()
         if mask_src is not None:
             mask_src.close()
-    report = _finish(raw_path, out_dir, faces, fps, video, cams, smooth, overlay, overlay_size, progress)
-    if mask_src is not None:
-        ious = [(a, b) for a, b in zip(fit_report["iou_before"], fit_report["iou_after"], strict=True)
-                if a is not None and b is not None]
-        report["fit"] = {"frames": fit_report["frames"], "accepted": fit_report["accepted"],
-                         "iou_before_mean": float(np.mean([a for a, _ in ious])) if ious else None,
-                         "iou_after_mean": float(np.mean([b for _, b in ious])) if ious else None}
-    report.update({"frames": n_frames, "resumed_from": done, "fps_video": fps,
-                   "reconstruct_seconds": t_frames, "frames_per_s": (n_frames - done) / max(t_frames, 1e-9),
-                   "seconds_per_frame": {k: v / max(1, n_frames - done) for k, v in timing.items()}})
-    atomic_write(out_dir / "report.json", lambda tmp: Path(tmp).write_text(json.dumps(report, indent=2)))
+    with StagedOutputs(out_dir, "video") as stage:
+        report = _finish(raw_path, stage, faces, fps, video, cams, smooth, overlay, overlay_size, progress)
+        if ply:
+            for j in range(n_frames):
+                name = f"frames/{j:06d}.ply"
+                staged = part / name
+                if not staged.is_file() and (out_dir / name).is_file():  # an older version wrote frames in place
+                    staged = out_dir / name
+                stage.adopt(staged, name)
+        if mask_src is not None:
+            ious = [(a, b) for a, b in zip(fit_report["iou_before"], fit_report["iou_after"], strict=True)
+                    if a is not None and b is not None]
+            report["fit"] = {"frames": fit_report["frames"], "accepted": fit_report["accepted"],
+                             "iou_before_mean": float(np.mean([a for a, _ in ious])) if ious else None,
+                             "iou_after_mean": float(np.mean([b for _, b in ious])) if ious else None}
+        report.update({"frames": n_frames, "resumed_from": done, "fps_video": fps,
+                       "reconstruct_seconds": t_frames, "frames_per_s": (n_frames - done) / max(t_frames, 1e-9),
+                       "seconds_per_frame": {k: v / max(1, n_frames - done) for k, v in timing.items()}})
+        text = json.dumps(report, indent=2)
+        atomic_write(stage.stage / "report.json", lambda tmp: Path(tmp).write_text(text))
+        stage.commit()
     shutil.rmtree(out_dir / PARTIAL, ignore_errors=True)
     return report
 
 
-def _finish(raw_path: Path, out_dir: Path, faces, fps: float, video: Path, cams, smooth, overlay: bool,
+def _save_progress(part: Path, job: dict, done: int, warm: dict | None, fit_report: dict) -> None:
+    """After a batch: the warm-start state for frame ``done`` (``warm-NNNNNN.npz``), then the progress file that
+    names it (replaced atomically: a kill at any moment leaves a consistent pair), then older states go."""
+    name = _save_warm(part / f"warm-{done:06d}.npz", warm)
+    text = json.dumps({"job": job, "done": done, "warm": name, "fit": fit_report})
+    atomic_write(part / "progress.json", lambda tmp: Path(tmp).write_text(text))
+    for old in part.glob("warm-*.npz"):
+        if old.name != name:
+            old.unlink(missing_ok=True)
+
+
+def _finish(raw_path: Path, stage: StagedOutputs, faces, fps: float, video: Path, cams, smooth, overlay: bool,
             overlay_size: int, progress: bool) -> dict:
-    """Filter (optional) and write vertices.npz, sequence.glb and overlay.mp4 from the raw memory map."""
+    """Filter (optional) and write vertices.npz, sequence.glb and overlay.mp4 from the raw memory map into the
+    staging folder; the report's ``files`` name their final paths."""
     from mgt.inference.export import write_animated_glb
 
     t0 = time.perf_counter()
@@ -342,16 +455,17 @@ def _finish(raw_path: Path, out_dir: Path, faces, fps: float, video: Path, cams,
     if not all(np.isfinite(seq[k]).all() for k in range(len(seq))):  # frame by frame: no full-size temporary
         raise ValueError("video: non-finite vertices in the reconstruction (no outputs written)")
     # vertices.npz + sequence.glb (float32 vertex arrays each)
-    require_free_space(out_dir, 2 * raw.nbytes + (16 << 20), "writing the outputs",
+    out = stage.stage
+    require_free_space(out, 2 * raw.nbytes + (16 << 20), "writing the outputs",
                        "the finished frames are kept: free some space and rerun")
     files = {}
-    files["npz"] = atomic_write(out_dir / "vertices.npz", lambda tmp: np.savez(
+    files["npz"] = atomic_write(out / "vertices.npz", lambda tmp: np.savez(
         tmp, vertices=seq, faces=np.asarray(faces, dtype=np.int32), fps=np.float64(fps)))
-    files["glb"] = write_animated_glb(out_dir / "sequence.glb", faces, seq, fps=fps)
+    files["glb"] = write_animated_glb(out / "sequence.glb", faces, seq, fps=fps)
     if overlay:
-        files["mp4"] = _write_overlay(out_dir / "overlay.mp4", video, seq, faces, cams, fps, overlay_size,
+        files["mp4"] = _write_overlay(out / "overlay.mp4", video, seq, faces, cams, fps, overlay_size,
                                       progress)
-    return {"files": {k: str(v) for k, v in files.items()}, "write_seconds": time.perf_counter() - t0,
+    return {"files": {k: str(stage.final(v)) for k, v in files.items()}, "write_seconds": time.perf_counter() - t0,
             "smooth": smooth or None}
 
 
@@ -364,7 +478,7 @@ def _write_overlay(path: Path, video: Path, seq, faces, cams, fps: float, max_si
     cap = _open_video(video)
     writer = None
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.writing0.tmp.mp4")  # the shape remove_stale_temporaries knows
+    tmp = path.with_name(f"{temp_prefix(path.stem)}writing0.tmp.mp4")  # the shape remove_stale_temporaries knows
     try:
         with opencv_path(tmp) as tmp_name:  # OpenCV gets a name it can open, whatever the real one is
             for k in tqdm(range(len(seq)), unit="frame", desc="overlay", disable=not progress):

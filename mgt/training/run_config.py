@@ -12,9 +12,7 @@ from dataclasses import fields
 from pathlib import Path
 from typing import TypeVar
 
-import yaml
-
-from mgt.config import load_config
+from mgt.config import load_config, read_yaml
 
 T = TypeVar("T")
 
@@ -32,7 +30,10 @@ def older_run_defaults(cls: type, cfg_path: str | Path) -> list[str]:
         ``"section.key=value"`` strings, in ``OLDER_RUN_DEFAULTS`` order, one per entry whose section is a field of
         ``cls`` and a mapping in the saved file that lacks the key (empty for a run as new as the code).
     """
-    saved = yaml.safe_load(Path(cfg_path).read_text()) or {}
+    saved = read_yaml(cfg_path, "run config") or {}
+    if not isinstance(saved, dict):
+        raise ValueError(f"{cfg_path}: expected a mapping of config sections, got {type(saved).__name__}; "
+                         "restore the run's config.yaml or start a new run")
     own = {f.name for f in fields(cls)}
     return [f"{section}.{key}={value}" for (section, key), value in OLDER_RUN_DEFAULTS.items()
             if section in own and isinstance(saved.get(section), dict) and key not in saved[section]]
@@ -54,4 +55,9 @@ def load_run_config(cls: type[T], run_dir: str | Path, overrides: list[str] | tu
     cfg_path = Path(run_dir) / "config.yaml"
     if not cfg_path.is_file():
         raise FileNotFoundError(f"{cfg_path}: not a run folder (no config.yaml)")
-    return load_config(cls, cfg_path, older_run_defaults(cls, cfg_path) + list(overrides))
+    upgrade = older_run_defaults(cls, cfg_path)
+    try:
+        return load_config(cls, cfg_path, upgrade + list(overrides))
+    except ValueError as exc:
+        text = str(exc)
+        raise ValueError(text if str(cfg_path) in text else f"{cfg_path}: {text}") from None

@@ -1,0 +1,247 @@
+"""mgt.inference.batch: many photos in one process (inputs, names, markers, summary, resume after a kill)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mgt.inference import batch
+from mgt.io import write_image
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def photos(tmp_path_factory) -> Path:
+    """A folder of four photos: the astronaut, her mirror image, a photo without anybody, the astronaut smaller."""
+    skimage_data = pytest.importorskip("skimage.data")
+    folder = tmp_path_factory.mktemp("photos")
+    img = skimage_data.astronaut()
+    write_image(folder / "a_astronaut.png", img)
+    write_image(folder / "b_mirrored.png", np.ascontiguousarray(img[:, ::-1]))
+    write_image(folder / "c_nobody.png", np.full((128, 128, 3), 200, np.uint8))
+    write_image(folder / "d_small.png", np.ascontiguousarray(img[::2, ::2]))
+    return folder
+
+
+def _vertices(path: Path) -> np.ndarray:
+    import trimesh
+
+    return np.asarray(trimesh.load(path, process=False).vertices)
+
+
+def test_inputs_are_files_folders_and_globs_each_once_with_unique_folder_names(tmp_path):
+    (tmp_path / "sub").mkdir()
+    for rel in ("b.png", "a.jpg", "notes.txt", "sub/a.png", "sub/B.PNG"):
+        (tmp_path / rel).write_bytes(b"x")
+    got = batch.collect_inputs([str(tmp_path), str(tmp_path / "sub" / "*.png"), str(tmp_path / "b.png")])
+    assert [p.relative_to(tmp_path).as_posix() for p in got] == ["a.jpg", "b.png", "sub/a.png"]  # glob: case
+    assert batch.output_names(got) == ["a", "b", "a-2"]
+    assert batch.output_names([Path("x/B.png"), Path("y/b.png"), Path("z/.hidden.png"), Path("summary.png")]) == [
+        "B", "b-2", "_.hidden", "summary"]
+    items = batch.plan([str(tmp_path / "sub")])
+    assert [(Path(i.source).name, i.name) for i in items] == [("B.PNG", "B"), ("a.png", "a")]
+    assert batch.is_batch([str(tmp_path)]) and batch.is_batch(["a.png", "b.png"]) and batch.is_batch(["*.png"])
+    assert not batch.is_batch([str(tmp_path / "b.png")]) and not batch.is_batch(["missing.png"])
+    with pytest.raises(FileNotFoundError, match="missing.png: no such image, folder or pattern"):
+        batch.collect_inputs([str(tmp_path / "missing.png")])
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ValueError, match="empty: a folder without images"):
+        batch.collect_inputs([str(tmp_path / "empty")])
+    with pytest.raises(ValueError, match=r"\*.webp: the pattern matches no image file"):
+        batch.collect_inputs([str(tmp_path / "*.webp")])
+    with pytest.raises(ValueError, match="at least one image"):
+        batch.collect_inputs([])
+
+
+def test_summary_markers_and_leftovers(tmp_path):
+    """The summary files are complete documents; a marker counts only for the same file and options; a killed
+    run's staging folders are removed, other hidden folders kept."""
+    src = tmp_path / "p.png"
+    src.write_bytes(b"photo")
+    item = batch.BatchItem(str(src), "p")
+    rows = [batch._row(item, "done", verdict="ok", times_s={"detect": 0.1, "total": 2.0}),
+            batch._row(batch.BatchItem("q.png", "q"), "failed", error="q.png: no person found")]
+    csv_path, json_path = batch.write_summary(tmp_path, rows, {"note": 1})
+    lines = csv_path.read_text().splitlines()
+    assert lines[0].split(",")[:3] == ["input", "output", "status"] and len(lines) == 3
+    assert lines[1].endswith(",0.100,,,,,2.000") and "q.png: no person found" in lines[2]
+    doc = json.loads(json_path.read_text())
+    assert doc["counts"] == {"done": 1, "skipped": 0, "failed": 1, "pending": 0} and doc["note"] == 1
+
+    opts = batch.BatchOptions()
+    (tmp_path / "p").mkdir()
+    from mgt.io import sha256_file
+
+    mark = {"sha256": sha256_file(src), "options": opts.fingerprint(), "row": rows[0]}
+    (tmp_path / "p" / batch.DONE_MARKER).write_text(json.dumps(mark))
+    assert batch.finished(tmp_path, item, opts.fingerprint()) is not None
+    assert batch.finished(tmp_path, item, batch.BatchOptions(fit=False).fingerprint()) is None  # other options
+    src.write_bytes(b"another photo")
+    assert batch.finished(tmp_path, item, opts.fingerprint()) is None  # the file changed
+    for name in (".p.partial-abcd1234", ".p.old-abcd1234", ".p.keep", ".pp.partial-abcd1234"):
+        (tmp_path / name).mkdir()
+    gone = batch.remove_leftovers(tmp_path, "p")
+    assert sorted(g.name for g in gone) == [".p.old-abcd1234", ".p.partial-abcd1234"]
+    assert (tmp_path / ".p.keep").is_dir() and (tmp_path / ".pp.partial-abcd1234").is_dir()
+
+
+class _DeadWorker:
+    """A front-end worker that has died before its first result."""
+
+    alive = True
+
+    def __init__(self, options, method):
+        pass
+
+    def submit(self, k, path):
+        pass
+
+    def get(self, k):
+        self.alive = False
+        raise RuntimeError("the front-end worker process ended (exit code -9)")
+
+    def close(self):
+        pass
+
+
+def test_a_dead_worker_is_noticed(tmp_path):
+    worker = batch.FrontEndWorker(batch.BatchOptions(), "spawn")
+    worker._process.kill()
+    with pytest.raises(RuntimeError, match="the front-end worker process ended"):
+        worker.get(0)
+    assert not worker.alive
+    worker.close()
+
+
+def test_a_batch_goes_on_here_after_a_failure_and_without_its_worker(photos, tmp_path, capsys, monkeypatch):
+    """The library batch whose worker dies at once: the inputs run here; the photo without anybody is a failed row
+    and the batch goes on; the report names the final files; the CLI over the same folder skips the finished input,
+    says what failed (exit code 2) and refuses per-image files."""
+    from mgt.cli import main
+
+    monkeypatch.setattr(batch, "_worker_method", lambda overlap, todo: "fork")
+    monkeypatch.setattr(batch, "FrontEndWorker", _DeadWorker)
+    rep = batch.run_batch([str(photos / "a_astronaut.png"), str(photos / "c_nobody.png")], tmp_path / "out",
+                          batch.BatchOptions(overlay=False), progress=False)
+    assert rep.front_end == ("worker process (fork), then this process from input 0 (the front-end worker process "
+                             "ended (exit code -9))")
+    assert rep.counts == {"done": 1, "skipped": 0, "failed": 1, "pending": 0}
+    ok, bad = rep.rows
+    assert ok["output"] == "a_astronaut" and ok["verdict"] in ("ok", "doubtful", "failed")
+    assert {"detect", "fit_body", "network", "fit", "total"} <= set(ok["times_s"])
+    assert "c_nobody.png: no person found" in bad["error"] and not (tmp_path / "out" / "c_nobody").exists()
+    folder = tmp_path / "out" / "a_astronaut"
+    rep_json = json.loads((folder / "reconstruction.json").read_text())
+    assert Path(rep_json["files"]["ply"]) == folder / "reconstruction.ply"  # final paths, not the staging ones
+    assert [p.name for p in (tmp_path / "out").iterdir() if p.name.startswith(".")] == []
+
+
+    # the CLI over the same folder: the astronaut is skipped (same file, same options), the empty photo fails again
+    code = main(["reconstruct", str(photos / "a_astronaut.png"), str(photos / "c_nobody.png"), "--out",
+                 str(tmp_path / "out"), "--no-overlay", "--no-progress"])
+    out, err = capsys.readouterr()
+    assert code == 2 and "1 finished earlier (skipped), 1 failed" in out and "error: " in err
+    assert "no person found" in err and json.loads(rep.summary_json.read_text())["inputs"][0]["status"] == "skipped"
+    assert main(["reconstruct", str(photos), "--mask", "m.png", "--out", str(tmp_path / "x")]) == 2
+    assert "--mask: belongs to one image" in capsys.readouterr().err
+
+
+def test_without_ray_the_flag_says_how_to_install_it(photos, tmp_path, monkeypatch, capsys):
+    from mgt.cli import main
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if not installed
+    assert main(["reconstruct", str(photos / "a_astronaut.png"), "--ray", "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "pip install 'mgt[ray]'" in err
+
+
+def _wait_for(predicate, proc, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        if proc.poll() is not None:
+            return predicate()
+        time.sleep(0.05)
+    return False
+
+
+def test_a_killed_batch_keeps_finished_outputs_and_a_rerun_does_only_the_rest(photos, tmp_path):
+    """`mgt reconstruct FOLDER` as a user runs it (a fresh process: the front end in a forked worker), killed
+    (SIGKILL, with its worker) as soon as the first input is finished: every folder under its final name is complete
+    (done marker, every file), the summary is valid and says what was done; the rerun skips the finished input
+    (its files untouched) and does the others."""
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "mgt.cli", "reconstruct", str(photos / "a_astronaut.png"),
+           str(photos / "b_mirrored.png"), str(photos / "a_astronaut.png"), str(photos / "d_small.png"), "--out",
+           str(out), "--no-overlay",
+           "--no-progress"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(cmd, cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            start_new_session=True)
+    try:
+        assert _wait_for(lambda: (out / "a_astronaut" / batch.DONE_MARKER).exists(), proc, 240), \
+            proc.communicate()[1].decode()[-2000:]
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)  # the command and its worker, mid-way through the second input
+        proc.communicate()
+    finals = [p for p in out.iterdir() if p.is_dir() and not p.name.startswith(".")]
+    assert finals, "nothing finished before the kill"
+    for folder in finals:
+        assert (folder / batch.DONE_MARKER).is_file() and (folder / "reconstruction.ply").is_file()
+        assert (folder / "body.json").is_file() and (folder / "reconstruction.json").is_file()
+    doc = json.loads((out / batch.SUMMARY_JSON).read_text())
+    assert [r["output"] for r in doc["inputs"]] == ["a_astronaut", "b_mirrored", "d_small"]  # named twice: once
+    assert doc["inputs"][0]["status"] == "done"
+    assert {r["output"] for r in doc["inputs"] if r["status"] == "done"} == {p.name for p in finals}
+    assert len(finals) < 3, "the batch ended before the kill"
+    first_done = (out / "a_astronaut" / batch.DONE_MARKER).stat().st_mtime_ns
+    first_ply = (out / "a_astronaut" / "reconstruction.ply").read_bytes()
+
+    res = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    doc = json.loads((out / batch.SUMMARY_JSON).read_text())
+    assert {r["output"] for r in doc["inputs"] if r["status"] == "skipped"} == {p.name for p in finals}
+    assert doc["counts"]["pending"] == 0 and doc["counts"]["failed"] == 0
+    assert (out / "a_astronaut" / batch.DONE_MARKER).stat().st_mtime_ns == first_done
+    assert (out / "a_astronaut" / "reconstruction.ply").read_bytes() == first_ply
+    assert sorted(p.name for p in out.iterdir()) == ["a_astronaut", "b_mirrored", "d_small", "summary.csv",
+                                                     "summary.json"]  # no leftovers of the killed run
+    assert all((out / name / batch.DONE_MARKER).is_file() for name in ("b_mirrored", "d_small"))
+    assert f"{len(finals)} finished earlier (skipped)" in res.stdout
+
+    # the batch's meshes are those of one `mgt reconstruct` per input (torch on one thread, as in the batch)
+    single = subprocess.run([sys.executable, "-m", "mgt.cli", "reconstruct", str(photos / "b_mirrored.png"),
+                             "--out", str(tmp_path / "single"), "--no-overlay"], cwd=tmp_path,
+                            env={**env, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True, timeout=300)
+    assert single.returncode == 0, single.stderr[-2000:]
+    np.testing.assert_allclose(_vertices(out / "b_mirrored" / "reconstruction.ply"),
+                               _vertices(tmp_path / "single" / "reconstruction.ply"), atol=1e-6)
+
+
+def test_detect_takes_a_folder_too(photos, tmp_path, capsys):
+    """`mgt detect FOLDER`: one folder per photo with the files of one `mgt detect`, the summary, the empty photo a
+    failed row (exit code 2); the rerun skips what is done."""
+    from mgt.cli import main
+
+    out = tmp_path / "det"
+    assert main(["detect", str(photos), "--out", str(out), "--no-progress"]) == 2
+    doc = json.loads((out / batch.SUMMARY_JSON).read_text())
+    assert [r["status"] for r in doc["inputs"]] == ["done", "done", "failed", "done"]
+    assert doc["inputs"][0]["people"] == 1 and "cut off" in doc["inputs"][0]["warnings"][0]
+    assert main(["detect", str(photos / "a_astronaut.png"), "--out", str(tmp_path / "one")]) == 0
+    for name in ("keypoints.json", "mask_0.png"):
+        assert (out / "a_astronaut" / name).read_bytes() == (tmp_path / "one" / name).read_bytes()
+    capsys.readouterr()
+    assert main(["detect", str(photos / "*_*.png"), "--out", str(out), "--no-progress"]) == 2
+    assert "3 finished earlier (skipped), 1 failed" in capsys.readouterr().out
