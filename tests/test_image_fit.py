@@ -358,3 +358,28 @@ def test_map_samples_are_bilinear_inside_and_grow_beyond_the_image():
     torch.testing.assert_close(_sample_map(dmap, below), dmap[h - 1, 10:11] + 3.0)
     left = torch.tensor([[-4.0, 7.0]], dtype=torch.float64)  # beyond the border the mask reaches: stays 0
     assert float(_sample_map(dmap, left)) == 0.0
+
+
+def test_a_height_mismatch_within_the_estimates_noise_leaves_the_depth_a_plain_one_moves_it(setup, body):
+    """The height gate: a person 2 % smaller in the image than the placed mesh is the estimate's own size or limb
+    angles (the depth stays); 12 % is a depth error (the height term moves the mesh most of the way)."""
+    from dataclasses import replace
+
+    ops, _, v, cam = setup
+    centre = -cam.R.T @ cam.t
+    dist = lambda x: np.linalg.norm(x.mean(0) - centre)  # noqa: E731
+    gated = replace(FAST, height_gate_rel=(0.03, 0.05))
+    moved = {}
+    for rel in (0.02, 0.12):
+        far = v + rel * dist(v) * (v.mean(0) - centre) / dist(v)
+        mask, _ = silhouette(far, body.faces, cam)
+        for name, cfg in (("gated", gated), ("plain", replace(FAST, height_gate_rel=None))):
+            fitted, rep = fit_to_image(v, body.faces, cam, mask, ops, cfg=cfg)
+            moved[name, rel] = dist(fitted) - dist(v)
+            if name == "gated":
+                assert rep["checks"]["height_gate"] == (0.0 if rel < 0.03 else 1.0)
+                assert abs(rep["checks"]["height_ratio_start"] - (1 + rel)) < 0.02
+    assert abs(moved["gated", 0.02]) < 0.01 < moved["plain", 0.02]  # the ungated term takes half of it
+    assert moved["gated", 0.12] > 0.5 * 0.12 * dist(v)
+    with pytest.raises(ValueError, match="height_gate_rel"):
+        ImageFitConfig(height_gate_rel=(0.05, 0.03))

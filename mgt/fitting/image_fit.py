@@ -128,6 +128,16 @@ class ImageFitConfig:
     # bending). Its noise (hair, shoes, the estimate's limb angles) is ~3 %, as large as a good estimate's depth error
     height_weight: float = 1.0
     height_sigma_rel: float = 0.03
+    # a height mismatch up to this (relative) is not evidence of a depth error: the estimate's own size and limb
+    # angles make that much (the accurate preset's network meshes: median 3 %, p90 6 %; the GT mesh's own 0.5 %);
+    # only the excess is penalised (squared hinge, 0: none)
+    height_deadzone_rel: float = 0.0
+    # the height term's weight by the mismatch at the start, (lo, hi): 0 below lo (the estimate's depth is trusted:
+    # that much mismatch is its own size and limb angles), 1 above hi (plainly off: corrected all the way),
+    # smoothstep between; None: always 1. (0.03, 0.05) since 2026-12-24: accurate preset test 0-59 Chamfer without
+    # ICP 2.80 -> 2.72 cm, worse than the network on 40 -> 27 % of the samples, after ICP 6.8 -> 7.5 % better than
+    # it; default test 0-39 5.42 -> 5.53, after ICP 9.4 -> 8.6 % (docs/experiments.md)
+    height_gate_rel: tuple | None = (0.03, 0.05)
     depth_weight: float = 1.0
     # "never worse" beyond the IoU (habit 9): the fit is refused, and the network's output kept, when it moves the
     # centroid along the ray by more than ``max_depth_change_rel`` of its distance, changes the size (RMS radius)
@@ -169,6 +179,13 @@ class ImageFitConfig:
                      "max_depth_change_rel", "stretch_ratio", "max_keypoint_worsening_px"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
+        if self.height_gate_rel is not None:
+            lo, hi = (float(x) for x in self.height_gate_rel)
+            if not 0 <= lo < hi:
+                raise ValueError(f"height_gate_rel {self.height_gate_rel}: expected (lo, hi) with 0 <= lo < hi")
+            self.height_gate_rel = (lo, hi)
+        if not 0 <= self.height_deadzone_rel < 1:
+            raise ValueError("height_deadzone_rel must be in [0, 1)")
         if not self.depth_robust >= 0:
             raise ValueError("depth_robust must be >= 0 (0: a quadratic prior)")
         if not self.pose_robust_px >= 0:
@@ -529,6 +546,15 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
         rows = project(base + trans, K, R, tc, min_depth=1e-3)[0][:, 1]
         return rows.max() - rows.min()
 
+    if height is not None:
+        with torch.no_grad():
+            height["start"] = float(placed_height() / height["px"] - 1.0)
+        height["gate"] = 1.0
+        if cfg.height_gate_rel is not None:
+            lo, hi = cfg.height_gate_rel
+            x = min(max((abs(height["start"]) - lo) / (hi - lo), 0.0), 1.0)
+            height["gate"] = x * x * (3.0 - 2.0 * x)
+
     def terms(v: torch.Tensor, with_shape: bool, d: torch.Tensor | None = None,
               lap_d: torch.Tensor | None = None) -> dict:
         """The energy's parts at vertices ``v``; ``d`` / ``lap_d``: the offsets and their Laplacian when known."""
@@ -580,8 +606,9 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
         if height is not None:
             # robust (Geman-McClure at 3 sigma): a mask whose height is not the person's (a raised object, a
             # second person below) cannot drag the depth far
-            r2 = (placed_height() / height["px"] - 1.0) ** 2 / cfg.height_sigma_rel ** 2
-            out["height"] = 9.0 * geman_mcclure(r2, 3.0)
+            gap = torch.relu((placed_height() / height["px"] - 1.0).abs() - cfg.height_deadzone_rel)
+            r2 = gap ** 2 / cfg.height_sigma_rel ** 2
+            out["height"] = 9.0 * height["gate"] * geman_mcclure(r2, 3.0)
         return out
 
     weights = {"outside": cfg.outside_weight, "outline": cfg.outline_weight, "cover": cfg.cover_weight,
@@ -708,6 +735,7 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
     if height is not None:  # the network's own shape, placed: still taller / shorter than the person in the image?
         with torch.no_grad():
             checks["height_ratio"] = float(placed_height() / height["px"])
+        checks["height_ratio_start"], checks["height_gate"] = 1.0 + height["start"], height["gate"]
     reason = None
     if iou_after <= iou_before + cfg.min_iou_gain:
         reason = f"the silhouette IoU did not improve ({iou_before:.4f} -> {iou_after:.4f}); kept the network's output"
