@@ -36,25 +36,14 @@ def visible_vertices(vertices: np.ndarray, faces: np.ndarray, camera: Camera, to
 
 
 def fill_unseen(colors: np.ndarray, known: np.ndarray, faces: np.ndarray, max_rounds: int = 500) -> np.ndarray:
-    """Spread known colours to unknown vertices over mesh edges (each round: mean of known neighbours).
+    """Spread known colours to unknown vertices over mesh edges (each round: mean of known neighbours;
+    ``mgt.avatar.texture.diffuse_colors``).
 
     Vertices no known colour reaches get ``UNSEEN_GREY``.
     """
-    from mesh_ops.topology import adjacency, unique_edges
+    from mgt.avatar.texture import diffuse_colors
 
-    n = len(colors)
-    adj = adjacency(n, unique_edges(faces)).astype(np.float64)
-    out, known = colors.copy(), known.copy()
-    for _ in range(max_rounds):
-        if known.all():
-            break
-        k = known.astype(np.float64)
-        cnt = adj @ k
-        new = (~known) & (cnt > 0)
-        if not new.any():
-            break
-        out[new] = (adj @ (out * k[:, None]))[new] / cnt[new, None]
-        known |= new
+    out, known = diffuse_colors(colors, known, faces, max_rounds=max_rounds)
     out[~known] = UNSEEN_GREY
     return out
 
