@@ -245,3 +245,161 @@ def test_detect_takes_a_folder_too(photos, tmp_path, capsys):
     capsys.readouterr()
     assert main(["detect", str(photos / "*_*.png"), "--out", str(out), "--no-progress"]) == 2
     assert "3 finished earlier (skipped), 1 failed" in capsys.readouterr().out
+
+
+# ------------------------------------------------------------------------------------------- `mgt video` batches
+VIDEO_FRAMES = 3
+
+
+@pytest.fixture(scope="module")
+def clips(tiny_sample, tmp_path_factory, body):
+    """Two 3-frame MP4s (``a_walk.mp4``, ``b_turn.mp4``: the tiny sample shifted each frame, two ways), each with its
+    bodies and masks in ``<stem>/`` (for the fake front end), one camera, an unreadable ``c_junk.mp4`` and tiny
+    exported weights."""
+    import cv2
+    import torch
+
+    from mgt.checkpoints import export_weights
+    from mgt.config import to_dict
+    from mgt.model import MGTNet, ModelConfig
+
+    root = tmp_path_factory.mktemp("clips")
+    s = tiny_sample
+    h, w = s["image"].shape[:2]
+    est = s["est_body_vertices"].astype(np.float64)
+    c = est.mean(0)
+    for stem, step in (("a_walk", 2), ("b_turn", -3)):
+        writer = cv2.VideoWriter(str(root / f"{stem}.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 10.0, (w, h))
+        lines = []
+        for k in range(VIDEO_FRAMES):
+            writer.write(cv2.cvtColor(np.roll(s["image"], step * k, axis=1), cv2.COLOR_RGB2BGR))
+            a = 0.02 * step * k
+            rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+            lines.append(json.dumps({"frame": k, "vertices": np.round((est - c) @ rot.T + c, 5).tolist()}))
+            write_image(root / stem / "masks" / f"m{k:03d}.png",
+                        np.roll(s["mask"] > 0, step * k, axis=1).astype(np.uint8) * 255)
+        writer.release()
+        (root / stem / "bodies.jsonl").write_text("\n".join(lines) + "\n")
+    (root / "c_junk.mp4").write_bytes(b"\x00" * 100)
+    (root / "camera.json").write_text(json.dumps({"K": s["K"].tolist(), "R": s["R"].tolist(),
+                                                  "t": s["t"].tolist()}))
+    torch.manual_seed(0)
+    model = MGTNet(ModelConfig(blocks=1, width=4, latent=8, heads=2, norm="instance", afen_width=4, afen_stride=4,
+                               out_init_scale=0.1), body.template_vertices, body.faces)
+    torch.save({"model": model.state_dict(), "model_config": to_dict(model.cfg), "template": model.topology,
+                "config": {"body_model": "anny"}}, root / "ckpt.pt")
+    export_weights(root / "ckpt.pt", root / "w.pt")
+    return root
+
+
+def _fake_detect_and_fit(body_model, video, folder, camera, person_index, detector, progress, cfg):
+    """Stands in for ``mgt.inference.photo._detect_and_fit`` (tracking and body fits: slow): the video is opened
+    (an unreadable one fails as it would), then its own bodies and masks (``<stem>/`` beside it) are written where
+    the real one writes them."""
+    from mgt.inference.video import _open_video
+    from mgt.io import decode_mask, read_bytes
+
+    _open_video(Path(video)).release()
+    src, folder = Path(video).with_suffix(""), Path(folder)
+    paths = []
+    for k, m in enumerate(sorted((src / "masks").glob("*.png"))):
+        mask = decode_mask(read_bytes(m), str(m))
+        paths.append(write_image(folder / "masks" / f"{k:06d}.png", mask.astype(np.uint8) * 255, rgb=False))
+    (folder / "bodies.jsonl").write_bytes((src / "bodies.jsonl").read_bytes())
+    (folder / "keypoints.jsonl").write_text("{}\n" * len(paths))
+    return {"frames": len(paths), "missing": [], "redetected": 0, "copied": 0, "detect_s": 0.0, "fit_body_s": 0.0,
+            "seconds": 0.0}, paths
+
+
+@pytest.fixture
+def video_fakes(monkeypatch):
+    """The photo-only front end faked, the fit to the masks short, and the weights' loads counted."""
+    import functools
+
+    import mgt.inference.photo as photo
+    import mgt.inference.video as video
+    from mgt.fitting.image_fit import ImageFitConfig
+    from mgt.inference.api import Reconstructor
+
+    cfg = ImageFitConfig(max_side=64, translation_iters=1, pose_iters=1, levels=(2,), shape_iters=(1,),
+                         warm_shape_iters=(1,), shape_robust_px=(20.0,), cover_robust_px=(40.0,), refresh_every=2)
+    monkeypatch.setattr(photo, "_detect_and_fit", _fake_detect_and_fit)
+    monkeypatch.setattr(video, "run_video", functools.partial(video.run_video, fit_cfg=cfg))
+    loads = []
+    original = Reconstructor.from_pretrained.__func__
+
+    def counted(cls, *args, **kwargs):
+        loads.append(args)
+        return original(cls, *args, **kwargs)
+
+    monkeypatch.setattr(Reconstructor, "from_pretrained", classmethod(counted))
+    return loads
+
+
+def _video_args(clips: Path, out: Path, *videos: str) -> list[str]:
+    return ["video", *videos, "--camera", str(clips / "camera.json"), "--weights", str(clips / "w.pt"), "--out",
+            str(out), "--batch", "2", "--no-overlay", "--no-progress"]
+
+
+def _files(folder: Path) -> list[str]:
+    return sorted(p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file())
+
+
+def test_video_takes_several_videos_like_single_runs_and_a_rerun_skips_them(clips, video_fakes, tmp_path, capsys):
+    """`mgt video A JUNK B --out OUT`: one network load; OUT/a_walk/ and OUT/b_turn/ hold what `mgt video A --out`
+    writes (the same vertices, the same files, and the done marker); the junk file is a failed row and the others go
+    on (exit code 2); the summary says frames, seconds and frames/s; the rerun skips the finished videos without
+    loading the network."""
+    from mgt.cli import main
+
+    out = tmp_path / "out"
+    videos = [str(clips / "a_walk.mp4"), str(clips / "c_junk.mp4"), str(clips / "b_turn.mp4")]
+    assert main(_video_args(clips, out, *videos)) == 2
+    said, err = capsys.readouterr()
+    assert "3 videos: 2 reconstructed, 0 finished earlier (skipped), 1 failed" in said
+    assert "c_junk.mp4: not a readable video" in err and len(video_fakes) == 1  # the network loaded once
+    for stem in ("a_walk", "b_turn"):
+        assert main(_video_args(clips, tmp_path / stem, str(clips / f"{stem}.mp4"))) == 0
+        with np.load(out / stem / "vertices.npz") as got, np.load(tmp_path / stem / "vertices.npz") as want:
+            assert got["vertices"].shape == (VIDEO_FRAMES, *want["vertices"].shape[1:])
+            np.testing.assert_array_equal(got["vertices"], want["vertices"])
+        assert _files(out / stem) == sorted([*_files(tmp_path / stem), batch.DONE_MARKER])
+    capsys.readouterr()
+    doc = json.loads((out / batch.SUMMARY_JSON).read_text())
+    assert doc["command"] == "video" and doc["counts"] == {"done": 2, "skipped": 0, "failed": 1, "pending": 0}
+    a, junk, b = doc["inputs"]
+    assert [r["output"] for r in doc["inputs"]] == ["a_walk", "c_junk", "b_turn"]
+    assert a["frames"] == b["frames"] == VIDEO_FRAMES and a["seconds"] > 0 and a["frames_per_s"] > 0
+    assert a["files"]["npz"] == "a_walk/vertices.npz" and junk["status"] == "failed"
+    lines = (out / batch.SUMMARY_CSV).read_text().splitlines()
+    assert lines[0] == ",".join(batch.VIDEO_CSV_COLUMNS) and lines[1].split(",")[2:4] == ["done", "3"]
+    assert "not a readable video" in lines[2]
+
+    loads = len(video_fakes)
+    mtime = (out / "a_walk" / "vertices.npz").stat().st_mtime_ns
+    assert main(_video_args(clips, out, str(clips / "?_walk.mp4"), str(clips / "b_turn.mp4"))) == 0
+    assert "2 videos: 0 reconstructed, 2 finished earlier (skipped), 0 failed" in capsys.readouterr().out
+    assert len(video_fakes) == loads and (out / "a_walk" / "vertices.npz").stat().st_mtime_ns == mtime
+    doc = json.loads((out / batch.SUMMARY_JSON).read_text())
+    assert [r["status"] for r in doc["inputs"]] == ["skipped", "skipped"]
+    assert doc["inputs"][0]["frames"] == VIDEO_FRAMES  # the finished run's figures, from its marker
+
+
+def test_a_video_batch_refuses_per_video_files(clips, tmp_path, capsys):
+    """--bodies, --masks and a per-frame camera file belong to one video: refused in a batch before any work."""
+    from mgt.cli import main
+
+    two = [str(clips / "a_walk.mp4"), str(clips / "b_turn.mp4")]
+    out = tmp_path / "o"
+    assert main(["video", *two, "--bodies", str(clips / "a_walk" / "bodies.jsonl"), "--out", str(out)]) == 2
+    assert "--bodies: belongs to one video" in capsys.readouterr().err
+    assert main(["video", str(clips), "--masks", str(clips / "a_walk" / "masks"), "--out", str(out)]) == 2
+    assert "--masks: belongs to one video" in capsys.readouterr().err
+    (tmp_path / "cams.jsonl").write_text("{}\n")
+    assert main(["video", *two, "--camera", str(tmp_path / "cams.jsonl"), "--out", str(out)]) == 2
+    assert "cams.jsonl: a .jsonl file holds the cameras of one video's frames" in capsys.readouterr().err
+    assert not out.exists()
+    with pytest.raises(FileNotFoundError, match="nope.mp4: no such video, folder or pattern"):
+        batch.collect_inputs([str(tmp_path / "nope.mp4")], batch.VIDEOS)
+    assert [p.name for p in batch.collect_inputs([str(clips)], batch.VIDEOS)] == ["a_walk.mp4", "b_turn.mp4",
+                                                                                  "c_junk.mp4"]

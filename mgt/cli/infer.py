@@ -160,23 +160,76 @@ def _exit_code(args: argparse.Namespace, out) -> int:
 
 
 def _cmd_video(args: argparse.Namespace) -> int:
+    from mgt.inference.batch import is_batch  # torch-free
+
+    smooth = {"min_cutoff": args.min_cutoff, "beta": args.beta} if args.smooth else None
+    if is_batch(args.video):
+        return _video_batch(args, smooth)
+    args.video = args.video[0]
+    _one_video(args, smooth)
+    return 0
+
+
+def _one_video(args: argparse.Namespace, smooth, recon=None) -> dict:
+    """One video into ``args.out`` (the single-video command; in a batch, each video): the output paths checked
+    before any work, then ``_video`` under the output folder's lock. Returns ``run_video``'s report."""
     from mgt.inference.video import output_paths
     from mgt.outputs import OutputLock, check_output_paths
 
-    smooth = {"min_cutoff": args.min_cutoff, "beta": args.beta} if args.smooth else None
     photo_only = args.bodies is None
     check_output_paths(args.out, output_paths(args.ply) + (["detect/masks/", "detect/bodies.jsonl"] if photo_only
                                                           else []))  # before any work
     with OutputLock(args.out, "video"):  # one run at a time; a killed run's leftovers go (OUT/detect/ too)
-        return _video(args, smooth)
+        return _video(args, smooth, recon)
 
 
-def _video(args: argparse.Namespace, smooth) -> int:
-    """``mgt video`` under the output folder's lock."""
+def _video_batch(args: argparse.Namespace, smooth) -> int:
+    """Several videos, a folder or a glob: ``mgt.inference.batch.video_batch`` (``OUT/<name>/`` per video, each
+    what one ``mgt video VIDEO --out OUT/<name>`` writes, and the summary files); one network for all of them."""
+    from pathlib import Path
+
+    from mgt.inference.batch import options_fingerprint, video_batch
+
+    for flag in ("bodies", "masks"):
+        if getattr(args, flag) is not None:
+            raise ValueError(f"--{flag}: belongs to one video; a batch (several videos, a folder or a glob) is "
+                             "photo-only and takes no per-video files")
+    if args.camera is not None and Path(args.camera).suffix.lower() == ".jsonl":
+        raise ValueError(f"--camera {args.camera}: a .jsonl file holds the cameras of one video's frames; a batch "
+                         "takes one camera JSON for every video (or none)")
+    fp = options_fingerprint({"weights": args.weights, "camera": args.camera, "person_index": args.person_index or 0,
+                              "ply": args.ply, "smooth": smooth, "overlay": not args.no_overlay,
+                              "overlay_size": args.overlay_size, "fit": not args.no_fit}, ("weights", "camera"))
+    loaded = []  # the Reconstructor, loaded for the first video to do and kept for the others
+
+    def run_one(video: str, folder: Path) -> dict:
+        if not loaded:
+            from mgt.inference.api import Reconstructor
+
+            loaded.append(Reconstructor.from_pretrained(args.weights))
+        one = argparse.Namespace(**{**vars(args), "video": video, "out": str(folder)})
+        return _one_video(one, smooth, loaded[0])
+
+    rep = video_batch(args.video, args.out, fp, run_one, progress=not args.no_progress)
+    c = rep.counts
+    print(f"{len(rep.rows)} videos: {c['done']} reconstructed, {c['skipped']} finished earlier (skipped), "
+          f"{c['failed']} failed in {rep.seconds:.1f} s")
+    for row in rep.rows:
+        if row["status"] == "failed":
+            said = row["error"] if row["input"] in row["error"] else f"{row['input']}: {row['error']}"
+            print(f"error: {said}", file=sys.stderr)
+    print(f"wrote summary {rep.summary_csv}\nwrote summary {rep.summary_json}")
+    return 2 if c["failed"] else 0
+
+
+def _video(args: argparse.Namespace, smooth, recon=None) -> dict:
+    """``mgt video`` under the output folder's lock, with ``recon`` (None: ``--weights`` loaded here). Returns
+    ``run_video``'s report."""
     from mgt.inference.api import Reconstructor
     from mgt.inference.video import run_video
 
-    recon = Reconstructor.from_pretrained(args.weights)
+    if recon is None:
+        recon = Reconstructor.from_pretrained(args.weights)
     bodies, masks = args.bodies, args.masks
     if bodies is None:
         from mgt.inference.photo import video_bodies
@@ -200,7 +253,7 @@ def _video(args: argparse.Namespace, smooth) -> int:
           f"{rep['frames_per_s']:.2f} frames/s; outputs written in {rep['write_seconds']:.1f} s")
     for kind, path in rep["files"].items():
         print(f"wrote {kind:4s} {path}")
-    return 0
+    return rep
 
 
 def add_parsers(sub) -> None:
@@ -276,14 +329,22 @@ def add_parsers(sub) -> None:
                         "frame is fitted to its detected mask. Writes vertices.npz (frames x n x 3 + faces), "
                         "sequence.glb (morph-target animation), overlay.mp4 and report.json; --ply adds per-frame "
                         "PLYs. An interrupted run resumes from the last finished frame when the same command is run "
-                        "again.")
-    vd.add_argument("video", help="input video (any format OpenCV reads)")
+                        "again. Several videos, a folder of videos or a glob pattern (quoted) make a batch: "
+                        "OUT/<name>/ per video (what `mgt video VIDEO --out OUT/<name>` writes, and done.json), "
+                        "OUT/summary.csv and summary.json (per video: done / skipped / failed, frames, seconds, "
+                        "frames/s, error); the network loads once, finished videos are skipped on a rerun and an "
+                        "unfinished one resumes, a failed video is a row and the others go on (exit code 2). A batch "
+                        "is photo-only: --bodies, --masks and a per-frame camera .jsonl belong to one video.")
+    vd.add_argument("video", nargs="+",
+                    help="input video (any format OpenCV reads); several videos, a folder (its .mp4, .mov, .avi, "
+                    ".mkv, ... files) or a glob pattern (quoted) make a batch")
     vd.add_argument("--bodies", default=None,
                     help="JSON Lines file, one body per frame; default: detect, track and fit from the video")
     vd.add_argument("--person-index", type=person_index_int, default=None,
                     help="without --bodies: which person of the first frame to track (surest first; default 0)")
     vd.add_argument("--camera", default=None, help="camera JSON for all frames, or .jsonl with one per frame")
-    vd.add_argument("--out", type=output_folder, required=True, help="output folder")
+    vd.add_argument("--out", type=output_folder, required=True,
+                    help="output folder (a batch: OUT/<name>/ per video and the summary files)")
     vd.add_argument("--weights", default=None, help="weights or checkpoint (default: the shipped weights)")
     vd.add_argument("--batch", type=batch_int, default=4, help="frames per network pass (default: %(default)s)")
     vd.add_argument("--ply", action="store_true", help="also write frames/NNNNNN.ply")
@@ -302,6 +363,6 @@ def add_parsers(sub) -> None:
     vd.add_argument("--restart", action="store_true",
                     help="discard an unfinished run in --out instead of resuming it (needed when an input or an "
                     "option changed)")
-    vd.add_argument("--no-progress", action="store_true")
+    vd.add_argument("--no-progress", action="store_true", help="no progress bars (a batch's over videos too)")
     vd.set_defaults(func=_cmd_video)
 

@@ -27,6 +27,10 @@ main module again in the worker: a script needs the usual ``if __name__ == "__ma
 die or fail to start, the remaining inputs run here. Torch runs on one thread (``TORCH_THREADS``): the meshes are
 those of one ``OMP_NUM_THREADS=1 mgt reconstruct`` per input, on any machine, in a Ray task as here.
 
+``video_batch`` is ``mgt video A B C --out OUT`` on the same machinery (``VIDEOS``: the inputs are videos, the summary
+says frames, seconds and frames/s): each video's folder is written in place by the single-video command, which
+resumes inside an unfinished video, and is marked done last.
+
 ``run_batch(..., ray="local" | ADDRESS)`` spreads chunks of the inputs over a Ray cluster instead (``ray_chunks``;
 ``docs/cluster.md``): each chunk is one task (retried when its worker dies), writing the same folders and markers.
 
@@ -47,6 +51,7 @@ import shutil
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -65,6 +70,42 @@ _GLOB_CHARS = re.compile(r"[*?\[]")
 # (those of `OMP_NUM_THREADS=1 mgt reconstruct`); more cores serve more inputs at once (``--ray``)
 TORCH_THREADS = 1
 _LEFTOVER = ".partial-", ".old-"  # staging and replaced folders of an input (hidden: their names start with ".")
+# a folder's videos, for `mgt video FOLDER` (a file named as such may have any suffix OpenCV reads)
+VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg", ".wmv", ".flv", ".3gp", ".ts",
+                  ".mts", ".m2ts", ".ogv")
+VIDEO_CSV_COLUMNS = ("input", "output", "status", "frames", "seconds", "frames_per_s", "error")
+
+
+def _blank(value, fmt: str = "{}") -> str:
+    return "" if value is None else fmt.format(value)
+
+
+def _photo_cells(r: dict) -> list:
+    """A photo row's ``CSV_COLUMNS`` cells (stage times in seconds, missing ones blank)."""
+    t = r.get("times_s") or {}
+    return [r["input"], r["output"], r["status"], r.get("verdict") or "", "; ".join(r.get("warnings") or []),
+            r.get("error") or "", *(_blank(t.get(s), "{:.3f}") for s in TIME_COLUMNS)]
+
+
+def _video_cells(r: dict) -> list:
+    """A video row's ``VIDEO_CSV_COLUMNS`` cells."""
+    return [r["input"], r["output"], r["status"], _blank(r.get("frames")), _blank(r.get("seconds"), "{:.3f}"),
+            _blank(r.get("frames_per_s"), "{:.3f}"), r.get("error") or ""]
+
+
+@dataclass(frozen=True)
+class InputKind:
+    """What a batch's inputs are: their ``noun`` (messages, the progress bar's unit), the ``suffixes`` of a folder's
+    files that count, and the summary table (``columns`` of summary.csv, ``cells(row)`` filling one line)."""
+
+    noun: str
+    suffixes: tuple[str, ...]
+    columns: tuple[str, ...]
+    cells: Callable[[dict], list]
+
+
+PHOTOS = InputKind("image", tuple(IMAGE_SUFFIXES), CSV_COLUMNS, _photo_cells)
+VIDEOS = InputKind("video", VIDEO_SUFFIXES, VIDEO_CSV_COLUMNS, _video_cells)
 
 
 # ----------------------------------------------------------------------------------------------------- the inputs
@@ -80,33 +121,34 @@ def is_batch(specs: list[str]) -> bool:
     return len(specs) != 1 or os.path.isdir(specs[0]) or _is_glob(specs[0])
 
 
-def collect_inputs(specs: list[str]) -> list[Path]:
-    """The image files named by ``specs``: files as given, a folder's images (suffixes ``mgt.io.IMAGE_SUFFIXES``,
-    sorted by name, not recursive), a glob pattern's matches (sorted; ``**`` recurses); each file once (the first
-    time it is named).
+def collect_inputs(specs: list[str], kind: InputKind = PHOTOS) -> list[Path]:
+    """The input files named by ``specs``: files as given, a folder's files of ``kind`` (images by default: the
+    suffixes ``mgt.io.IMAGE_SUFFIXES``; ``VIDEOS``: ``VIDEO_SUFFIXES``; sorted by name, not recursive), a glob
+    pattern's matches of that kind (sorted; ``**`` recurses); each file once (the first time it is named).
 
     Raises:
-        ValueError: nothing given, a folder without images or a pattern without matches (naming it).
+        ValueError: nothing given, a folder without such files or a pattern without matches (naming it).
         FileNotFoundError: a file that does not exist.
     """
+    noun, suffixes = kind.noun, kind.suffixes
     if not specs:
-        raise ValueError("images: give at least one image, folder or glob pattern")
+        raise ValueError(f"{noun}s: give at least one {noun}, folder or glob pattern")
     found: list[Path] = []
     for spec in specs:
         text = str(spec)
         if os.path.isdir(text):
-            files = sorted(p for p in Path(text).iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+            files = sorted(p for p in Path(text).iterdir() if p.is_file() and p.suffix.lower() in suffixes)
             if not files:
-                raise ValueError(f"{text}: a folder without images ({', '.join(IMAGE_SUFFIXES)})")
+                raise ValueError(f"{text}: a folder without {noun}s ({', '.join(suffixes)})")
         elif _is_glob(text):
             files = sorted(Path(p) for p in glob.glob(text, recursive=True)
-                           if os.path.isfile(p) and Path(p).suffix.lower() in IMAGE_SUFFIXES)
+                           if os.path.isfile(p) and Path(p).suffix.lower() in suffixes)
             if not files:
-                raise ValueError(f"{text}: the pattern matches no image file")
+                raise ValueError(f"{text}: the pattern matches no {noun} file")
         elif os.path.isfile(text):
             files = [Path(text)]
         else:
-            raise FileNotFoundError(f"{text}: no such image, folder or pattern")
+            raise FileNotFoundError(f"{text}: no such {noun}, folder or pattern")
         found.extend(files)
     seen: set[str] = set()
     unique = []
@@ -142,13 +184,23 @@ class BatchItem:
     name: str
 
 
-def plan(specs: list[str]) -> list[BatchItem]:
-    """``collect_inputs`` with ``output_names``: the batch's items, in order."""
-    paths = collect_inputs(specs)
+def plan(specs: list[str], kind: InputKind = PHOTOS) -> list[BatchItem]:
+    """``collect_inputs`` (of ``kind``) with ``output_names``: the batch's items, in order."""
+    paths = collect_inputs(specs, kind)
     return [BatchItem(str(p), n) for p, n in zip(paths, output_names(paths), strict=True)]
 
 
 # ---------------------------------------------------------------------------------------------------- the options
+
+
+def options_fingerprint(options: dict, paths: tuple[str, ...] = ()) -> dict:
+    """``options`` as JSON values, those named in ``paths`` (file paths, where given) made absolute: what a done
+    marker records, so that an input finished with other options is redone."""
+    d = dict(options)
+    for key in paths:
+        if isinstance(d.get(key), (str, os.PathLike)):
+            d[key] = os.path.abspath(d[key])
+    return json.loads(json.dumps(d))
 
 
 @dataclass
@@ -176,12 +228,9 @@ class BatchOptions:
     def fingerprint(self) -> dict:
         """The options as JSON values (file paths absolute): a done marker made with other ones is redone."""
         d = asdict(self)
-        for key in ("weights", "normal_weights", "camera"):
-            if isinstance(d[key], (str, os.PathLike)):
-                d[key] = os.path.abspath(d[key])
         if d["phenotype"] is not None:
             d["phenotype"] = [[str(k), float(v)] for k, v in d["phenotype"]]
-        return json.loads(json.dumps(d))
+        return options_fingerprint(d, ("weights", "normal_weights", "camera"))
 
     def pipeline(self):
         """The ``PhotoPipeline`` of these options (no weights loaded yet). Imports torch only for
@@ -254,20 +303,18 @@ def _row(item: BatchItem, status: str, **extra) -> dict:
     return row
 
 
-def write_summary(out_dir: Path, rows: list[dict], meta: dict) -> tuple[Path, Path]:
-    """``summary.json`` (the batch's settings and every row) and ``summary.csv`` (one line per input, times in
-    seconds), each written atomically."""
+def write_summary(out_dir: Path, rows: list[dict], meta: dict, kind: InputKind = PHOTOS) -> tuple[Path, Path]:
+    """``summary.json`` (the batch's settings and every row) and ``summary.csv`` (one line per input: ``kind``'s
+    columns, times in seconds), each written atomically."""
     out_dir = Path(out_dir)
     counts = {s: sum(r["status"] == s for r in rows) for s in STATUSES}
     doc = json.dumps({**meta, "counts": counts, "inputs": rows}, indent=1) + "\n"
     js = atomic_write(out_dir / SUMMARY_JSON, lambda tmp: Path(tmp).write_text(doc))
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
-    w.writerow(CSV_COLUMNS)
+    w.writerow(kind.columns)
     for r in rows:
-        t = r.get("times_s") or {}
-        w.writerow([r["input"], r["output"], r["status"], r["verdict"] or "", "; ".join(r["warnings"]),
-                    r["error"] or "", *("" if t.get(s) is None else f"{t[s]:.3f}" for s in TIME_COLUMNS)])
+        w.writerow(kind.cells(r))
     text = buf.getvalue()
     cs = atomic_write(out_dir / SUMMARY_CSV, lambda tmp: Path(tmp).write_text(text))
     return cs, js
@@ -281,6 +328,25 @@ def _moved(path, staging: Path, to: Path) -> str:
         return str(path)
 
 
+def _marker_text(item: BatchItem, digest: str, fingerprint: dict, row: dict) -> str:
+    """The done marker's JSON: the input (absolute path, SHA-256), the options, its summary row, the time."""
+    return json.dumps({"source": os.path.abspath(item.source), "sha256": digest, "options": fingerprint,
+                       "row": row, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}, indent=1) + "\n"
+
+
+def mark_done(out_dir: Path, item: BatchItem, fingerprint: dict, digest: str, row: dict) -> Path:
+    """Write ``item``'s done marker (atomically) into its folder ``out_dir/<name>/``, written in place: for inputs
+    whose own command writes the folder (and resumes in it), as ``mgt video`` does. ``unmark`` first."""
+    text = _marker_text(item, digest, fingerprint, row)
+    return atomic_write(Path(out_dir) / item.name / DONE_MARKER, lambda tmp: Path(tmp).write_text(text))
+
+
+def unmark(out_dir: Path, item: BatchItem) -> None:
+    """Remove ``item``'s done marker (of other options or another file) before its folder is redone in place: a
+    batch killed meanwhile must not find it finished."""
+    (Path(out_dir) / item.name / DONE_MARKER).unlink(missing_ok=True)
+
+
 def commit_item(out_dir: Path, item: BatchItem, fingerprint: dict, digest: str, write) -> dict:
     """Write ``item``'s folder: ``write(staging) -> (files {kind: path}, row fields)`` into a hidden staging folder,
     the done marker (file digest, options, row) last, then the folder renamed into place. Returns the row
@@ -292,8 +358,7 @@ def commit_item(out_dir: Path, item: BatchItem, fingerprint: dict, digest: str, 
         files, fields = write(staging)
         row = _row(item, "done", **fields,
                    files={k: _moved(p, staging, Path(item.name)) for k, p in files.items()})
-        mark = json.dumps({"source": os.path.abspath(item.source), "sha256": digest, "options": fingerprint,
-                           "row": row, "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z")}, indent=1) + "\n"
+        mark = _marker_text(item, digest, fingerprint, row)
         atomic_write(staging / DONE_MARKER, lambda tmp: Path(tmp).write_text(mark))
         _swap_in(staging, out_dir / item.name)
     except BaseException:
@@ -601,13 +666,13 @@ def run_batch(specs: list[str], out_dir, options: BatchOptions | None = None, ov
 
 
 def batch_over(specs: list[str], out_dir, fingerprint: dict, runner, progress: bool = True,
-               what: str = "reconstruct") -> BatchReport:
-    """The batch machinery of any per-input command: plan ``specs``, skip the inputs finished with
-    ``fingerprint``, ``runner(items, out_dir, on_row) -> where`` on the rest (calling ``on_row(k, row)`` after
-    each), the summary rewritten after each row, a progress bar named ``what``."""
+               what: str = "reconstruct", kind: InputKind = PHOTOS) -> BatchReport:
+    """The batch machinery of any per-input command: plan ``specs`` (inputs of ``kind``), skip the inputs finished
+    with ``fingerprint``, ``runner(items, out_dir, on_row) -> where`` on the rest (calling ``on_row(k, row)`` after
+    each), the summary (``kind``'s table) rewritten after each row, a progress bar named ``what``."""
     from tqdm import tqdm
 
-    items = plan(specs)
+    items = plan(specs, kind)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
@@ -623,14 +688,14 @@ def batch_over(specs: list[str], out_dir, fingerprint: dict, runner, progress: b
             todo.append(k)
     meta = {"command": what, "out_dir": str(out_dir.resolve()), "options": fingerprint,
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-    write_summary(out_dir, rows, meta)
-    bar = tqdm(total=len(items), initial=len(items) - len(todo), unit="image", desc=what, disable=not progress)
+    write_summary(out_dir, rows, meta, kind)
+    bar = tqdm(total=len(items), initial=len(items) - len(todo), unit=kind.noun, desc=what, disable=not progress)
     lock = threading.Lock()
 
     def on_row(k: int, row: dict) -> None:
         with lock:
             rows[todo[k]] = row
-            write_summary(out_dir, rows, meta)
+            write_summary(out_dir, rows, meta, kind)
             bar.update(1)
 
     where = "nothing to do"
@@ -641,7 +706,7 @@ def batch_over(specs: list[str], out_dir, fingerprint: dict, runner, progress: b
         bar.close()
     seconds = time.perf_counter() - t0
     meta.update(seconds=round(seconds, 3), front_end=where)
-    cs, js = write_summary(out_dir, rows, meta)
+    cs, js = write_summary(out_dir, rows, meta, kind)
     counts = {s: sum(r["status"] == s for r in rows) for s in STATUSES}
     return BatchReport(rows=rows, summary_csv=cs, summary_json=js, seconds=seconds, front_end=where, counts=counts)
 
@@ -685,6 +750,54 @@ def detect_batch(specs: list[str], out_dir, max_people: int = 4, threads: int = 
         return "this process"
 
     return batch_over(specs, out_dir, fp, runner, progress, "detect")
+
+
+def _video_row(out_dir: Path, item: BatchItem, report: dict, seconds: float) -> dict:
+    """The summary row of a finished video: frames, seconds (the whole video: detection, body fits, frames and
+    files), frames/s (the frames reconstructed by this run over those seconds), its files relative to ``out_dir``."""
+    frames, resumed = int(report["frames"]), int(report.get("resumed_from") or 0)
+    files = {k: _moved(v, Path(out_dir) / item.name, Path(item.name)) for k, v in report.get("files", {}).items()}
+    return _row(item, "done", frames=frames, resumed_from=resumed, seconds=round(seconds, 3),
+                frames_per_s=round((frames - resumed) / max(seconds, 1e-9), 3), files=files,
+                times_s={"total": round(seconds, 3)})
+
+
+def _video_item(out_dir: Path, item: BatchItem, fingerprint: dict, run_one) -> dict:
+    """One video of ``video_batch``: its folder written in place by ``run_one``, then its done marker; a failure
+    (``ValueError``, ``OSError``, ``RuntimeError``) is its ``failed`` row (its unfinished frames kept for a rerun)."""
+    t0 = time.perf_counter()
+    try:
+        digest = sha256_file(item.source)
+        unmark(out_dir, item)
+        report = run_one(item.source, Path(out_dir) / item.name)
+        row = _video_row(out_dir, item, report, time.perf_counter() - t0)
+        mark_done(out_dir, item, fingerprint, digest, row)
+    except (ValueError, OSError, RuntimeError) as exc:
+        seconds = time.perf_counter() - t0
+        row = _row(item, "failed", error=_error_text(exc), seconds=round(seconds, 3),
+                   times_s={"total": round(seconds, 3)})
+    return row
+
+
+def video_batch(specs: list[str], out_dir, fingerprint: dict, run_one, progress: bool = True) -> BatchReport:
+    """``mgt video`` over many videos (``VIDEOS``: files, folders of videos, glob patterns): ``OUT/<name>/`` per
+    video, ``OUT/summary.csv`` and ``summary.json`` (status, frames, seconds, frames/s, error), resumable as
+    ``run_batch``.
+
+    ``run_one(video, folder) -> report`` is the single-video command into ``folder`` (``mgt.inference.video``'s
+    report: ``frames``, ``resumed_from``, ``files``): it writes the folder in place, under its own lock, and resumes
+    an unfinished video from its last finished frame; the done marker is written into the folder after it. A video
+    whose marker names the same file (SHA-256) and ``fingerprint`` (the options as JSON values:
+    ``options_fingerprint``) is skipped; a video that fails is a ``failed`` row and the others go on. Videos run one
+    after the other in this process (``run_one`` may keep the loaded network between them)."""
+    fp = {"command": "video", **fingerprint}
+
+    def runner(todo: list[BatchItem], out: Path, on_row) -> str:
+        for k, item in enumerate(todo):
+            on_row(k, _video_item(out, item, fp, run_one))
+        return "this process"
+
+    return batch_over(specs, out_dir, fp, runner, progress, "video", VIDEOS)
 
 
 # ---------------------------------------------------------------------------------------------------------- Ray
@@ -745,6 +858,7 @@ def ray_chunks(items: list[BatchItem], out_dir, options: BatchOptions, address: 
     return rows
 
 
-__all__ = ["BatchItem", "BatchOptions", "BatchReport", "batch_over", "collect_inputs", "commit_item",
-           "detect_batch", "finished", "is_batch", "output_names", "plan", "ray_chunks", "ray_connect",
-           "remove_leftovers", "run_batch", "run_items", "save_item", "write_summary"]
+__all__ = ["PHOTOS", "VIDEOS", "BatchItem", "BatchOptions", "BatchReport", "InputKind", "batch_over",
+           "collect_inputs", "commit_item", "detect_batch", "finished", "is_batch", "mark_done",
+           "options_fingerprint", "output_names", "plan", "ray_chunks", "ray_connect", "remove_leftovers",
+           "run_batch", "run_items", "save_item", "unmark", "video_batch", "write_summary"]
