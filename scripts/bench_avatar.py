@@ -15,7 +15,8 @@ renormalised) without the clothing diffusion. Caveat: the generator dresses ever
 with the body's own weights, so its ground truth tears skirts exactly like the baseline; P2S against it rewards
 the baseline (0 by construction) and measures how far the diffusion departs from that, not which is right.
 
-Time: rig + texture (1024 px atlas) + files (GLB, OBJ + MTL + PNG) for one 768 x 1024 photo, best of ``--repeats``.
+Time: rig + texture (1024 px atlas) + files (GLB, OBJ + MTL + PNG) for one 768 x 1024 photo, best of ``--repeats``,
+with the machine's load average (the avatar from the network's reconstructions: ``scripts/eval_avatar.py``).
 """
 
 from __future__ import annotations
@@ -134,8 +135,11 @@ def timing(body, repeats: int) -> None:
             t2 = time.perf_counter()
             if best is None or t2 - t0 < best[0]:
                 best = (t2 - t0, av.report["rig_s"], av.report["texture"]["seconds"], t2 - t1)
+    import os
+
     print(f"rig + texture + files: {best[0]:.2f} s (rig {best[1]:.2f} s, texture {best[2]:.2f} s, files "
-          f"{best[3]:.2f} s) per image, best of {repeats}")
+          f"{best[3]:.2f} s) per image, best of {repeats}; load average "
+          f"{' '.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} cores")
 
 
 def main() -> None:

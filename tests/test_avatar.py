@@ -339,6 +339,31 @@ def test_texture_rerender_matches_the_photo(avatar, body, scene):
     assert abs(t["seen"] + t["mirrored"] + t["diffused"] + t["unreached"] - 1.0) < 1e-9
 
 
+def test_front_back_map_and_copy(avatar, body, scene):
+    """The front/back map pairs opposite-facing vertices of one group straight through the body; baking with it
+    copies seen colours onto unseen counterparts; the report carries the seen texels' mean colour."""
+    from mesh_ops.normals import vertex_normals
+    from mgt.avatar.texture import bake_texture, front_back_map
+
+    tv = body.template_vertices
+    regions = body.regions()
+    groups = np.where(np.asarray(regions["torso"], bool), 0, -1)
+    fb = front_back_map(tv, body.faces, groups)
+    src = np.flatnonzero(fb >= 0)
+    assert len(src) > 100 and (groups[src] == 0).all() and (groups[fb[src]] == 0).all()
+    ny = vertex_normals(tv, body.faces)[:, 1]
+    assert (ny[src] * ny[fb[src]] < 0).all()  # front <-> back
+    assert np.linalg.norm((tv[src] - tv[fb[src]])[:, [0, 2]], axis=1).max() <= 0.03
+    mean = np.asarray(avatar.report["texture"]["seen_mean_rgb"])
+    assert mean.shape == (3,) and (mean >= 0).all() and (mean <= 1).all()
+    tex, rep = bake_texture(scene["clothed"], body.faces, avatar.corner_uv, scene["camera"], scene["image"],
+                            scene["mask"], size=256, mirror=body._mgt_mirror_map, front_back=fb)
+    assert tex.shape == (256, 256, 3) and rep["front_back_vertices"] > 0.0
+    _, rep0 = bake_texture(scene["clothed"], body.faces, avatar.corner_uv, scene["camera"], scene["image"],
+                           scene["mask"], size=256, mirror=body._mgt_mirror_map, fill_min_facing=0.6)
+    assert rep0["front_back_vertices"] == 0.0 and abs(rep0["seen"] - rep["seen"]) < 1e-12  # texel rules unchanged
+
+
 def test_save_avatar_files(avatar, tmp_path):
     import trimesh
 

@@ -13,7 +13,11 @@ run on the layout itself, and the barycentric coordinates there). Its colour, in
    arm's colours, the hidden side of the head the visible side's;
 3. **diffused**: else the per-vertex colours (each vertex seen or mirrored as above) spread over the mesh edges
    to the vertices neither reaches (each round the mean of the known neighbours, like ``mgt.inference.colors``),
-   interpolated with the texel's barycentric coordinates: the back of a shirt takes the colours at its edges;
+   interpolated with the texel's barycentric coordinates: the back of a shirt takes the colours at its edges.
+   Two options of ``bake_texture``, off by default (measured no better on the test split,
+   ``scripts/eval_avatar.py``): ``front_back`` (``front_back_map``): before the diffusion, an unseen vertex takes
+   the colour of its seen counterpart straight through the body (front <-> back); ``fill_min_facing``: only
+   vertices seen at least that squarely seed the diffusion;
 4. **gutter**: texels outside every triangle take a push-pull fill of the atlas (``push_pull``: a pyramid of
    known-weighted means, each level's holes filled from the coarser level) so that bilinear and mipmapped lookups
    near the seams do not bleed in black.
@@ -88,6 +92,33 @@ def mirror_map(template_vertices, tol_m: float = 0.005) -> np.ndarray:
     v = np.asarray(template_vertices, dtype=np.float64)
     dist, idx = cKDTree(v).query(v * [-1.0, 1.0, 1.0])
     return np.where(dist <= tol_m, idx, -1).astype(np.int64)
+
+
+def front_back_map(template_vertices, faces, groups, tol_m: float = 0.03, min_normal: float = 0.3) -> np.ndarray:
+    """(n,) int64 index of each template vertex's front/back counterpart, -1 where none.
+
+    The template faces -Y. A vertex whose normal points backwards (``n_y >= min_normal``) maps to the
+    forward-pointing vertex (``n_y <= -min_normal``) of the same group nearest in (x, z) (the point straight in
+    front of it through the body), within ``tol_m``; and a forward-pointing one to the backward-pointing one the
+    same way. ``groups``: (n,) int body part of each vertex (-1: never mapped, e.g. the head, whose face and back
+    differ): a thigh's back maps to the same thigh's front, not to the other leg's.
+    """
+    from scipy.spatial import cKDTree
+
+    from mesh_ops.normals import vertex_normals
+
+    v = np.asarray(template_vertices, dtype=np.float64)
+    g = np.asarray(groups, dtype=np.int64)
+    ny = vertex_normals(v, np.asarray(faces, dtype=np.int64))[:, 1]
+    out = np.full(len(v), -1, np.int64)
+    for label in np.unique(g[g >= 0]):
+        for src, dst in ((ny >= min_normal, ny <= -min_normal), (ny <= -min_normal, ny >= min_normal)):
+            a, b = np.flatnonzero(src & (g == label)), np.flatnonzero(dst & (g == label))
+            if len(a) == 0 or len(b) == 0:
+                continue
+            dist, idx = cKDTree(v[b][:, [0, 2]]).query(v[a][:, [0, 2]])
+            out[a[dist <= tol_m]] = b[idx[dist <= tol_m]]
+    return out
 
 
 def _visible_samples(points, normals, camera: Camera, image, depth_cam: Camera, depth, mask, tol_m: float,
@@ -185,7 +216,8 @@ def push_pull(image, known) -> np.ndarray:
 
 def bake_texture(vertices, faces, corner_uv, camera: Camera, image, mask=None, size: int = TEXTURE_SIZE,
                  mirror: np.ndarray | None = None, tol_m: float = 0.02,
-                 min_facing: float = 0.15) -> tuple[np.ndarray, dict]:
+                 min_facing: float = 0.15, front_back: np.ndarray | None = None,
+                 fill_min_facing: float | None = None) -> tuple[np.ndarray, dict]:
     """Bake a (size, size, 3) uint8 texture of the posed mesh from the photo (rules: module docstring).
 
     Args:
@@ -193,9 +225,15 @@ def bake_texture(vertices, faces, corner_uv, camera: Camera, image, mask=None, s
         camera: the photo's ``Camera``; image: (H, W, 3) uint8 RGB of the camera's size; mask: optional (H, W) bool.
         size: atlas side; mirror: optional (n,) ``mirror_map`` (-1 where none), None: no mirroring.
         tol_m: depth tolerance of the visibility test; min_facing: minimum cosine to the camera.
+        front_back: optional (n,) ``front_back_map``: before the diffusion (rule 3), a vertex neither seen nor
+            mirrored whose front/back counterpart is takes that vertex's colour (None: no such copy).
+        fill_min_facing: optional larger minimum cosine for the per-vertex colours the diffusion (rule 3) starts
+            from (silhouette vertices, seen at grazing angles, blend in the background; None: ``min_facing``).
     Returns:
         texture (size, size, 3) uint8 (row 0 = v 0, the top) and a report: the shares of the atlas's surface
-        texels ``seen``, ``mirrored``, ``diffused``, ``unreached`` (grey), and ``gutter`` texels (of all).
+        texels ``seen``, ``mirrored``, ``diffused``, ``unreached`` (grey), ``gutter`` texels (of all), the share of
+        vertices ``front_back_vertices`` coloured by the front/back copy, and ``seen_mean_rgb``: the mean colour
+        (3 floats in [0, 1]) of the seen texels (a flat-colour baseline's).
     """
     from mesh_ops.normals import vertex_normals
     from mgt.render.raster import face_ids
@@ -212,17 +250,26 @@ def bake_texture(vertices, faces, corner_uv, camera: Camera, image, mask=None, s
     dcam = camera.resized(VISIBILITY_MAX_SIDE)
     _, depth = face_ids(v, f, dcam, depth=True)
 
-    def sample(points, normals):
-        return _visible_samples(points, normals, camera, img[..., :3], dcam, depth, m, tol_m, min_facing)
+    def sample(points, normals, facing=min_facing):
+        return _visible_samples(points, normals, camera, img[..., :3], dcam, depth, m, tol_m, facing)
 
     # per-vertex colours: seen, else mirrored, then diffused over the mesh (rule 3's base)
-    vcol, vseen = sample(v, nrm)
+    seed_facing = min_facing if fill_min_facing is None else max(min_facing, fill_min_facing)
+    vcol, vseen = sample(v, nrm, seed_facing)
     if mirror is not None:
         mi = np.asarray(mirror, dtype=np.int64)
         cand = np.flatnonzero(~vseen & (mi >= 0))
-        mc, mok = sample(v[mi[cand]], nrm[mi[cand]])
+        mc, mok = sample(v[mi[cand]], nrm[mi[cand]], seed_facing)
         vcol[cand[mok]] = mc[mok]
         vseen[cand[mok]] = True
+    copied = 0
+    if front_back is not None:
+        fb = np.asarray(front_back, dtype=np.int64)
+        cand = np.flatnonzero(~vseen & (fb >= 0))
+        cand = cand[vseen[fb[cand]]]
+        vcol[cand] = vcol[fb[cand]]
+        vseen[cand] = True
+        copied = len(cand)
     vcol, reached = diffuse_colors(vcol, vseen, f)
     vcol[~reached] = 0.5
 
@@ -256,7 +303,9 @@ def bake_texture(vertices, faces, corner_uv, camera: Camera, image, mask=None, s
     k = max(len(pts), 1)
     report = {"size": size, "seen": float(seen.sum() / k), "mirrored": float(mirrored.sum() / k),
               "diffused": float((rest & ~unreached).sum() / k), "unreached": float(unreached.sum() / k),
-              "gutter": float((~surface).sum() / surface.size)}
+              "gutter": float((~surface).sum() / surface.size),
+              "front_back_vertices": float(copied / max(len(v), 1)),
+              "seen_mean_rgb": (col[seen].mean(axis=0) if seen.any() else np.full(3, 0.5)).tolist()}
     return np.clip(np.rint(tex * 255.0), 0, 255).astype(np.uint8), report
 
 
@@ -266,5 +315,6 @@ def sample_texture(texture, uv) -> np.ndarray:
     return bilinear(t, np.asarray(uv, dtype=np.float64) * [t.shape[1], t.shape[0]] - 0.5)
 
 
-__all__ = ["TEXTURE_SIZE", "bake_texture", "bilinear", "diffuse_colors", "mirror_map", "push_pull", "sample_texture",
+__all__ = ["TEXTURE_SIZE", "bake_texture", "bilinear", "diffuse_colors", "front_back_map", "mirror_map", "push_pull",
+           "sample_texture",
            "texel_surface"]
