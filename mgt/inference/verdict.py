@@ -42,10 +42,12 @@ THRESHOLDS = {
     # after ICP as good as the rest: only a larger one is judged)
     "height_mismatch": (0.15, None, "above"),
     # given keypoints against the image's person (mgt.inference.keypoint_match): the share on its mask, and their
-    # median offset from the detected keypoints over the person's size (another detector on the same person: under
-    # 0.05; another image's keypoints: mostly off the mask, offsets 0.3 and more)
+    # median offset from the detected keypoints over the person's size. Measured on 40 test renders (the GT joints
+    # projected, 3 px noise, against the detector's read): on the mask 1.00 always, offset median 0.032, max 0.084;
+    # the next render's keypoints (the same framing: a hard case): on the mask 0.29-1.0 (median 0.82), offset
+    # 0.05-0.41 (median 0.17); doubtful at 0.1 flags 32 of those 40 and none of the right ones (0.15: 24)
     "keypoints_in_mask": (0.8, 0.5, "below"),
-    "keypoint_offset_rel": (0.15, 0.3, "above"),
+    "keypoint_offset_rel": (0.1, 0.3, "above"),
 }
 
 REASONS = {
