@@ -256,39 +256,18 @@ def clips(tiny_sample, tmp_path_factory, body):
     """Two 3-frame MP4s (``a_walk.mp4``, ``b_turn.mp4``: the tiny sample shifted each frame, two ways), each with its
     bodies and masks in ``<stem>/`` (for the fake front end), one camera, an unreadable ``c_junk.mp4`` and tiny
     exported weights."""
-    import cv2
-    import torch
-
-    from mgt.checkpoints import export_weights
-    from mgt.config import to_dict
-    from mgt.model import MGTNet, ModelConfig
+    from clips import tiny_weights, write_camera, write_turning_clip
 
     root = tmp_path_factory.mktemp("clips")
-    s = tiny_sample
-    h, w = s["image"].shape[:2]
-    est = s["est_body_vertices"].astype(np.float64)
-    c = est.mean(0)
     for stem, step in (("a_walk", 2), ("b_turn", -3)):
-        writer = cv2.VideoWriter(str(root / f"{stem}.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 10.0, (w, h))
-        lines = []
-        for k in range(VIDEO_FRAMES):
-            writer.write(cv2.cvtColor(np.roll(s["image"], step * k, axis=1), cv2.COLOR_RGB2BGR))
-            a = 0.02 * step * k
-            rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-            lines.append(json.dumps({"frame": k, "vertices": np.round((est - c) @ rot.T + c, 5).tolist()}))
-            write_image(root / stem / "masks" / f"m{k:03d}.png",
-                        np.roll(s["mask"] > 0, step * k, axis=1).astype(np.uint8) * 255)
-        writer.release()
+        (root / stem).mkdir()
+        lines = write_turning_clip(root / f"{stem}.mp4", tiny_sample, VIDEO_FRAMES, step, 0.02 * step, 5,
+                                   mask_dir=root / stem / "masks")
         (root / stem / "bodies.jsonl").write_text("\n".join(lines) + "\n")
+    (root / "bodies.jsonl").write_text("\n".join(lines) + "\n")
     (root / "c_junk.mp4").write_bytes(b"\x00" * 100)
-    (root / "camera.json").write_text(json.dumps({"K": s["K"].tolist(), "R": s["R"].tolist(),
-                                                  "t": s["t"].tolist()}))
-    torch.manual_seed(0)
-    model = MGTNet(ModelConfig(blocks=1, width=4, latent=8, heads=2, norm="instance", afen_width=4, afen_stride=4,
-                               out_init_scale=0.1), body.template_vertices, body.faces)
-    torch.save({"model": model.state_dict(), "model_config": to_dict(model.cfg), "template": model.topology,
-                "config": {"body_model": "anny"}}, root / "ckpt.pt")
-    export_weights(root / "ckpt.pt", root / "w.pt")
+    write_camera(root / "camera.json", tiny_sample)
+    tiny_weights(root, body)
     return root
 
 

@@ -40,37 +40,13 @@ def small_fit():
 @pytest.fixture(scope="module")
 def clip(tiny_sample, tmp_path_factory, body):
     """A 4-frame MP4, its bodies (JSONL), camera, one mask per frame and tiny exported weights."""
-    import cv2
-    import torch
-
-    from mgt.checkpoints import export_weights
-    from mgt.config import to_dict
-    from mgt.io import write_image
-    from mgt.model import MGTNet, ModelConfig
+    from clips import tiny_weights, write_camera, write_turning_clip
 
     root = tmp_path_factory.mktemp("resume_clip")
-    s = tiny_sample
-    h, w = s["image"].shape[:2]
-    writer = cv2.VideoWriter(str(root / "clip.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 10.0, (w, h))
-    est = s["est_body_vertices"].astype(np.float64)
-    c = est.mean(0)
-    lines = []
-    for k in range(FRAMES):
-        writer.write(cv2.cvtColor(np.roll(s["image"], 2 * k, axis=1), cv2.COLOR_RGB2BGR))
-        a = 0.05 * k
-        rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-        lines.append(json.dumps({"frame": k, "vertices": np.round((est - c) @ rot.T + c, 5).tolist()}))
-        write_image(root / "masks" / f"m{k:03d}.png", np.roll(s["mask"] > 0, 2 * k, axis=1).astype(np.uint8) * 255)
-    writer.release()
+    lines = write_turning_clip(root / "clip.mp4", tiny_sample, FRAMES, 2, 0.05, 5, mask_dir=root / "masks")
     (root / "bodies.jsonl").write_text("\n".join(lines) + "\n")
-    (root / "camera.json").write_text(json.dumps({"K": s["K"].tolist(), "R": s["R"].tolist(),
-                                                  "t": s["t"].tolist()}))
-    torch.manual_seed(0)
-    model = MGTNet(ModelConfig(blocks=1, width=4, latent=8, heads=2, norm="instance", afen_width=4, afen_stride=4,
-                               out_init_scale=0.1), body.template_vertices, body.faces)
-    torch.save({"model": model.state_dict(), "model_config": to_dict(model.cfg), "template": model.topology,
-                "config": {"body_model": "anny"}}, root / "ckpt.pt")
-    export_weights(root / "ckpt.pt", root / "w.pt")
+    write_camera(root / "camera.json", tiny_sample)
+    tiny_weights(root, body)
     return root
 
 

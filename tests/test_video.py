@@ -17,24 +17,12 @@ FRAMES = 5
 @pytest.fixture(scope="module")
 def clip(tiny_sample, tmp_path_factory):
     """A 5-frame MP4 of a synthetic subject whose body turns a little each frame, with its JSONL files."""
-    import cv2
+    from clips import write_camera, write_turning_clip
 
     root = tmp_path_factory.mktemp("clip")
-    s = tiny_sample
-    h, w = s["image"].shape[:2]
-    writer = cv2.VideoWriter(str(root / "clip.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 10.0, (w, h))
-    est = s["est_body_vertices"].astype(np.float64)
-    c = est.mean(0)
-    lines = []
-    for k in range(FRAMES):
-        writer.write(cv2.cvtColor(np.roll(s["image"], 2 * k, axis=1), cv2.COLOR_RGB2BGR))
-        a = 0.05 * k
-        rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-        lines.append(json.dumps({"frame": k, "vertices": np.round((est - c) @ rot.T + c, 6).tolist()}))
-    writer.release()
+    lines = write_turning_clip(root / "clip.mp4", tiny_sample, FRAMES, 2, 0.05, 6)
     (root / "bodies.jsonl").write_text("\n".join(lines) + "\n")
-    (root / "camera.json").write_text(json.dumps({"K": s["K"].tolist(), "R": s["R"].tolist(),
-                                                  "t": s["t"].tolist()}))
+    write_camera(root / "camera.json", tiny_sample)
     return root
 
 
