@@ -190,16 +190,25 @@ def rig_accuracy(body, rec, cfg: GenerateConfig, pairs: int, seed: int) -> None:
               f"{100 * a[sk, 2].mean():.2f} cm (ratio {a[sk, 2].mean() / a[sk, 0].mean():.3f})")
 
 
-def _back_camera(cam: Camera, centre: np.ndarray) -> Camera:
-    """``cam`` turned 180 degrees about the vertical (world Z) axis through ``centre``."""
-    rz = np.diag([-1.0, -1.0, 1.0])
+def turned_camera(cam: Camera, centre: np.ndarray, degrees: float, axis=(0.0, 0.0, 1.0)) -> Camera:
+    """``cam`` turned by ``degrees`` about the line through ``centre`` along ``axis`` (default the world's vertical
+    Z); the intrinsics and the image size are kept."""
+    from scipy.spatial.transform import Rotation
+
+    a = np.asarray(axis, dtype=np.float64)
+    q = Rotation.from_rotvec(np.deg2rad(degrees) * a / np.linalg.norm(a)).as_matrix()
     c = np.asarray(centre, dtype=np.float64)
-    r = cam.R @ rz.T
+    r = cam.R @ q.T
     return Camera(K=cam.K, R=r, t=cam.R @ c - r @ c + cam.t, width=cam.width, height=cam.height)
 
 
-def _textured(vertices: np.ndarray, av, cam: Camera, texture: np.ndarray | None = None) -> tuple[np.ndarray,
-                                                                                                  np.ndarray]:
+def _back_camera(cam: Camera, centre: np.ndarray) -> Camera:
+    """``cam`` turned 180 degrees about the vertical (world Z) axis through ``centre``."""
+    return turned_camera(cam, centre, 180.0)
+
+
+def textured_render(vertices: np.ndarray, av, cam: Camera, texture: np.ndarray | None = None) -> tuple[np.ndarray,
+                                                                                                       np.ndarray]:
     """(H, W, 3) float [0, 1] unlit render of the avatar's faces at ``vertices`` with its UVs and ``texture``
     (default its own) from ``cam``, and its (H, W) mask."""
     from mgt.render.raycast import render
@@ -234,7 +243,7 @@ def _back_errors(vertices, av, back_cam: Camera, gt_back, textures: dict) -> dic
     out = {}
     sel = None
     for name, tex in textures.items():
-        img, m = _textured(vertices, av, back_cam, tex)
+        img, m = textured_render(vertices, av, back_cam, tex)
         sel = gt_back.mask & m
         out[name] = _errors(img[sel], gt_back.rgb[sel] / 255.0)
         out[name + " gain"] = _errors(_gain(img[sel], gt_back.rgb[sel] / 255.0), gt_back.rgb[sel] / 255.0)
@@ -304,7 +313,7 @@ def texture_quality(body, rec, cfg: GenerateConfig, samples: int, seed: int, var
                 texs_gt[name] = bake_texture(gt_v, av.faces, av.corner_uv, cam, arrays["image"], mask,
                                              mirror=mirror, **kw)[0]
             # front: the input camera against the photo
-            front, fm = _textured(av.vertices, av, cam)
+            front, fm = textured_render(av.vertices, av, cam)
             sel = mask & fm
             f_mae, f_psnr = _errors(front[sel], arrays["image"][sel] / 255.0)
             # back: the ground truth's own render from behind
