@@ -168,7 +168,8 @@ class StagedOutputs:
         rels = self.files()
         check_output_paths(self.out_dir, rels)
         old = read_manifest(self.out_dir)
-        stale = [r for r, w in old.items() if w == self.writer and r not in set(rels)]
+        written = set(rels)
+        stale = [r for r, w in old.items() if w == self.writer and r not in written]
         union = {**old, **{r: self.writer for r in rels}}
         _write_manifest(self.out_dir, union)  # first: a kill during the renames leaves every file of ours listed
         final = []
@@ -179,7 +180,8 @@ class StagedOutputs:
             final.append(target)
         for rel in stale:
             _remove_ours(self.out_dir, rel)
-        _write_manifest(self.out_dir, {r: w for r, w in union.items() if r not in set(stale)})
+        gone = set(stale)
+        _write_manifest(self.out_dir, {r: w for r, w in union.items() if r not in gone})
         return final
 
 

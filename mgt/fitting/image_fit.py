@@ -128,12 +128,9 @@ class ImageFitConfig:
     # bending). Its noise (hair, shoes, the estimate's limb angles) is ~3 %, as large as a good estimate's depth error
     height_weight: float = 1.0
     height_sigma_rel: float = 0.03
-    # a height mismatch up to this (relative) is not evidence of a depth error: the estimate's own size and limb
-    # angles make that much (the accurate preset's network meshes: median 3 %, p90 6 %; the GT mesh's own 0.5 %);
-    # only the excess is penalised (squared hinge, 0: none)
-    height_deadzone_rel: float = 0.0
     # the height term's weight by the mismatch at the start, (lo, hi): 0 below lo (the estimate's depth is trusted:
-    # that much mismatch is its own size and limb angles), 1 above hi (plainly off: corrected all the way),
+    # that much mismatch is its own size and limb angles: the accurate preset's network meshes median 3 %, p90 6 %,
+    # the GT mesh's own 0.5 %), 1 above hi (plainly off: corrected all the way),
     # smoothstep between; None: always 1. (0.03, 0.05) since 2026-12-24: accurate preset test 0-59 Chamfer without
     # ICP 2.80 -> 2.72 cm, worse than the network on 40 -> 27 % of the samples, after ICP 6.8 -> 7.5 % better than
     # it; default test 0-39 5.42 -> 5.53, after ICP 9.4 -> 8.6 % (docs/experiments.md)
@@ -184,8 +181,6 @@ class ImageFitConfig:
             if not 0 <= lo < hi:
                 raise ValueError(f"height_gate_rel {self.height_gate_rel}: expected (lo, hi) with 0 <= lo < hi")
             self.height_gate_rel = (lo, hi)
-        if not 0 <= self.height_deadzone_rel < 1:
-            raise ValueError("height_deadzone_rel must be in [0, 1)")
         if not self.depth_robust >= 0:
             raise ValueError("depth_robust must be >= 0 (0: a quadratic prior)")
         if not self.pose_robust_px >= 0:
@@ -603,11 +598,10 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
             r2 = ((trans @ ray) / depth_sigma) ** 2
             c = cfg.depth_robust
             out["depth"] = r2 if c <= 0 else c * c * geman_mcclure(r2, c)
-        if height is not None:
+        if height is not None and height["gate"] > 0:  # gated off: nothing to compute
             # robust (Geman-McClure at 3 sigma): a mask whose height is not the person's (a raised object, a
             # second person below) cannot drag the depth far
-            gap = torch.relu((placed_height() / height["px"] - 1.0).abs() - cfg.height_deadzone_rel)
-            r2 = gap ** 2 / cfg.height_sigma_rel ** 2
+            r2 = (placed_height() / height["px"] - 1.0) ** 2 / cfg.height_sigma_rel ** 2
             out["height"] = 9.0 * height["gate"] * geman_mcclure(r2, 3.0)
         return out
 
@@ -728,10 +722,8 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
     iou_after = iou(silhouette(fitted, f, cam)[0], m)
     moved = float(np.linalg.norm(trans.detach().numpy()))
     checks = _checks(v0, fitted, f, centre, cfg, keypoints, regressor, camera)
-    uv0, z0 = camera.project(v0)  # the share of the mesh the image does not show (cut off by the frame)
-    checks["outside_image_share"] = float(np.mean((z0 <= 0) | (uv0[:, 0] < -0.5) | (uv0[:, 1] < -0.5)
-                                                  | (uv0[:, 0] > camera.width - 0.5)
-                                                  | (uv0[:, 1] > camera.height - 0.5)))
+    # the share of the mesh the image does not show (cut off by the frame)
+    checks["outside_image_share"] = float(np.mean(~camera.in_image(*camera.project(v0))))
     if height is not None:  # the network's own shape, placed: still taller / shorter than the person in the image?
         with torch.no_grad():
             checks["height_ratio"] = float(placed_height() / height["px"])

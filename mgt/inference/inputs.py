@@ -179,8 +179,7 @@ def check_body_in_view(vertices: np.ndarray, camera: Camera, name: str = "body")
     if front.mean() < MIN_IN_FRONT:
         raise ValueError(f"{name}: {100 * (1 - front.mean()):.0f} % of the body is behind the camera (depth "
                          f"{np.median(z):.3g} m); check the camera's R, t and the body's translation")
-    inside = front & (uv[:, 0] >= -0.5) & (uv[:, 0] <= camera.width - 0.5) & (uv[:, 1] >= -0.5) & \
-        (uv[:, 1] <= camera.height - 0.5)
+    inside = camera.in_image(uv, z, min_depth=1e-6)
     if inside.mean() < MIN_IN_IMAGE:
         lo, hi = uv[front].min(0), uv[front].max(0)
         raise ValueError(f"{name}: the body projects outside the {camera.width} x {camera.height} image (only "

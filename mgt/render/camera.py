@@ -105,6 +105,14 @@ class Camera:
         """
         return project(_points(points), self.K, self.R, self.t)
 
+    def in_image(self, uv: np.ndarray, depth: np.ndarray, min_depth: float = 0.0) -> np.ndarray:
+        """(N,) bool: which of ``project``'s points (uv (N, 2), depth (N,)) lie in front of the camera (depth over
+        ``min_depth``) and on the image, its pixels' outer edges included ([-0.5, width - 0.5] x [-0.5, height -
+        0.5])."""
+        uv = np.asarray(uv)
+        return ((np.asarray(depth) > min_depth) & (uv[:, 0] >= -0.5) & (uv[:, 0] <= self.width - 0.5)
+                & (uv[:, 1] >= -0.5) & (uv[:, 1] <= self.height - 0.5))
+
     def pixel_uv(self, supersample: int = 1) -> np.ndarray:
         """(H*s, W*s, 2) sample positions (u, v) of the s x s sub-pixel grid (s = 1: the pixel centres).
 
@@ -306,8 +314,7 @@ def sample_camera(rng: np.random.Generator, target_points, width: int, height: i
     for _ in range(8):
         cam = make(shift)
         uv, z = cam.project(pts)
-        if (z > 0).all() and (uv >= -0.5).all() and (uv[:, 0] <= width - 0.5).all() and \
-                (uv[:, 1] <= height - 0.5).all():
+        if cam.in_image(uv, z).all():
             return cam
         shift = shift * 0.5
     return make(np.zeros(2))
