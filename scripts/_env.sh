@@ -8,8 +8,9 @@ if [ ! -x .venv/bin/python ]; then
   "$PYTHON" -m venv .venv
 fi
 STAMP=".venv/.mgt-install-stamp"
-# dev: the test tools; ray: the cluster engine of `--ray` (tests/test_ray.py runs it on a local 2-CPU cluster)
-EXTRAS="dev,ray"
+# dev: the test tools; ray: the cluster engine of `--ray` (tests/test_ray.py runs it on a local 2-CPU cluster);
+# app: `mgt app`, the local web page; browser: selenium, which drives that page in Chromium in the tests
+EXTRAS="${MGT_EXTRAS:-dev,ray,app,browser}"
 WANT="$( (cat pyproject.toml; echo "$EXTRAS") | sha256sum | cut -d' ' -f1)"
 if [ ! -f "$STAMP" ] || [ "$(cat "$STAMP")" != "$WANT" ]; then
   echo "[mgt] installing the project and its dependencies into .venv (first run takes a few minutes)" >&2

@@ -4,7 +4,8 @@
 #   * three.js, npm package three (pinned, its tarball's sha512 checked against the one recorded here), into
 #     .tools/, loaded by scripts/avatar_viewer.html from the test's local server (never a CDN);
 #   * Blender, Debian's package, with python3-numpy for its glTF importer (needs apt-get and root or sudo);
-#   * Chromium, Debian's package, run headless with software WebGL (SwiftShader) for the three.js page.
+#   * Chromium, Debian's package, run headless with software WebGL (SwiftShader) for the three.js page, and its
+#     chromium-driver, through which selenium drives the `mgt app` page.
 # Idempotent: when all are there it only checks and returns (well under a second), so scripts/test.sh calls it.
 # MGT_NO_BLENDER=1 skips Blender (about 250 MB of packages), MGT_NO_CHROMIUM=1 skips Chromium (about 115 MB to
 # download, 360 MB installed); a missing node or apt-get is reported, not fatal: the tests that need the program
@@ -54,8 +55,9 @@ if [ "${MGT_NO_BLENDER:-0}" != "1" ]; then
     APT+=(blender python3-numpy)
   fi
 fi
-if [ "${MGT_NO_CHROMIUM:-0}" != "1" ] && ! command -v chromium >/dev/null 2>&1; then
-  APT+=(chromium)
+if [ "${MGT_NO_CHROMIUM:-0}" != "1" ]; then
+  command -v chromium >/dev/null 2>&1 || APT+=(chromium)
+  command -v chromedriver >/dev/null 2>&1 || APT+=(chromium-driver)  # selenium drives the web page (tests/test_app_browser.py)
 fi
 if [ ${#APT[@]} -gt 0 ]; then
   if command -v apt-get >/dev/null 2>&1; then
