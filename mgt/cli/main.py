@@ -8,7 +8,8 @@ import sys
 
 from mgt.cli import startup
 
-GROUPS = ("demo", "data", "train", "evaluate", "infer", "detect", "fit", "avatar")  # mgt.cli modules, --help order
+GROUPS = ("demo", "data", "train", "evaluate", "infer", "detect", "fit", "avatar", "app",
+          "register")  # mgt.cli modules, --help order
 
 
 class _Parser(argparse.ArgumentParser):
