@@ -37,8 +37,44 @@ def generate_overrides(estimator: str | None, condition: str | None) -> list[str
     return out
 
 
+def _cmd_clips(args: argparse.Namespace) -> int:
+    """``mgt generate --clips`` / ``--crossing``: video clips with ground truth (``mgt.data.clips``)."""
+    import json
+    from pathlib import Path
+
+    from mgt.config import load_config
+    from mgt.data.clips import ClipConfig, crossing_clip, generate_clips
+
+    if args.condition is not None:
+        raise ValueError("--condition: the photo generator's test conditions do not apply to --clips / --crossing")
+    if args.ray is not None:
+        raise ValueError("--ray: clips are made in one process (they are cheap); drop --ray")
+    over = generate_overrides(args.estimator, None) + [f"frames={args.frames}", f"fps={args.fps}"] + args.set
+    cfg = load_config(ClipConfig, args.config, over)
+    if args.crossing:
+        made = 0
+        for i in range(args.count):
+            folder = Path(args.data) / args.split / f"crossing_{i:05d}"
+            if (folder / "clip.json").is_file():
+                continue
+            info = crossing_clip(folder, frames=cfg.frames, fps=cfg.fps, width=cfg.width, height=cfg.height,
+                                 seed=args.seed + i, supersample=cfg.supersample)
+            made += 1
+            print(json.dumps(info))
+        print(f"{args.split}: {args.count} crossing clips under {Path(args.data) / args.split} ({made} made now)")
+        return 0
+    m = generate_clips(args.data, args.split, args.count, args.seed, cfg, progress=not args.no_progress)
+    run = m["last_run"]
+    print(f"{args.split}: {len(m['clips'])} clips of {cfg.frames} frames at {cfg.fps:g} fps, "
+          f"{m['bytes'] / 2**20:.0f} MiB; this run made {run['generated']} in {run['seconds']:.1f} s")
+    return 0
+
+
 def _cmd_generate(args: argparse.Namespace) -> int:
     from mgt.config import load_config
+
+    if args.clips or args.crossing:
+        return _cmd_clips(args)
     from mgt.data.generate import GenerateConfig, generate_split
 
     cfg = load_config(GenerateConfig, args.config, generate_overrides(args.estimator, args.condition) + args.set)
@@ -101,6 +137,17 @@ def add_parsers(sub) -> None:
                      "the angle errors); over the YAML file, under --set")
     gen.add_argument("--condition", default=None, type=_condition, metavar="NAME",
                      help="test condition (listed above; default: 'default'); over the YAML file, under --set")
+    gen.add_argument("--clips", action="store_true",
+                     help="video clips with ground truth instead of photos: one person per clip moving smoothly "
+                     "(walk, turn, arm swings, sitting down), a still or trucking camera, every frame's GT mesh, body, "
+                     "mask and a body estimate with errors correlated over time (DATA/SPLIT/clip_NNNNN/; "
+                     "docs/formats.md); --set takes mgt.data.clips.ClipConfig keys (e.g. width=512)")
+    gen.add_argument("--crossing", action="store_true",
+                     help="clips of two people walking past each other, one hiding the other briefly "
+                     "(DATA/SPLIT/crossing_NNNNN/; for tracking tests)")
+    gen.add_argument("--frames", type=int_in(3, 100_000), default=50,
+                     help="--clips: frames per clip (default: %(default)s)")
+    gen.add_argument("--fps", type=int_in(1, 240), default=25, help="--clips: frame rate (default: %(default)s)")
     gen.add_argument("--no-progress", action="store_true", help="no progress bar")
     gen.set_defaults(func=_cmd_generate)
 

@@ -7,8 +7,30 @@ import argparse
 from mgt.cli.args import count_int, int_in, output_folder, seed_int
 
 
+def _cmd_video(args: argparse.Namespace) -> int:
+    """``mgt evaluate --video CLIPS --pred PRED``: ``mgt.evaluation.video`` on clips with ground truth."""
+    from mgt.evaluation.video import acceptance_table, evaluate_methods, write_results
+
+    if args.data is not None or args.model:
+        raise ValueError("--video: evaluates clips against predictions (--pred); it takes no DATA folder or --model")
+    if args.pred is None:
+        raise ValueError("--video: give --pred PRED (PRED/<method>/clip_NNNNN/vertices.npz, as `mgt video` writes)")
+    methods = [m for m in (args.methods or "").split(",") if m] or None
+    res = evaluate_methods(args.video, args.pred, methods, limit=args.count, samples=args.samples,
+                           icp=not args.no_icp, stride=args.stride, progress=not args.no_progress)
+    a, b = write_results(res, args.out)
+    print(acceptance_table(res))
+    print(f"wrote {a} and {b}")
+    return 0
+
+
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from mgt.evaluation.evaluate import degrade_from_settings, evaluate, markdown_table
+
+    if args.video is not None:
+        return _cmd_video(args)
+    if args.data is None:
+        raise ValueError("evaluate: give a DATA folder (or --video CLIPS --pred PRED)")
 
     models = {}
     for item in args.model:
@@ -28,8 +50,23 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 def add_parsers(sub) -> None:
     ev = sub.add_parser("evaluate", help="P2S / Chamfer / normal error of models and baselines on a split",
                         description="Evaluate checkpoints and the body-estimate baseline on a data split "
-                        "(with and without ICP alignment); writes results.json, results.md and heat maps.")
-    ev.add_argument("data", help="data folder given to `mgt generate`")
+                        "(with and without ICP alignment); writes results.json, results.md and heat maps. With "
+                        "--video: video metrics of predictions on clips with ground truth (`mgt generate --clips`): "
+                        "P2S / Chamfer with and without ICP, silhouette IoU, acceleration error, jitter, shape drift; "
+                        "writes "
+                        "video_results.json and video_results.md.")
+    ev.add_argument("data", nargs="?", default=None, help="data folder given to `mgt generate`")
+    ev.add_argument("--video", default=None, metavar="CLIPS",
+                    help="a split folder of clips (`mgt generate ROOT --clips --split SPLIT`: ROOT/SPLIT)")
+    ev.add_argument("--pred", default=None, metavar="PRED",
+                    help="--video: predictions PRED/<method>/clip_NNNNN/vertices.npz (or PRED/clip_NNNNN/...)")
+    ev.add_argument("--methods", default=None, metavar="A,B",
+                    help="--video: the method folders under PRED (default: all)")
+    ev.add_argument("--samples", type=int_in(100, 1_000_000), default=3000,
+                    help="--video: surface samples per frame (default: %(default)s)")
+    ev.add_argument("--stride", type=int_in(1, 10_000), default=1,
+                    help="--video: surface metrics on every STRIDE-th frame (default: %(default)s)")
+    ev.add_argument("--no-icp", action="store_true", help="--video: skip the ICP-aligned figures")
     ev.add_argument("--split", default="test")
     ev.add_argument("--model", action="append", default=[], metavar="[NAME=]CHECKPOINT",
                     help="a checkpoint to evaluate (repeatable)")

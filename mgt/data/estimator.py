@@ -2,7 +2,8 @@
 
 Owns ``EstimatorErrorConfig`` (per-bone-group rotation sigmas, global orientation, phenotype and depth errors; named
 presets in ``ESTIMATOR_PRESETS``: ``EstimatorErrorConfig.preset("accurate")``) and ``estimator_error``, which perturbs
-``BodyParams``; ``_rescale_height`` keeps the 2D size of a body moved in depth.
+``BodyParams``; ``_rescale_height`` keeps the 2D size of a body moved in depth. For clips,
+``estimator_error_sequence`` draws the same errors correlated over time (``TemporalErrorConfig``: AR(1) + jitter).
 """
 
 from __future__ import annotations
@@ -158,19 +159,31 @@ def estimator_error(
 
     p = params.to(torch.float64)
     b, nj = p.batch_size, len(body.bone_labels)
-    rot = p.bone_rotations.detach().cpu().numpy().reshape(-1, 3)
     sig = cfg.bone_sigmas(body.bone_labels)
     noise = _truncated_normal(rng, (b, nj, 3), cfg.truncate) * sig[None, :, None]
-    est_rot = (Rotation.from_rotvec(rot) * Rotation.from_rotvec(noise.reshape(-1, 3))).as_rotvec().reshape(b, nj, 3)
-
     g_noise = _truncated_normal(rng, (b, 3), cfg.truncate) * np.radians(
         [cfg.global_tilt_sigma_deg, cfg.global_tilt_sigma_deg, cfg.global_yaw_sigma_deg]
     )
+    ph_noise = _truncated_normal(rng, p.phenotype.shape, cfg.truncate) * np.asarray(cfg.phenotype_sigma)
+    factor = None
+    if cam is not None:
+        lo, hi = cfg.depth_range
+        factor = 1.0 + rng.uniform(lo, hi, b) * rng.choice([-1.0, 1.0], b)
+    return _apply_errors(body, params, p, cfg, noise, g_noise, ph_noise, factor, cam)
+
+
+def _apply_errors(body: BodyModel, params: BodyParams, p: BodyParams, cfg: EstimatorErrorConfig, noise: np.ndarray,
+                  g_noise: np.ndarray, ph_noise: np.ndarray, factor: np.ndarray | None, cam) -> BodyParams:
+    """The estimate of ``p`` (``params`` in float64) under drawn errors: bone noise (B, J, 3) and global noise (B, 3)
+    in radians, phenotype noise (B, P), depth factors (B,) (None: no depth error) about the camera centre ``cam``."""
+    b, nj = p.batch_size, len(body.bone_labels)
+    rot = p.bone_rotations.detach().cpu().numpy().reshape(-1, 3)
+    est_rot = (Rotation.from_rotvec(rot) * Rotation.from_rotvec(noise.reshape(-1, 3))).as_rotvec().reshape(b, nj, 3)
     g_err = Rotation.from_rotvec(g_noise * [0, 0, 1]) * Rotation.from_rotvec(g_noise * [1, 1, 0])
     est_glob = (g_err * Rotation.from_rotvec(p.global_orient.detach().cpu().numpy())).as_rotvec()
 
     ph = p.phenotype.detach().cpu().numpy()
-    est_ph = np.clip(ph + _truncated_normal(rng, ph.shape, cfg.truncate) * np.asarray(cfg.phenotype_sigma), 0, 1)
+    est_ph = np.clip(ph + ph_noise, 0, 1)
     est_t = p.translation.detach().cpu().numpy().copy()
 
     out = BodyParams(
@@ -179,16 +192,126 @@ def estimator_error(
         global_orient=torch.as_tensor(est_glob, dtype=torch.float64),
         translation=torch.as_tensor(est_t, dtype=torch.float64),
     )
-    if cam is not None:
-        lo, hi = cfg.depth_range
-        factor = 1.0 + rng.uniform(lo, hi, b) * rng.choice([-1.0, 1.0], b)
+    if cam is not None and factor is not None:
         with torch.no_grad():
             centre = body.pose(params.to(torch.float64)).mean(dim=1).numpy()  # (B, 3)
-        est_t = est_t + (factor[:, None] - 1.0) * (centre - cam[None])
+        cam = np.asarray(cam, dtype=np.float64)
+        est_t = est_t + (factor[:, None] - 1.0) * (centre - (cam if cam.ndim == 2 else cam[None]))
         out.translation = torch.as_tensor(est_t, dtype=torch.float64)
         if cfg.depth_compensation > 0:
             out.phenotype = torch.as_tensor(_rescale_height(body, est_ph, factor**cfg.depth_compensation))
     return out
+
+
+@dataclass
+class TemporalErrorConfig:
+    """How an estimator's errors evolve over the frames of a clip (``estimator_error_sequence``).
+
+    Every error component is ``sigma * z_t`` with ``z_t`` a unit-variance mix of a stationary AR(1) process
+    (``a_t = rho a_{t-1} + sqrt(1 - rho^2) e_t``: slow, correlated errors, as a tracker's) and white per-frame jitter:
+    ``z_t = sqrt(1 - jitter) a_t + sqrt(jitter) w_t``, so each frame's marginal error equals ``estimator_error``'s
+    (then truncated at ``cfg.truncate``). The phenotype error is mostly one bias for the whole clip
+    (``shape_bias`` of its variance) plus the same AR + jitter mix for the rest; the depth factor is one draw of
+    ``depth_range`` for the clip times ``1 + depth_sigma * z_t``.
+
+    Attributes:
+        rho: AR(1) coefficient per frame (0.92 at 25 fps: the correlation falls to 1/e in ~12 frames, 0.5 s).
+        jitter: share of the variance that is white per-frame noise (0: smooth errors only).
+        shape_bias: share of the phenotype error variance that is constant over the clip.
+        depth_sigma: relative per-frame variation of the depth factor.
+    """
+
+    rho: float = 0.92
+    jitter: float = 0.2
+    shape_bias: float = 0.8
+    depth_sigma: float = 0.003
+
+    def validate(self) -> None:
+        for name, hi in (("rho", 1.0), ("jitter", 1.0), ("shape_bias", 1.0), ("depth_sigma", 0.2)):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0.0 <= float(v) <= hi) or (name == "rho" and float(v) >= 1.0):
+                raise ValueError(f"temporal.{name}: expected a number in [0, {hi}{')' if name == 'rho' else ']'}, "
+                                 f"got {v!r}")
+
+
+def correlated_normal(rng: np.random.Generator, frames: int, shape: tuple, rho: float, jitter: float) -> np.ndarray:
+    """(frames, *shape) unit-variance noise: ``sqrt(1 - jitter)`` x a stationary AR(1) process of coefficient ``rho``
+    plus ``sqrt(jitter)`` x white noise (lag-1 correlation ``(1 - jitter) rho``)."""
+    if frames < 1:
+        raise ValueError(f"frames: expected >= 1, got {frames}")
+    e = rng.standard_normal((frames, *shape))
+    w = rng.standard_normal((frames, *shape))
+    a = np.empty_like(e)
+    a[0] = e[0]
+    k = np.sqrt(1.0 - rho * rho)
+    for t in range(1, frames):
+        a[t] = rho * a[t - 1] + k * e[t]
+    return np.sqrt(1.0 - jitter) * a + np.sqrt(jitter) * w
+
+
+def estimator_error_sequence(
+    body: BodyModel,
+    params: BodyParams,
+    rng: np.random.Generator,
+    cfg: EstimatorErrorConfig | None = None,
+    temporal: TemporalErrorConfig | None = None,
+    camera_center=None,
+) -> BodyParams:
+    """``estimator_error`` for the F frames of one clip (``params`` of batch F, in frame order), with errors
+    correlated over time as a tracker makes them (``TemporalErrorConfig``): each frame's error has the marginal
+    distribution of ``estimator_error``'s, but neighbouring frames' errors are alike.
+
+    Args:
+        body, params (batch F), rng, cfg: as for ``estimator_error``.
+        temporal: ``TemporalErrorConfig`` (defaults when None).
+        camera_center: optional (3,) or (F, 3) camera centre(s) in world coordinates (the depth error).
+    Returns:
+        New ``BodyParams`` of batch F (float64).
+    """
+    if not isinstance(body, BodyModel):
+        raise ValueError(f"body: expected a BodyModel, got {type(body).__name__}")
+    if not isinstance(params, BodyParams):
+        raise ValueError(f"params: expected BodyParams, got {type(params).__name__}")
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
+    cfg = EstimatorErrorConfig() if cfg is None else cfg
+    temporal = TemporalErrorConfig() if temporal is None else temporal
+    if not isinstance(cfg, EstimatorErrorConfig):
+        raise ValueError(f"cfg: expected an EstimatorErrorConfig, got {type(cfg).__name__}")
+    if not isinstance(temporal, TemporalErrorConfig):
+        raise ValueError(f"temporal: expected a TemporalErrorConfig, got {type(temporal).__name__}")
+    try:
+        body.check_params(params)
+    except ValueError as exc:
+        raise ValueError(f"params: {exc}") from exc
+    cfg.validate(len(body.phenotype_labels))
+    temporal.validate()
+    p = params.to(torch.float64)
+    f, nj, n_ph = p.batch_size, len(body.bone_labels), len(body.phenotype_labels)
+    cam = None
+    if camera_center is not None:
+        cam = np.asarray(camera_center, dtype=np.float64)
+        if cam.shape not in ((3,), (f, 3)) or not np.isfinite(cam).all():
+            raise ValueError(f"camera_center: expected finite (3,) or ({f}, 3) points, got shape {cam.shape}")
+    rho, jit, tr = float(temporal.rho), float(temporal.jitter), float(cfg.truncate)
+
+    def clip(z):
+        return np.clip(z, -tr, tr) if tr > 0 else z
+
+    sig = cfg.bone_sigmas(body.bone_labels)
+    noise = clip(correlated_normal(rng, f, (nj, 3), rho, jit)) * sig[None, :, None]
+    g_noise = clip(correlated_normal(rng, f, (3,), rho, jit)) * np.radians(
+        [cfg.global_tilt_sigma_deg, cfg.global_tilt_sigma_deg, cfg.global_yaw_sigma_deg])
+    sb = float(temporal.shape_bias)
+    ph_z = np.sqrt(sb) * rng.standard_normal(n_ph)[None] + np.sqrt(1 - sb) * correlated_normal(rng, f, (n_ph,), rho,
+                                                                                                 jit)
+    ph_noise = clip(ph_z) * np.asarray(cfg.phenotype_sigma)
+    factor = None
+    if cam is not None:
+        lo, hi = cfg.depth_range
+        base = 1.0 + rng.uniform(lo, hi) * rng.choice([-1.0, 1.0])
+        factor = base * (1.0 + float(temporal.depth_sigma) * clip(correlated_normal(rng, f, (), rho, jit)))
+    return _apply_errors(body, params, p, cfg, noise, g_noise, ph_noise, factor, cam)
 
 
 def _rescale_height(body: BodyModel, phenotype: np.ndarray, factor: np.ndarray) -> np.ndarray:
@@ -211,4 +334,5 @@ def _rescale_height(body: BodyModel, phenotype: np.ndarray, factor: np.ndarray) 
     return out
 
 
-__all__ = ["ESTIMATOR_PRESETS", "EstimatorErrorConfig", "estimator_error"]
+__all__ = ["ESTIMATOR_PRESETS", "EstimatorErrorConfig", "TemporalErrorConfig", "correlated_normal", "estimator_error",
+           "estimator_error_sequence"]
