@@ -213,3 +213,81 @@ def test_bad_state_raises_and_leaves_the_filter_unchanged():
         with pytest.raises(ValueError, match=match):
             filt.load_state_dict(state)
         assert filt.beta == 0.5 and filt.n_frames == 1
+
+
+# ---------------------------------------------------------------------------------------------- gaussian_smooth
+def test_gaussian_keeps_straight_lines_exactly_and_is_zero_phase(rng):
+    """A constant-velocity trajectory passes unchanged (point-reflected ends); a time-reversed clip gives the
+    time-reversed result (no lag either way)."""
+    from mgt.inference.temporal import gaussian_smooth
+
+    t = np.arange(15.0)
+    line = t[:, None, None] * rng.standard_normal((1, 4, 3)) + rng.standard_normal((1, 4, 3))
+    np.testing.assert_allclose(gaussian_smooth(line, 2.0), line, atol=1e-12)
+    x = rng.standard_normal((15, 4, 3))
+    np.testing.assert_allclose(gaussian_smooth(x[::-1], 1.5)[::-1], gaussian_smooth(x, 1.5), atol=1e-12)
+
+
+def test_gaussian_hand_computed_middle_sample_and_blocks(rng):
+    from mgt.inference.temporal import gaussian_smooth
+
+    x = np.zeros((17, 1))
+    x[8] = 1.0  # an impulse far from the ends: the output is the normalised kernel itself (radius 4 sigma)
+    g = np.exp(-0.5 * (np.arange(-4, 5) / 1.0) ** 2)
+    np.testing.assert_allclose(gaussian_smooth(x, 1.0)[:, 0], np.r_[np.zeros(4), g / g.sum(), np.zeros(4)],
+                               atol=1e-12)
+    big = rng.standard_normal((12, 50, 3)).astype(np.float32)
+    whole = gaussian_smooth(big, 1.3)
+    out = np.empty_like(big)
+    gaussian_smooth(big, 1.3, out=out, block_bytes=64)  # a few elements per block: the same result
+    np.testing.assert_array_equal(out, whole)
+    assert whole.dtype == np.float32 and np.array_equal(gaussian_smooth(big, 0.0), big)
+    assert np.array_equal(gaussian_smooth(big[:1], 3.0), big[:1])
+
+
+def test_gaussian_cuts_acceleration_of_noise_and_checks_inputs(rng):
+    from mgt.inference.temporal import gaussian_smooth
+
+    x = rng.standard_normal((60, 30, 3))
+    y = gaussian_smooth(x, 1.5)
+    assert np.diff(y, 2, axis=0).std() < 0.1 * np.diff(x, 2, axis=0).std()
+    with pytest.raises(ValueError, match="sigma"):
+        gaussian_smooth(x, -1.0)
+    with pytest.raises(ValueError, match="frames"):
+        gaussian_smooth(np.zeros((0, 3)), 1.0)
+    bad = x.copy()
+    bad[5, 2, 1] = np.nan
+    with pytest.raises(ValueError, match="frames"):
+        gaussian_smooth(bad, 1.0)
+    with pytest.raises(ValueError, match="out: expected shape"):
+        gaussian_smooth(x, 1.0, out=np.zeros((3, 3)))
+
+
+# ---------------------------------------------------------------------------------------------- constant_size
+def test_constant_size_gives_every_frame_the_median_size(rng):
+    """Three 'parts' (point clusters) scaled by 0.9, 1.0, 1.2 in three frames and moved: every frame comes back with
+    the median size (1.0's), its centroid where it was, its shape (up to scale) unchanged."""
+    from mgt.inference.temporal import constant_size, part_size, rigid_cores
+
+    base = rng.standard_normal((30, 3))
+    parts = [np.arange(0, 10), np.arange(10, 20), np.arange(20, 30)]
+    frames = np.stack([base * s + off for s, off in ((0.9, 1.0), (1.0, -2.0), (1.2, 0.5))])
+    sizes = [part_size(f, parts) for f in frames]
+    np.testing.assert_allclose(np.array(sizes) / sizes[1], [0.9, 1.0, 1.2])
+    out = np.empty_like(frames)
+    rep = constant_size(frames, parts, out=out)
+    np.testing.assert_allclose([part_size(f, parts) for f in out], sizes[1])
+    np.testing.assert_allclose(out.mean(1), frames.mean(1), atol=1e-12)
+    np.testing.assert_allclose(out[2] - out[2].mean(0), (base - base.mean(0)) * 1.0, atol=1e-12)
+    assert rep["scale_min"] == pytest.approx(1 / 1.2) and rep["scale_max"] == pytest.approx(1 / 0.9)
+    constant_size(frames, parts)  # in place
+    np.testing.assert_allclose(frames, out)
+    w = np.zeros((5, 3))
+    w[:4, 0], w[4, 1] = 1.0, 0.5  # 4 vertices rigid on bone 0, one blended vertex
+    assert [p.tolist() for p in rigid_cores(w, min_vertices=2)] == [[0, 1, 2, 3]]
+    with pytest.raises(ValueError, match="no rigid part"):
+        constant_size(frames, [])
+    with pytest.raises(ValueError, match="centres: expected shape"):
+        constant_size(frames, parts, centres=np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="without a measurable size"):
+        constant_size(np.zeros((2, 30, 3)), parts)

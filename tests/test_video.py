@@ -108,6 +108,39 @@ def test_smoothing_is_the_one_euro_filter_of_the_raw_sequence(recon, clip, tmp_p
     assert np.abs(smooth - raw)[1:].max() > 1e-4
 
 
+def test_zero_phase_smoothing_is_the_gaussian_of_the_raw_sequence(recon, clip, tmp_path):
+    from mgt.inference.temporal import gaussian_smooth
+
+    _run(recon, clip, tmp_path / "raw", overlay=False)
+    rep = _run(recon, clip, tmp_path / "g", overlay=False, smooth={"method": "gaussian", "sigma": 1.0})
+    raw = np.load(tmp_path / "raw" / "vertices.npz")["vertices"]
+    smooth = np.load(tmp_path / "g" / "vertices.npz")["vertices"]
+    np.testing.assert_array_equal(smooth, gaussian_smooth(raw, 1.0))
+    assert np.abs(smooth - raw).max() > 1e-4 and rep["smooth"] == {"method": "gaussian", "sigma": 1.0}
+    with pytest.raises(ValueError, match="one 'sigma' >= 0"):
+        _run(recon, clip, tmp_path / "bad", overlay=False, smooth={"method": "gaussian", "sigma": -1})
+    with pytest.raises(ValueError, match="expected One-Euro parameters"):
+        _run(recon, clip, tmp_path / "bad", overlay=False, smooth={"method": "kalman"})
+    assert not (tmp_path / "bad").exists()
+
+
+def test_one_size_gives_every_frame_the_clips_median_size(recon, clip, tmp_path, body):
+    """--one-size on top of the smoothing: the smoothed frames, each scaled about its centroid to one size."""
+    from mgt.inference.temporal import constant_size, gaussian_smooth, part_size, rigid_cores
+
+    _run(recon, clip, tmp_path / "raw", overlay=False)
+    rep = _run(recon, clip, tmp_path / "s", overlay=False, smooth={"method": "gaussian", "sigma": 1.0},
+               one_size=True)
+    raw = np.load(tmp_path / "raw" / "vertices.npz")["vertices"]
+    out = np.load(tmp_path / "s" / "vertices.npz")["vertices"]
+    parts = rigid_cores(body.skinning_weights())
+    want = gaussian_smooth(raw, 1.0)
+    constant_size(want.copy(), parts, out=want)
+    np.testing.assert_allclose(out, want, atol=1e-6)
+    sizes = [part_size(f, parts) for f in out]
+    assert np.ptp(sizes) < 1e-6 and rep["one_size"]["size_m"] == pytest.approx(sizes[0], abs=1e-6)
+
+
 def test_bad_video_inputs_are_named_and_leave_no_outputs(recon, clip, tmp_path):
     lines = (clip / "bodies.jsonl").read_text().splitlines()
     (tmp_path / "short.jsonl").write_text("\n".join(lines[:3]) + "\n")

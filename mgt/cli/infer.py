@@ -159,10 +159,15 @@ def _exit_code(args: argparse.Namespace, out) -> int:
     return 0
 
 
+VIDEO_SMOOTH_FRAMES = 2.0  # `mgt video`'s zero-phase smoothing (frames): on 4 validation clips the acceleration
+# error 75.9 -> 3.6 mm/f^2 (sigma 1: 8.9, 1.5: 4.9, 3: 2.7 with the IoU falling), docs/experiments.md 2026-12-24
+
+
 def _cmd_video(args: argparse.Namespace) -> int:
     from mgt.inference.batch import is_batch  # torch-free
 
-    smooth = {"min_cutoff": args.min_cutoff, "beta": args.beta} if args.smooth else None
+    smooth = {"min_cutoff": args.min_cutoff, "beta": args.beta} if args.smooth else \
+        {"method": "gaussian", "sigma": args.smooth_frames} if args.smooth_frames else None  # --smooth: One-Euro
     if is_batch(args.video):
         return _video_batch(args, smooth)
     args.video = args.video[0]
@@ -198,7 +203,8 @@ def _video_batch(args: argparse.Namespace, smooth) -> int:
         raise ValueError(f"--camera {args.camera}: a .jsonl file holds the cameras of one video's frames; a batch "
                          "takes one camera JSON for every video (or none)")
     fp = options_fingerprint({"weights": args.weights, "camera": args.camera, "person_index": args.person_index or 0,
-                              "ply": args.ply, "smooth": smooth, "overlay": not args.no_overlay,
+                              "ply": args.ply, "smooth": smooth, "one_size": not args.free_size,
+                              "overlay": not args.no_overlay,
                               "overlay_size": args.overlay_size, "fit": not args.no_fit}, ("weights", "camera"))
     loaded = []  # the Reconstructor, loaded for the first video to do and kept for the others
 
@@ -248,7 +254,7 @@ def _video(args: argparse.Namespace, smooth, recon=None) -> dict:
     rep = run_video(recon, args.video, bodies, args.out, camera=args.camera, batch=args.batch, ply=args.ply,
                     smooth=smooth, overlay=not args.no_overlay, overlay_size=args.overlay_size,
                     progress=not args.no_progress, restart=args.restart,
-                    masks=None if args.no_fit else masks)
+                    masks=None if args.no_fit else masks, one_size=not args.free_size)
     print(f"{rep['frames']} frames ({rep['resumed_from']} from an earlier run), "
           f"{rep['frames_per_s']:.2f} frames/s; outputs written in {rep['write_seconds']:.1f} s")
     for kind, path in rep["files"].items():
@@ -348,7 +354,14 @@ def add_parsers(sub) -> None:
     vd.add_argument("--weights", default=None, help="weights or checkpoint (default: the shipped weights)")
     vd.add_argument("--batch", type=batch_int, default=4, help="frames per network pass (default: %(default)s)")
     vd.add_argument("--ply", action="store_true", help="also write frames/NNNNNN.ply")
-    vd.add_argument("--smooth", action="store_true", help="One-Euro filter on the vertex trajectories")
+    vd.add_argument("--smooth", action="store_true",
+                    help="One-Euro filter on the vertex trajectories (causal) instead of the zero-phase Gaussian")
+    vd.add_argument("--smooth-frames", type=float_in(0.0, 100.0), default=VIDEO_SMOOTH_FRAMES, metavar="SIGMA",
+                    help="zero-phase Gaussian smoothing of the vertex trajectories, its standard deviation in "
+                    "frames (no lag; 0: off; default: %(default)s, chosen on validation clips, docs/experiments.md)")
+    vd.add_argument("--free-size", action="store_true",
+                    help="keep each frame's own size (default: one size for the person over the clip, each frame "
+                    "scaled about its centroid to the clip's median size)")
     vd.add_argument("--min-cutoff", type=float_in(0.0, 1000.0, low_open=True), default=1.0,
                     help="One-Euro min cutoff in Hz (default: %(default)s)")
     vd.add_argument("--beta", type=float_in(0.0, 1000.0), default=0.5,

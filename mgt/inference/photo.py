@@ -257,9 +257,13 @@ def video_bodies(body_model, video, out_dir, camera=None, person_index: int = 0,
                  progress: bool = True, cfg=None) -> dict:
     """Bodies and masks for ``mgt video`` without ``--bodies``: track the person, then fit every frame.
 
-    Frame by frame, ``mgt.detect.detector.track_person`` follows one person (the ``person_index``-th surest in the
-    first frame) and its COCO-17 keypoints, world landmarks and mask are kept; ``fit_sequence`` then fits the body
-    to all frames with temporal smoothness (frames without the person copy a neighbour). Written into
+    Frame by frame, ``PersonFollower`` follows one person (the ``person_index``-th surest in the first frame; its
+    identity kept when people cross or it is hidden for a few frames) and its COCO-17 keypoints, world landmarks and
+    mask are kept; ``clip_phenotype`` then fits one phenotype for the clip (the median of full body fits of a few
+    well-seen frames), and ``fit_sequence`` fits the poses of all frames with that phenotype fixed, warm-started
+    from the previous frame, with the 3D keypoint velocity prior (``video_fit_config``; frames without the person
+    copy a neighbour). With ``cfg`` given, ``fit_sequence`` runs with it and the masks instead (the phenotype of
+    the first fitted frame). Written into
     ``out_dir/detect/``: ``keypoints.jsonl`` (one ``mgt detect`` keypoints object per frame), ``masks/NNNNNN.png``,
     ``bodies.jsonl`` and ``done.json``; a later run with the same video, camera and person reuses them. The files
     are written into a staging folder and renamed into place once all of them are done (``mgt.outputs``): an
@@ -280,7 +284,7 @@ def video_bodies(body_model, video, out_dir, camera=None, person_index: int = 0,
     if not video.is_file():
         raise FileNotFoundError(f"{video}: no such video file")
     key = {"video": _digest(video), "camera": None if camera is None else _digest(Path(camera)),
-           "person_index": int(person_index), "body_model": body_model.name, "version": 1}
+           "person_index": int(person_index), "body_model": body_model.name, "version": 2}
     reused = _reuse_detections(folder, key)
     if reused is not None:
         return reused
@@ -294,6 +298,147 @@ def video_bodies(body_model, video, out_dir, camera=None, person_index: int = 0,
         stage.commit()
     return {**report, "bodies": folder / "bodies.jsonl", "masks": folder / "masks", "mask_files": mask_files,
             "reused": False}
+
+
+SHAPE_FRAMES = 5  # frames of a clip whose own body fits (phenotype included) give the clip's one phenotype
+
+
+def video_fit_config(fit_phenotype: bool = False):
+    """The ``FitConfig`` of the photo-only video's body fit over the clip (``fit_sequence``), after
+    ``clip_phenotype``: the phenotype kept (one body per person), the last pose stage on keypoints alone, and the
+    later frames fitted on keypoints and world landmarks without the silhouette, warm-started from their
+    predecessor with the velocity prior in 30 iterations (60 before): 0.46 -> 0.08 s per frame on 2 cores; the fit
+    to the mask follows each frame (docs/experiments.md, 2026-12-24)."""
+    from mgt.fitting.config import FitConfig
+
+    return FitConfig(refine_silhouette=False, fit_phenotype=fit_phenotype, sequence_iters=30)
+
+
+def clip_phenotype(body_model, keypoints: np.ndarray, cameras: list, masks, world: list,
+                   frames: int = SHAPE_FRAMES, progress: bool = False) -> dict:
+    """One phenotype for the person of a clip: the per-component median of the phenotypes of ``frames`` full body
+    fits (``fit_body`` with the phenotype free, keypoints + mask + world landmarks) of frames spread over the clip,
+    taken among the half with the most confident keypoints (a whole, well-seen person tells its size best).
+
+    Args:
+        keypoints: (T, 17, 3); cameras: T ``Camera``; masks: T masks (or None entries), read on access; world: T
+            (17, 3) world landmarks or None entries.
+    Returns:
+        {"phenotype": (P,) float64 or None (no frame could be fitted), "frames": the frames used, "spread": per
+        phenotype label, the range of the per-frame values, "seconds"}.
+    """
+    from tqdm import tqdm
+
+    from mgt.fitting.config import FitConfig
+    from mgt.fitting.fit import fit_body
+
+    t0 = time.perf_counter()
+    conf = np.asarray(keypoints)[:, :, 2]
+    score = (conf >= 0.5).sum(1) + conf.mean(1)  # confident keypoints first, then their mean confidence
+    good = np.flatnonzero((conf >= 0.05).sum(1) >= 8)
+    if len(good) == 0:
+        return {"phenotype": None, "frames": [], "spread": None, "seconds": time.perf_counter() - t0}
+    best = np.sort(good[np.argsort(-score[good], kind="stable")][: max(int(frames), (len(good) + 1) // 2)])
+    pick = sorted({int(best[int(i)]) for i in np.linspace(0, len(best) - 1, min(int(frames), len(best))).round()})
+    cfg = FitConfig(refine_silhouette=False)
+    values, used = [], []
+    for t in tqdm(pick, unit="frame", desc="body shape", disable=not progress):
+        try:
+            params, _ = fit_body(keypoints[t], cameras[t], body_model, mask=masks[t], cfg=cfg, world=world[t],
+                                 name=f"frame {t}")
+        except ValueError:  # a frame the fit refuses (too few keypoints on the mask): the others decide
+            continue
+        values.append(params.phenotype[0].detach().cpu().numpy().astype(np.float64))
+        used.append(t)
+    if not values:
+        return {"phenotype": None, "frames": [], "spread": None, "seconds": time.perf_counter() - t0}
+    v = np.stack(values)
+    return {"phenotype": np.median(v, axis=0), "frames": used,
+            "spread": dict(zip(body_model.phenotype_labels, np.ptp(v, axis=0).tolist(), strict=True)),
+            "seconds": time.perf_counter() - t0}
+
+
+class PersonFollower:
+    """The chosen person of each video frame, its identity kept when people cross or it is hidden for a while.
+
+    Every frame, the landmark model reads the followed person in the ROI its last landmarks predict (MediaPipe's
+    tracking; while it is unseen, that ROI moved on at the track's velocity). While only one person is known, a full
+    detection runs only every ``check_every`` frames, or when the ROI read finds nobody; once several people are
+    known, every frame is detected in full. The ROI read and the detections (a detection overlapping the ROI read
+    is the same person: the ROI read is kept) are associated to tracks (``mgt.inference.tracking.Tracker``:
+    constant-velocity boxes and keypoints, mask colour histograms, Hungarian assignment), and the followed person
+    is the detection its track gets: None (a missing frame) while the track coasts unseen, e.g. hidden behind
+    someone, even when the ROI read slid onto that someone. A track lost for longer than the tracker keeps it is
+    replaced by the surest new person, never by one who is already another track.
+    Call once per frame, in order: ``follow(rgb) -> (Person | None, fresh)`` (fresh: a full detection ran).
+    """
+
+    def __init__(self, detector, person_index: int = 0, check_every: int = 15, tracker=None):
+        from mgt.inference.tracking import Tracker
+
+        self.detector, self.person_index, self.check_every = detector, int(person_index), int(check_every)
+        self.tracker = tracker or Tracker()
+        self.track_id: int | None = None
+        self.last = None  # the followed person's last ``Person``
+        self.frame = -1
+        self.several = 0  # frames in which several people were tracked
+        self.unseen = 0  # frames in which the followed person's track coasted
+        self.restarts = 0  # times the followed track was lost and a new person taken
+
+    def _roi_read(self, rgb):
+        """The landmark model on the followed person's predicted ROI: a ``Person`` or None."""
+        from mgt.detect.detector import MIN_PRESENCE
+
+        if self.last is None:
+            return None
+        centre, side, rot = self.last.next_roi()
+        track = self.tracker.track(self.track_id) if self.track_id is not None else None
+        if track is not None and track.missed:  # unseen for a while: the ROI moves on with the track
+            v = 0.5 * (track.velocity[:2] + track.velocity[2:])
+            centre = np.asarray(centre) + track.missed * v
+        person = self.detector.person(rgb, (centre, side, rot), score=self.last.score, min_presence=MIN_PRESENCE)
+        return person if person.presence >= MIN_PRESENCE else None
+
+    def __call__(self, rgb):
+        from mgt.detect.detector import detect_people
+        from mgt.inference.tracking import iou_matrix, person_detection
+
+        self.frame += 1
+        roi = self._roi_read(rgb) if self.frame else None
+        full = self.frame == 0 or roi is None or len(self.tracker.tracks) > 1 or self.frame % self.check_every == 0
+        people = detect_people(rgb, self.detector, max_people=max(4, self.person_index + 1)) if full else []
+        dets = [person_detection(p, rgb) for p in people]
+        if roi is not None:
+            mine = person_detection(roi, rgb)
+            if dets:  # the detection of the same person (IoU > 0.5 with the ROI read's box) makes way for it: one
+                # person, one detection (a smaller box inside, a person farther behind, stays)
+                iou = iou_matrix(mine.box[None], np.stack([d.box for d in dets]))[0]
+                if iou.max() > 0.5:
+                    del dets[int(iou.argmax())]
+            dets.insert(0, mine)
+        known = {t.id for t in self.tracker.tracks}
+        ids = self.tracker.update(dets)
+        self.several += len(self.tracker.tracks) > 1
+        if self.frame == 0:
+            if self.person_index >= len(dets):
+                return None, True
+            self.track_id = ids[self.person_index]
+        elif self.tracker.track(self.track_id) is None:  # lost for long: the surest person who is nobody else
+            new = [j for j, i in enumerate(ids) if i not in known]
+            if not new:
+                return None, full
+            self.track_id = ids[new[0]]
+            self.restarts += 1
+        j = next((j for j, i in enumerate(ids) if i == self.track_id), None)
+        if j is None:
+            self.unseen += 1
+            return None, full
+        self.last = dets[j].payload
+        return self.last, full
+
+    def report(self) -> dict:
+        return {"track_id": self.track_id, "tracks": self.tracker.next_id, "frames_with_several": self.several,
+                "frames_unseen": self.unseen, "identity_restarts": self.restarts}
 
 
 VIDEO_DETECT_OUTPUTS = ("detect/keypoints.jsonl", "detect/bodies.jsonl", "detect/done.json", "detect/masks/")
@@ -323,7 +468,7 @@ def _detect_and_fit(body_model, video: Path, folder: Path, camera, person_index:
     import cv2
     from tqdm import tqdm
 
-    from mgt.detect.detector import PoseDetector, track_person
+    from mgt.detect.detector import PoseDetector
     from mgt.detect.formats import coco17_world, fit_keypoints, people_json
     from mgt.fitting.fit import fit_sequence, params_to_json
     from mgt.fitting.keypoints import N_KEYPOINTS
@@ -338,9 +483,11 @@ def _detect_and_fit(body_model, video: Path, folder: Path, camera, person_index:
         detector = detector or PoseDetector()
         (folder / "masks").mkdir(parents=True, exist_ok=True)
         kps, worlds, mask_paths, lines = [], [], [], []
-        prev, redetected, missing, size = None, 0, [], None
+        redetected, missing, size, t_frames = 0, [], None, []
+        follow = PersonFollower(detector, person_index)
         bar = tqdm(total=counted if counted > 0 else None, unit="frame", desc="detect", disable=not progress)
         while True:
+            t_frame = time.perf_counter()
             ok, frame = cap.read()
             if not ok:
                 break
@@ -349,7 +496,7 @@ def _detect_and_fit(body_model, video: Path, folder: Path, camera, person_index:
             if size is None:
                 size = rgb.shape[1], rgb.shape[0]  # the decoded frames' size (a header can say otherwise)
             width, height = size
-            person, fresh = track_person(rgb, detector, prev, person_index)
+            person, fresh = follow(rgb)
             if person is None:
                 missing.append(k)
                 kps.append(np.zeros((N_KEYPOINTS, 3)))
@@ -360,10 +507,10 @@ def _detect_and_fit(body_model, video: Path, folder: Path, camera, person_index:
                 kps.append(fit_keypoints(person))
                 worlds.append(coco17_world(person))
                 mask = person.binary_mask()
-            prev = person
             path = folder / "masks" / f"{k:06d}.png"
             mask_paths.append(write_image(path, mask.astype(np.uint8) * 255, rgb=False))
             lines.append(json.dumps(people_json([] if person is None else [person], width, height)))
+            t_frames.append(time.perf_counter() - t_frame)
             bar.update(1)
     finally:
         if bar is not None:
@@ -377,10 +524,20 @@ def _detect_and_fit(body_model, video: Path, folder: Path, camera, person_index:
     atomic_write(folder / "keypoints.jsonl", lambda tmp: Path(tmp).write_text(text))
     t_detect = time.perf_counter() - t0
     cams = _cameras(camera, len(kps), *size)
-    bodies, info = fit_sequence(np.stack(kps), cams, body_model, masks=_MaskFiles(mask_paths), world=worlds,
-                                cfg=cfg, progress=progress, name=str(video))
+    masks = _MaskFiles(mask_paths)
+    shape = None
+    if cfg is None:  # one phenotype for the clip, then the poses with it fixed (see video_fit_config)
+        shape = clip_phenotype(body_model, np.stack(kps), cams, masks, worlds, progress=progress)
+        cfg = video_fit_config(fit_phenotype=shape["phenotype"] is None)
+        masks = None
+    bodies, info = fit_sequence(np.stack(kps), cams, body_model, masks=masks, world=worlds, cfg=cfg,
+                                progress=progress, name=str(video),
+                                phenotype=None if shape is None else shape["phenotype"])
     rows = "".join(json.dumps({"frame": t, **params_to_json(p, body_model)}) + "\n" for t, p in enumerate(bodies))
     atomic_write(folder / "bodies.jsonl", lambda tmp: Path(tmp).write_text(rows))
     report = {"frames": len(kps), "missing": missing, "redetected": int(redetected), "copied": info["copied"],
-              "detect_s": t_detect, "fit_body_s": info["seconds"], "seconds": time.perf_counter() - t0}
+              "tracking": follow.report(), "shape": None if shape is None else
+              {k: v for k, v in shape.items() if k != "phenotype"},
+              "detect_s": t_detect, "fit_body_s": info["seconds"], "seconds": time.perf_counter() - t0,
+              "per_frame_s": {"detect": t_frames, "fit_body": [f["seconds"] for f in info["per_frame"]]}}
     return report, mask_paths

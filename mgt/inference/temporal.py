@@ -13,6 +13,18 @@ signal's speed: slow motion is smoothed strongly (little jitter), fast motion li
 The first sample passes through unchanged (``x_hat = x``, ``dx_hat = 0``). Every element of the array is filtered
 independently; all arithmetic is float64. ``OneEuroFilter`` is the streaming form (one frame per call, with a
 ``state_dict`` to resume an interrupted job exactly); ``one_euro`` filters a whole (F, ...) sequence.
+
+``gaussian_smooth`` is the offline alternative for a finished clip: a zero-phase (non-causal, so no lag) Gaussian
+low-pass along time, ``y_k = sum_j g_j x_{k+j} / sum_j g_j`` with ``g_j = exp(-j^2 / (2 sigma^2))``, ``|j| <= 4
+sigma``; the ends are extended by point reflection (``x_{-j} = 2 x_0 - x_j``), which keeps a constant velocity
+(a straight line stays exactly straight, so there is no bend of the trajectory at the clip's ends).
+
+``constant_size`` gives one person one size over a clip: each frame's size is measured on the rigid cores of the
+body's parts (``rigid_cores``: vertices skinned to one bone only; ``part_size``: their RMS distance to their own
+part's centroid, which no pose changes), and the frame is scaled about its centroid to the clip's median size.
+(Scaling about the camera centre instead would keep every vertex on its ray, so the outline in the image, but moves
+the depth by the size's error, about 9 cm at 3 m for 3 %: on 4 validation clips that raised the acceleration error
+by a third and the vertex error by 7 mm, while the centroid's costs 0.006 of silhouette IoU, docs/experiments.md.)
 """
 
 from __future__ import annotations
@@ -23,7 +35,7 @@ import numpy as np
 
 from mesh_ops.checks import check_finite, to_numpy
 
-__all__ = ["OneEuroFilter", "one_euro"]
+__all__ = ["OneEuroFilter", "constant_size", "gaussian_smooth", "one_euro", "part_size", "rigid_cores"]
 
 _PARAMS = ("min_cutoff", "beta", "d_cutoff", "fps")
 
@@ -229,3 +241,93 @@ def one_euro(frames, *, min_cutoff: float = 1.0, beta: float = 0.0, d_cutoff: fl
         except ValueError as exc:
             raise ValueError(f"frames[{k}]: {exc}") from exc
     return out
+
+
+def gaussian_smooth(frames, sigma: float, out=None, block_bytes: int = 1 << 26) -> np.ndarray:
+    """Zero-phase Gaussian smoothing of a sequence along its first axis (see the module docstring).
+
+    Args:
+        frames: (F, ...) array, F >= 1, finite (a ``numpy.memmap`` works: it is read in blocks of elements).
+        sigma: the Gaussian's standard deviation in frames (>= 0; 0 returns a copy).
+        out: optional array of ``frames``' shape to write into (e.g. a memory map); default a new array.
+        block_bytes: float64 working memory per block of elements (flat memory in the clip's length x size).
+    Returns:
+        ``out`` (or a new array; the dtype of ``frames`` if it is floating, else float64).
+    """
+    arr = frames if isinstance(frames, np.ndarray) else to_numpy(frames, "frames")
+    if arr.ndim < 1 or arr.shape[0] == 0:
+        raise ValueError(f"frames: expected an (F, ...) array with F >= 1, got shape {tuple(arr.shape)}")
+    if not _is_real(arr.dtype):
+        raise ValueError(f"frames: expected real numbers, got dtype {arr.dtype}")
+    sigma = _positive(sigma, "sigma", allow_zero=True)
+    if out is None:
+        out = np.empty(arr.shape, dtype=arr.dtype if np.issubdtype(arr.dtype, np.floating) else np.float64)
+    elif out.shape != arr.shape:
+        raise ValueError(f"out: expected shape {tuple(arr.shape)}, got {tuple(out.shape)}")
+    n = arr.shape[0]
+    radius = min(int(math.ceil(4.0 * sigma)), n - 1) if sigma > 0 else 0
+    g = np.exp(-0.5 * (np.arange(-radius, radius + 1) / max(sigma, 1e-12)) ** 2)
+    g /= g.sum()
+    flat_in = arr.reshape(n, -1)
+    flat_out = out.reshape(n, -1)
+    step = max(1, int(block_bytes) // (8 * (n + 2 * radius)))
+    for c in range(0, flat_in.shape[1], step):
+        x = np.asarray(flat_in[:, c:c + step], dtype=np.float64)
+        check_finite(x, "frames")
+        if radius:
+            head = 2.0 * x[:1] - x[radius:0:-1]  # point reflection about the first / last frame
+            tail = 2.0 * x[-1:] - x[-2:-radius - 2:-1]
+            xp = np.concatenate([head, x, tail])
+            y = np.zeros_like(x)
+            for j in range(2 * radius + 1):
+                y += g[j] * xp[j:j + n]
+        else:
+            y = x
+        flat_out[:, c:c + step] = y
+    return out
+
+
+def rigid_cores(skinning_weights: np.ndarray, threshold: float = 0.97, min_vertices: int = 30) -> list[np.ndarray]:
+    """Vertex indices of the rigid cores of a body's parts: per bone, the vertices it skins with a weight above
+    ``threshold``; bones with fewer than ``min_vertices`` of them are left out. ``skinning_weights``: (n, bones)."""
+    w = np.asarray(skinning_weights)
+    if w.ndim != 2:
+        raise ValueError(f"skinning_weights: expected (n, bones), got shape {w.shape}")
+    dom, rigid = w.argmax(1), w.max(1) > threshold
+    parts = [np.flatnonzero(rigid & (dom == b)) for b in range(w.shape[1])]
+    return [p for p in parts if len(p) >= min_vertices]
+
+
+def part_size(vertices: np.ndarray, parts: list[np.ndarray]) -> float:
+    """The pose-independent size of one frame's (n, 3) ``vertices``: the RMS distance of the ``parts``' vertices to
+    their own part's centroid (the vertices' units)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    total, count = 0.0, 0
+    for p in parts:
+        x = v[p]
+        total += float(((x - x.mean(0)) ** 2).sum())
+        count += len(p)
+    return math.sqrt(total / max(count, 1))
+
+
+def constant_size(frames, parts: list[np.ndarray], centres: np.ndarray | None = None, out=None) -> dict:
+    """Scale every frame of ``frames`` (F, n, 3) about its centre (``centres`` (F, 3); default each frame's vertex
+    centroid) to the clip's median ``part_size`` (see the module docstring); frame by frame, so a ``numpy.memmap``
+    works, into ``out`` (default: in place). Returns {"size_m", "scale_min", "scale_max"} (the factors applied)."""
+    if centres is not None:
+        centres = np.asarray(centres, dtype=np.float64)
+        if centres.shape != (len(frames), 3):
+            raise ValueError(f"centres: expected shape ({len(frames)}, 3), got {centres.shape}")
+    if not parts:
+        raise ValueError("parts: no rigid part to measure the size on")
+    out = frames if out is None else out
+    sizes = np.array([part_size(frames[k], parts) for k in range(len(frames))])
+    if not (np.isfinite(sizes).all() and (sizes > 0).all()):
+        raise ValueError("frames: a frame without a measurable size (collapsed or non-finite vertices)")
+    target = float(np.median(sizes))
+    factors = target / sizes
+    for k in range(len(frames)):
+        v = np.asarray(frames[k], dtype=np.float64)
+        c = v.mean(0) if centres is None else centres[k]
+        out[k] = c + (v - c) * factors[k]
+    return {"size_m": target, "scale_min": float(factors.min()), "scale_max": float(factors.max())}

@@ -17,7 +17,8 @@ an earlier ``mgt video`` listed in ``OUT/.mgt-manifest.json`` are ever deleted):
 
 Memory stays flat in the clip length: one batch of frames (crops) is held at a time, and the outputs are
 written frame by frame from the memory map. An optional One-Euro filter (off by default) smooths the
-vertex trajectories before the outputs are written.
+vertex trajectories before the outputs are written, or a zero-phase Gaussian smoother (no lag: the clip is
+finished when the outputs are written).
 """
 
 from __future__ import annotations
@@ -234,19 +235,23 @@ class _Masks:
 
 def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path, camera=None, batch: int = 4,
               ply: bool = False, smooth: dict | None = None, overlay: bool = True, overlay_size: int = 512,
-              progress: bool = True, restart: bool = False, masks=None, fit_cfg=None) -> dict:
+              progress: bool = True, restart: bool = False, masks=None, fit_cfg=None, one_size: bool = False) -> dict:
     """Reconstruct all frames of ``video``; see the module docstring for the outputs.
 
     Args:
         recon: ``mgt.inference.api.Reconstructor``; video: file OpenCV reads; bodies: JSON Lines, one body per frame
             (``mgt.inference.inputs`` formats); camera: None, a JSON camera for all frames or a JSONL file per frame.
-        batch: frames per network pass; smooth: None, or One-Euro parameters (``min_cutoff``, ``beta``,
-            ``d_cutoff``) for the vertex trajectories.
+        batch: frames per network pass; smooth: None, One-Euro parameters (``min_cutoff``, ``beta``,
+            ``d_cutoff``) for the vertex trajectories, or ``{"method": "gaussian", "sigma": frames}`` for the
+            zero-phase Gaussian smoother (``mgt.inference.temporal.gaussian_smooth``).
         restart: discard an unfinished run in ``out_dir`` instead of resuming it.
         masks: per-frame person masks (a folder of images, sorted by name, a list of image files, or a mask video):
             each frame's result is fitted to its mask (``mgt.fitting.image_fit``), warm-started from the previous
             frame's fit.
         fit_cfg: the ``ImageFitConfig`` of that fit.
+        one_size: give the person one size over the clip (``mgt.inference.temporal.constant_size``: each frame
+            scaled about its centroid to the clip's median size, after the smoothing), so that its height does not
+            change between frames.
 
     Resuming needs the same job: the contents of the video, bodies, camera and weights files and every
     option that changes an output; anything else is refused with a message naming what differs. A resumed run
@@ -260,12 +265,32 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
     out_dir = Path(out_dir)
     if batch < 1:
         raise ValueError(f"batch: expected >= 1, got {batch}")
+    smooth = _check_smooth(smooth)
     if overlay_size < 16:
         raise ValueError(f"overlay_size: expected >= 16 pixels, got {overlay_size}")
     check_output_paths(out_dir, output_paths(ply))
     with OutputLock(out_dir, "video"):
         return _run_video(recon, Path(video), Path(bodies), out_dir, camera, batch, ply, smooth, overlay,
-                          overlay_size, progress, restart, masks, fit_cfg)
+                          overlay_size, progress, restart, masks, fit_cfg, one_size)
+
+
+def _check_smooth(smooth: dict | None) -> dict | None:
+    """``run_video``'s ``smooth``, checked: None, One-Euro parameters or a Gaussian's ``sigma`` (frames)."""
+    if not smooth:
+        return None
+    if not isinstance(smooth, dict):
+        raise ValueError(f"smooth: expected None or a dict of filter parameters, got {smooth!r}")
+    method = smooth.get("method", "one_euro")
+    if method == "gaussian":
+        sigma = smooth.get("sigma")
+        if set(smooth) - {"method", "sigma"} or isinstance(sigma, bool) or not isinstance(sigma, (int, float)) \
+                or not (np.isfinite(sigma) and sigma >= 0):
+            raise ValueError(f"smooth: the Gaussian smoother takes one 'sigma' >= 0 (frames), got {smooth!r}")
+        return None if sigma == 0 else {"method": "gaussian", "sigma": float(sigma)}
+    if method != "one_euro" or set(smooth) - {"method", "min_cutoff", "beta", "d_cutoff"}:
+        raise ValueError(f"smooth: expected One-Euro parameters (min_cutoff, beta, d_cutoff) or "
+                         f"{{'method': 'gaussian', 'sigma': frames}}, got {smooth!r}")
+    return smooth
 
 
 def _read_progress(state_path: Path, job: dict) -> dict:
@@ -288,7 +313,7 @@ def _new_fit_report() -> dict:
 
 
 def _run_video(recon, video: Path, bodies: Path, out_dir: Path, camera, batch: int, ply: bool, smooth, overlay: bool,
-               overlay_size: int, progress: bool, restart: bool, masks, fit_cfg) -> dict:
+               overlay_size: int, progress: bool, restart: bool, masks, fit_cfg, one_size: bool = False) -> dict:
     """``run_video`` under the output folder's lock."""
     import logging
 
@@ -315,6 +340,8 @@ def _run_video(recon, video: Path, bodies: Path, out_dir: Path, camera, batch: i
                "overlay_size": int(overlay_size) if overlay else None,
                "masks": None if mask_src is None else mask_src.digest(),
                "fit": None if mask_src is None else to_dict(fit_cfg) if fit_cfg is not None else "default"}
+        if one_size:  # (only when asked: unfinished runs of earlier versions still resume)
+            job["one_size"] = True
         part = out_dir / PARTIAL
         state_path = part / "progress.json"
         done, warm, fit_report = 0, None, _new_fit_report()
@@ -347,6 +374,7 @@ def _run_video(recon, video: Path, bodies: Path, out_dir: Path, camera, batch: i
         bar = tqdm(total=n_frames, initial=done, unit="frame", desc="video", disable=not progress)
         k = done
         timing = {"network": 0.0, "prepare": 0.0, "fit": 0.0}
+        per_frame = {"prepare": [], "network": [], "fit": []}  # seconds of each frame done in this run
         while k < n_frames:
             t0 = time.perf_counter()
             items, masks = [], []
@@ -364,12 +392,17 @@ def _run_video(recon, video: Path, bodies: Path, out_dir: Path, camera, batch: i
                 items.append(recon.prepare(rgb, body, cams[j], mask=net_mask, name=where))
             t1 = time.perf_counter()
             results = recon.reconstruct_batch(items)
+            t_net = time.perf_counter() - t1
             timing["prepare"] += t1 - t0
-            timing["network"] += time.perf_counter() - t1
+            timing["network"] += t_net
+            per_frame["prepare"] += [(t1 - t0) / len(results)] * len(results)
+            per_frame["network"] += [t_net / len(results)] * len(results)
             if mask_src is not None:
                 t2 = time.perf_counter()
                 for j, r in enumerate(results):
+                    t3 = time.perf_counter()
                     r = recon.fit(r, masks[j], cfg=fit_cfg, warm=warm)
+                    per_frame["fit"].append(time.perf_counter() - t3)
                     results[j] = r
                     info = r.fit_info
                     warm = info.get("state") if info.get("accepted") else None
@@ -378,6 +411,8 @@ def _run_video(recon, video: Path, bodies: Path, out_dir: Path, camera, batch: i
                     fit_report["iou_before"].append(info.get("iou_before"))
                     fit_report["iou_after"].append(info.get("iou_after"))
                 timing["fit"] += time.perf_counter() - t2
+            else:
+                per_frame["fit"] += [0.0] * len(results)
             for j, r in enumerate(results):
                 raw[k + j] = r.vertices.astype(np.float32)
             raw.flush()
@@ -398,7 +433,12 @@ def _run_video(recon, video: Path, bodies: Path, out_dir: Path, camera, batch: i
         if mask_src is not None:
             mask_src.close()
     with StagedOutputs(out_dir, "video") as stage:
-        report = _finish(raw_path, stage, faces, fps, video, cams, smooth, overlay, overlay_size, progress)
+        parts = None
+        if one_size:
+            from mgt.inference.temporal import rigid_cores
+
+            parts = rigid_cores(recon.body_model.skinning_weights())
+        report = _finish(raw_path, stage, faces, fps, video, cams, smooth, overlay, overlay_size, progress, parts)
         if ply:
             for j in range(n_frames):
                 name = f"frames/{j:06d}.ply"
@@ -414,7 +454,8 @@ def _run_video(recon, video: Path, bodies: Path, out_dir: Path, camera, batch: i
                              "iou_after_mean": float(np.mean([b for _, b in ious])) if ious else None}
         report.update({"frames": n_frames, "resumed_from": done, "fps_video": fps,
                        "reconstruct_seconds": t_frames, "frames_per_s": (n_frames - done) / max(t_frames, 1e-9),
-                       "seconds_per_frame": {k: v / max(1, n_frames - done) for k, v in timing.items()}})
+                       "seconds_per_frame": {k: v / max(1, n_frames - done) for k, v in timing.items()},
+                       "per_frame_s": per_frame})
         text = json.dumps(report, indent=2)
         atomic_write(stage.stage / "report.json", lambda tmp: Path(tmp).write_text(text))
         stage.commit()
@@ -434,7 +475,7 @@ def _save_progress(part: Path, job: dict, done: int, warm: dict | None, fit_repo
 
 
 def _finish(raw_path: Path, stage: StagedOutputs, faces, fps: float, video: Path, cams, smooth, overlay: bool,
-            overlay_size: int, progress: bool) -> dict:
+            overlay_size: int, progress: bool, parts=None) -> dict:
     """Filter (optional) and write vertices.npz, sequence.glb and overlay.mp4 from the raw memory map into the
     staging folder; the report's ``files`` name their final paths."""
     from mgt.inference.export import write_animated_glb
@@ -443,14 +484,29 @@ def _finish(raw_path: Path, stage: StagedOutputs, faces, fps: float, video: Path
     raw = np.load(raw_path, mmap_mode="r")
     seq = raw
     if smooth:
-        from mgt.inference.temporal import OneEuroFilter
+        from mgt.inference.temporal import OneEuroFilter, gaussian_smooth
 
-        filt = OneEuroFilter(fps=fps, **smooth)
+        params = {k: v for k, v in smooth.items() if k != "method"}
         seq = np.lib.format.open_memmap(raw_path.with_name("smoothed.npy"), mode="w+", dtype=np.float32,
                                         shape=raw.shape)
         _reserve(raw_path.with_name("smoothed.npy"), seq.offset + seq.nbytes)
-        for k in range(len(raw)):
-            seq[k] = filt(np.asarray(raw[k]))
+        if smooth.get("method", "one_euro") == "gaussian":
+            gaussian_smooth(raw, params["sigma"], out=seq)  # zero-phase, in blocks of vertices
+        else:
+            filt = OneEuroFilter(fps=fps, **params)
+            for k in range(len(raw)):
+                seq[k] = filt(np.asarray(raw[k]))
+        seq.flush()
+    size = None
+    if parts is not None:  # one size for the clip, after the smoothing (which blurs sizes a little)
+        from mgt.inference.temporal import constant_size
+
+        src = seq
+        if seq is raw:  # (the raw frames stay as they are: a rerun after a failure starts from them)
+            seq = np.lib.format.open_memmap(raw_path.with_name("smoothed.npy"), mode="w+", dtype=np.float32,
+                                            shape=raw.shape)
+            _reserve(raw_path.with_name("smoothed.npy"), seq.offset + seq.nbytes)
+        size = constant_size(src, parts, out=seq)
         seq.flush()
     if not all(np.isfinite(seq[k]).all() for k in range(len(seq))):  # frame by frame: no full-size temporary
         raise ValueError("video: non-finite vertices in the reconstruction (no outputs written)")
@@ -466,7 +522,7 @@ def _finish(raw_path: Path, stage: StagedOutputs, faces, fps: float, video: Path
         files["mp4"] = _write_overlay(out / "overlay.mp4", video, seq, faces, cams, fps, overlay_size,
                                       progress)
     return {"files": {k: str(stage.final(v)) for k, v in files.items()}, "write_seconds": time.perf_counter() - t0,
-            "smooth": smooth or None}
+            "smooth": smooth or None, "one_size": size}
 
 
 def _write_overlay(path: Path, video: Path, seq, faces, cams, fps: float, max_side: int, progress: bool) -> Path:
