@@ -1,0 +1,347 @@
+"""Fit the body model's pose and phenotype to a cleaned scan by robust point-to-surface distances.
+
+The scan is given as dense surface samples with normals in the registration frame (metres, +Z up). The fit runs
+in stages, each an L-BFGS solve (``mgt.fitting.lbfgs``) of a robust two-way distance with correspondences fixed
+inside a solve and refreshed between solves (ICP-style):
+
+1. rigid starts: ``yaw_hypotheses`` yaws about +Z times {upright, upside down} (the up *sign* of a scan is often
+   unknown), each with the rest pose, moved and turned (global orientation, translation, and the height
+   phenotype for the overall size) onto the scan;
+2. the ``keep`` best starts get the major bones (``mgt.body.skeleton.MAJOR_BONES``) and the phenotype;
+3. the best one gets every body bone but fingers and toes, then is clipped to the joint limits.
+
+Distances: body -> scan point-to-plane (the scan's normal at the nearest sample) mixed with point-to-point, and
+scan -> body point-to-point to the nearest body vertex of the subset, both under a Geman-McClure kernel of scale
+``sigma`` (annealed). The clothed scan lies outside the body, so the fitted body is a little too large: it is only
+the start of the non-rigid stage (``mgt.registration.nonrigid``), which does the rest.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from mgt.body import BodyModel, BodyParams
+
+_SKIP_STEMS = ("finger", "metacarpal", "thumb", "toe", "eye", "jaw", "tongue", "breast")
+
+
+@dataclass
+class BodyFitConfig:
+    """Settings of ``fit_body_to_scan`` (defaults: a few seconds on one core)."""
+
+    body_vertices: int = 2500  # template vertices (evenly spaced) posed in the fit
+    scan_points: int = 3000  # scan samples in the scan -> body term
+    yaw_hypotheses: int = 8  # rigid starts about +Z without a facing estimate (times 2 with try_flip)
+    facing_spread_deg: tuple = (0.0,)  # rigid starts about a facing estimate from renders (beside the keypoint fit)
+    try_flip: bool = False  # also try the scan upside down
+    keep: int = 1  # rigid starts carried into the pose stage (beside the keypoint fit of a render)
+    rigid_rounds: int = 3  # correspondence refreshes x iterations, per stage
+    rigid_iters: int = 15
+    shape_rounds: int = 2  # phenotype (+ rigid) stages: each evaluation rebuilds the rest model (slow)
+    shape_iters: int = 8
+    pose_rounds: int = 5  # major bones with the phenotype fixed (fast)
+    pose_iters: int = 25
+    full_rounds: int = 3  # every body bone
+    full_iters: int = 25
+    sigma_start: float = 0.15  # Geman-McClure scale (m), annealed to sigma_end
+    sigma_end: float = 0.03
+    w_pose: float = 1e-3  # L2 of the local bone rotations (rad^2)
+    w_phenotype: float = 1e-2  # L2 of the phenotype change from 0.5
+    w_plane: float = 0.7  # share of point-to-plane in the body -> scan term
+    w_keypoints: float = 0.5  # 3D keypoints triangulated from renders (when given), Geman-McClure of scale below
+    keypoint_sigma: float = 0.05
+    keypoint_support: int = 40  # template vertices per keypoint in the (sparsified) regressor
+
+
+def _gm(r2: torch.Tensor, sigma: float) -> torch.Tensor:
+    s2 = sigma * sigma
+    return r2 / (r2 + s2)
+
+
+def _yaw_flip(yaw: float, flip: bool) -> np.ndarray:
+    """(3,) axis-angle of a yaw about +Z after an optional half turn about +X (upside down)."""
+    from scipy.spatial.transform import Rotation
+
+    r = Rotation.from_euler("z", yaw)
+    if flip:
+        r = Rotation.from_euler("x", math.pi) * r
+    return r.as_rotvec()
+
+
+class _Scan:
+    """Scan samples with a KD-tree (points (N, 3), normals (N, 3)) and a fixed subset for the scan -> body term."""
+
+    def __init__(self, points: np.ndarray, normals: np.ndarray, n_sub: int, rng: np.random.Generator):
+        from scipy.spatial import cKDTree
+
+        self.points, self.normals = points, normals
+        self.tree = cKDTree(points)
+        sub = rng.choice(len(points), size=min(n_sub, len(points)), replace=False)
+        self.sub = torch.from_numpy(points[sub])
+
+
+class _Fitter:
+    def __init__(self, body: BodyModel, scan: _Scan, cfg: BodyFitConfig):
+        self.body, self.scan, self.cfg = body, scan, cfg
+        n = body.n_vertices
+        step = max(1, n // cfg.body_vertices)
+        self.index = torch.arange(0, n, step)
+        labels = [str(b) for b in body.bone_labels]
+        from mgt.body.skeleton import MAJOR_BONES
+
+        self.major = [labels.index(b) for b in MAJOR_BONES if b in labels]
+        stems = [b.split(".")[0].rstrip("0123456789-") for b in labels]
+        self.all_bones = [i for i, s in enumerate(stems) if not s.startswith(_SKIP_STEMS)]
+        self.height = list(body.phenotype_labels).index("height") if "height" in body.phenotype_labels else None
+        self.kp = None
+
+    def set_keypoints(self, kp3d: np.ndarray, conf: np.ndarray) -> None:
+        """3D COCO-17 targets (17, 3) with confidences (17,); only the body joints (shoulders .. ankles) are used."""
+        W = np.asarray(self.body.keypoint_regressor())[5:17]  # (12, n)
+        top = np.argsort(-W, axis=1)[:, : self.cfg.keypoint_support]
+        index = np.unique(top)
+        Ws = np.zeros((len(W), len(index)))
+        for r in range(len(W)):
+            cols = np.searchsorted(index, top[r])
+            Ws[r, cols] = W[r, top[r]]
+        Ws /= Ws.sum(1, keepdims=True)
+        c = np.asarray(conf, dtype=np.float64)[5:17]
+        if (c > 0).sum() < 4:
+            return
+        # the keypoint vertices join the posed subset (one subset: the backend caches its set-up per subset)
+        start = len(self.index)
+        self.index = torch.cat([self.index, torch.from_numpy(index)])
+        self.kp = (start, torch.from_numpy(Ws), torch.from_numpy(np.asarray(kp3d)[5:17]), torch.from_numpy(c / c.sum()))
+
+    def keypoint_loss(self, verts: torch.Tensor) -> torch.Tensor:
+        """The 3D keypoint term of the posed subset ``verts`` (k, 3)."""
+        start, W, target, c = self.kp
+        joints = W @ verts[start:]  # (12, 3)
+        return self.cfg.w_keypoints * (c * _gm(((joints - target) ** 2).sum(-1), self.cfg.keypoint_sigma)).sum()
+
+    def params(self, orient, trans, rot_free, bones, pheno) -> BodyParams:
+        J = len(self.body.bone_labels)
+        rot = torch.zeros(1, J, 3, dtype=torch.float64)
+        if bones:
+            rot = rot.index_put((torch.zeros(len(bones), dtype=torch.long), torch.tensor(bones)), rot_free)
+        return BodyParams(phenotype=pheno, bone_rotations=rot, global_orient=orient, translation=trans)
+
+    def loss(self, verts: torch.Tensor, corr, sigma: float) -> torch.Tensor:
+        """verts (k, 3); corr = (target points (k, 3), target normals (k, 3), scan->body vertex index (s,))."""
+        tgt, nrm, back = corr
+        d = verts - tgt
+        plane = (d * nrm).sum(-1) ** 2
+        point = (d * d).sum(-1)
+        w = self.cfg.w_plane
+        fwd = _gm(w * plane + (1 - w) * point, sigma).mean()
+        bwd = _gm(((self.scan.sub - verts[back]) ** 2).sum(-1), sigma).mean()
+        return fwd + bwd
+
+    def correspondences(self, verts: np.ndarray):
+        _, nn = self.scan.tree.query(verts, k=1)
+        from scipy.spatial import cKDTree
+
+        _, back = cKDTree(verts).query(self.scan.sub.numpy(), k=1)
+        return (torch.from_numpy(self.scan.points[nn]), torch.from_numpy(self.scan.normals[nn]),
+                torch.from_numpy(back))
+
+    def run(self, state: dict, bones: list[int], fit_pheno: str, rounds: int, iters: int, sigmas) -> float:
+        """Optimise ``state`` (orient (1,3), trans (1,3), rot (len(bones), 3) over ``state['bones']``, pheno (1,P))
+        in place; fit_pheno: "none", "height" or "all". Returns the last loss."""
+        from mgt.fitting.lbfgs import lbfgs
+
+        cfg = self.cfg
+        if state["bones"] != bones:  # carry rotations over to the new bone set
+            old = dict(zip(state["bones"], state["rot"].detach(), strict=True))
+            state["rot"] = torch.stack([old.get(b, torch.zeros(3, dtype=torch.float64)) for b in bones]) \
+                if bones else torch.zeros(0, 3, dtype=torch.float64)
+            state["bones"] = bones
+        orient = state["orient"].clone().requires_grad_(True)
+        trans = state["trans"].clone().requires_grad_(True)
+        rot = state["rot"].clone().requires_grad_(bool(bones))
+        pheno0 = state["pheno"].clone()
+        dph = torch.zeros_like(pheno0, requires_grad=fit_pheno != "none")
+        mask = torch.zeros_like(pheno0)
+        if fit_pheno == "all":
+            mask[:] = 1.0
+        elif fit_pheno == "height" and self.height is not None:
+            mask[0, self.height] = 1.0
+        variables = [orient, trans] + ([rot] if bones else []) + ([dph] if fit_pheno != "none" else [])
+        last = float("nan")
+        for r in range(rounds):
+            sigma = sigmas[min(r, len(sigmas) - 1)]
+            with torch.no_grad():
+                p = self.params(orient, trans, rot, bones, (pheno0 + dph * mask).clamp(0, 1))
+                verts = self.body.pose_vertices(p, self.index)[0].numpy()
+            corr = self.correspondences(verts)
+
+            def closure(corr=corr, sigma=sigma):
+                for v in variables:
+                    v.grad = None
+                ph = (pheno0 + dph * mask).clamp(0, 1)
+                p = self.params(orient, trans, rot, bones, ph)
+                verts = self.body.pose_vertices(p, self.index)[0]
+                loss = self.loss(verts, corr, sigma)
+                if self.kp is not None:
+                    loss = loss + self.keypoint_loss(verts)
+                if bones:
+                    loss = loss + cfg.w_pose * (rot * rot).sum()
+                loss = loss + cfg.w_phenotype * ((ph - 0.5) ** 2).sum()
+                loss.backward()
+                return loss
+
+            out = lbfgs(closure, variables, max_iter=iters)
+            last = float(out["loss"])
+        state["orient"], state["trans"], state["rot"] = orient.detach(), trans.detach(), rot.detach()
+        state["pheno"] = (pheno0 + dph.detach() * mask).clamp(0, 1)
+        return last
+
+    def score(self, state: dict) -> float:
+        """Mean two-way distance (m) of the state's body subset to the scan (for ranking starts)."""
+        with torch.no_grad():
+            p = self.params(state["orient"], state["trans"], state["rot"], state["bones"], state["pheno"])
+            verts = self.body.pose_vertices(p, self.index)[0].numpy()
+        from scipy.spatial import cKDTree
+
+        d1 = self.scan.tree.query(verts, k=1)[0]
+        d2 = cKDTree(verts).query(self.scan.sub.numpy(), k=1)[0]
+        return float(0.5 * (np.mean(np.minimum(d1, 0.3)) + np.mean(np.minimum(d2, 0.3))))
+
+    def to_params(self, state: dict) -> BodyParams:
+        return self.params(state["orient"], state["trans"], state["rot"], state["bones"], state["pheno"])
+
+
+def _rigid_starts(fitter: _Fitter, centre: np.ndarray, yaws, flips, cfg: BodyFitConfig) -> tuple[list, list]:
+    """Rigid fits of the rest body (default phenotype) with a free scale, from each (yaw, flip): (states, scores)."""
+    from scipy.spatial.transform import Rotation
+
+    from mesh_ops.rotations import exp_so3
+    from mgt.fitting.lbfgs import lbfgs
+
+    body = fitter.body
+    with torch.no_grad():
+        rest = body.pose_vertices(body.default_params(), fitter.index)[0]  # (k, 3)
+    rc = rest.mean(0)
+    states, scores = [], []
+    s0, s1 = cfg.sigma_start, cfg.sigma_end
+    for flip in flips:
+        for yaw in yaws:
+            rv = _yaw_flip(yaw, flip)
+            orient = torch.tensor(rv)[None].requires_grad_(True)
+            trans = torch.from_numpy(centre - Rotation.from_rotvec(rv).apply(rc.numpy()))[None].requires_grad_(True)
+            log_s = torch.zeros(1, dtype=torch.float64, requires_grad=True)
+
+            def verts_of(orient=orient, trans=trans, log_s=log_s):
+                R = exp_so3(orient)[0]
+                return ((rest - rc) * torch.exp(log_s) + rc) @ R.T + trans[0]
+
+            for r in range(cfg.rigid_rounds):
+                sigma = s0 if r < cfg.rigid_rounds - 1 else 0.5 * (s0 + s1)
+                with torch.no_grad():
+                    corr = fitter.correspondences(verts_of().numpy())
+
+                def closure(corr=corr, sigma=sigma, orient=orient, trans=trans, log_s=log_s, verts_of=verts_of):
+                    for v in (orient, trans, log_s):
+                        v.grad = None
+                    loss = fitter.loss(verts_of(), corr, sigma) + 0.1 * (log_s ** 2).sum()
+                    loss.backward()
+                    return loss
+
+                lbfgs(closure, [orient, trans, log_s], max_iter=cfg.rigid_iters)
+            with torch.no_grad():
+                v = verts_of().numpy()
+            from scipy.spatial import cKDTree
+
+            d1 = fitter.scan.tree.query(v, k=1)[0]
+            d2 = cKDTree(v).query(fitter.scan.sub.numpy(), k=1)[0]
+            scores.append(float(0.5 * (np.mean(np.minimum(d1, 0.3)) + np.mean(np.minimum(d2, 0.3)))))
+            # the body model has no free scale (the phenotype stage sizes it); the translation keeps the centroid
+            states.append({"orient": orient.detach(), "trans": trans.detach(), "scale": float(torch.exp(log_s)),
+                           "pheno": torch.full((1, len(body.phenotype_labels)), 0.5, dtype=torch.float64),
+                           "bones": [], "rot": torch.zeros(0, 3, dtype=torch.float64), "flip": flip, "yaw": yaw})
+    return states, scores
+
+
+def fit_body_to_scan(points: np.ndarray, normals: np.ndarray, body: BodyModel, cfg: BodyFitConfig | None = None,
+                     init: BodyParams | None = None, seed: int = 0, facing: float | None = None,
+                     allow_flip: bool | None = None, use_starts: bool = True,
+                     keypoints3d=None) -> tuple[BodyParams, dict]:
+    """Pose and phenotype of ``body`` fitted to scan samples.
+
+    Args:
+        points: (N, 3) float64 scan surface samples, metres, +Z up; normals: (N, 3) unit outward normals.
+        body: the body model; cfg: BodyFitConfig; init: optional start (e.g. the keypoint fit of a render), moved
+            onto the scan and competing with the rigid starts (only it with ``use_starts=False``).
+        seed: seeds the scan subset; facing: optional yaw (radians, ``mgt.registration.views``) the rigid starts
+            spread around (``cfg.facing_spread_deg``); without it ``cfg.yaw_hypotheses`` yaws all around.
+        allow_flip: also try the scan upside down (default ``cfg.try_flip``).
+        keypoints3d: optional ((17, 3) COCO-17 points, (17,) confidences), e.g. triangulated from renders
+            (``mgt.registration.views.triangulate``): a robust 3D term on the body's joints.
+    Returns:
+        (BodyParams batch 1 float64, info: ``score_m`` (mean two-way distance of the fitted body, m, distances
+        capped at 0.3 m), ``starts`` (score of every rigid start), ``flipped``, ``seconds``).
+    """
+    cfg = cfg or BodyFitConfig()
+    t0 = time.perf_counter()
+    points = np.asarray(points, dtype=np.float64)
+    normals = np.asarray(normals, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3 or normals.shape != points.shape or len(points) < 100:
+        raise ValueError(f"points / normals: expected two (N, 3) arrays with N >= 100, got {points.shape}, "
+                         f"{normals.shape}")
+    rng = np.random.default_rng(seed)
+    fitter = _Fitter(body, _Scan(points, normals, cfg.scan_points, rng), cfg)
+    if keypoints3d is not None and cfg.w_keypoints > 0:
+        fitter.set_keypoints(*keypoints3d)
+    centre = points.mean(0)
+    s0, s1 = cfg.sigma_start, cfg.sigma_end
+    anneal = [s0 * (s1 / s0) ** (k / max(1, cfg.pose_rounds - 1)) for k in range(cfg.pose_rounds)]
+    starts: list = []
+    states = []
+    if init is not None:
+        st = {"orient": init.global_orient.clone().double(), "trans": init.translation.clone().double(),
+              "pheno": init.phenotype.clone().double(), "bones": fitter.all_bones,
+              "rot": init.bone_rotations[0, fitter.all_bones].clone().double(), "init": True}
+        with torch.no_grad():  # move the start onto the scan's centroid (a keypoint fit's depth is a guess)
+            v = body.pose_vertices(fitter.to_params(st), fitter.index)[0].numpy()
+        st["trans"] = st["trans"] + torch.from_numpy(centre - v.mean(0))[None]
+        fitter.run(st, fitter.all_bones, "none", cfg.rigid_rounds, cfg.rigid_iters // 2, [s0, 0.5 * (s0 + s1)])
+        starts.append(fitter.score(st))
+        states.append(st)
+    if init is None or use_starts:
+        if facing is not None:
+            yaws = [facing + math.radians(d) for d in cfg.facing_spread_deg]
+        else:
+            yaws = [2 * math.pi * k / cfg.yaw_hypotheses for k in range(cfg.yaw_hypotheses)]
+        flip = cfg.try_flip if allow_flip is None else allow_flip
+        rigid, scores = _rigid_starts(fitter, centre, yaws, (False, True) if flip else (False,), cfg)
+        order = np.argsort(scores)[: cfg.keep]
+        states += [rigid[i] for i in order]
+        starts += scores
+    t_rigid = time.perf_counter()
+    results = []
+    for st in states:
+        # size first (the rest model is rebuilt at every evaluation: few of them)
+        fitter.run(st, st["bones"], "all", cfg.shape_rounds, cfg.shape_iters, [s0, 0.5 * (s0 + s1)])
+        fitter.run(st, fitter.all_bones if st.get("init") else fitter.major, "none", cfg.pose_rounds, cfg.pose_iters,
+                   anneal)
+        results.append(fitter.score(st))
+    best = states[int(np.argmin(results))]
+    fitter.run(best, best["bones"], "all", cfg.shape_rounds, cfg.shape_iters, [s1])
+    fitter.run(best, fitter.all_bones, "none", cfg.full_rounds, cfg.full_iters, [s1])
+    from mgt.body.skeleton import clip_to_limits
+
+    params = fitter.to_params(best)
+    clipped = torch.from_numpy(clip_to_limits(body, params.bone_rotations[0].numpy()))[None]
+    params = BodyParams(phenotype=params.phenotype, bone_rotations=clipped, global_orient=params.global_orient,
+                        translation=params.translation)
+    best["rot"] = clipped[0, best["bones"]]
+    info = {"score_m": fitter.score(best), "starts": [float(s) for s in starts],
+            "flipped": bool(best.get("flip", False)), "seconds": time.perf_counter() - t0,
+            "start": "keypoint fit of a render" if best.get("init") else "rigid start", "pose_scores": results,
+            "rigid_seconds": t_rigid - t0}
+    return params, info

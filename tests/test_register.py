@@ -1,0 +1,254 @@
+"""mgt.registration: scan cleaning (units, up axis, bad scans), the non-rigid solve, the report, and a whole
+registration of a known body (issue 37)."""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from mgt.registration.clean import ScanError, clean_scan, load_scan
+
+
+@pytest.fixture(scope="module")
+def body():
+    from mgt.body import get_body_model
+
+    return get_body_model("anny")
+
+
+@pytest.fixture(scope="module")
+def person(body):
+    """A standing body (rest pose, average phenotype): vertices (n, 3) metres, Z up."""
+    with torch.no_grad():
+        v = body.pose(body.default_params())[0].numpy()
+    return v, np.asarray(body.faces)
+
+
+def _yup_cm(v):
+    """Z-up metres -> Y-up centimetres (a common scanner convention)."""
+    return 100.0 * v @ np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]).T
+
+
+# ------------------------------------------------------------------------------------------------ clean / bad scans
+
+
+def test_empty_file_is_a_clear_error(tmp_path):
+    p = tmp_path / "empty.ply"
+    p.write_bytes(b"")
+    with pytest.raises(ScanError, match="empty"):
+        load_scan(p)
+
+
+def test_missing_and_garbage_files_are_clear_errors(tmp_path):
+    with pytest.raises(ScanError, match="not found"):
+        load_scan(tmp_path / "nope.obj")
+    p = tmp_path / "junk.ply"
+    p.write_bytes(b"\x00\x01 this is no mesh at all")
+    with pytest.raises(ScanError, match="junk.ply"):
+        load_scan(p)
+
+
+def test_point_cloud_is_not_a_mesh(tmp_path):
+    p = tmp_path / "cloud.ply"
+    trimesh.PointCloud(np.random.default_rng(0).normal(size=(50, 3))).export(p)
+    with pytest.raises(ScanError, match="cloud.ply"):
+        load_scan(p)
+
+
+def test_millimetres_and_y_up_are_detected(person):
+    v, f = person
+    mm = 1000.0 * v @ np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]).T  # Y up, mm
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        c = clean_scan(trimesh.Trimesh(mm, f, process=False), name="s")
+    assert c.units == "mm" and c.up == "+y"
+    assert any("mm" in w for w in c.warnings)
+    # back in metres, Z up: the same heights as the original
+    assert abs(np.ptp(c.vertices[:, 2]) - np.ptp(v[:, 2])) < 1e-6
+    # the inverse map gives the file's coordinates back
+    from scipy.spatial import cKDTree
+
+    assert cKDTree(mm).query(c.to_file_frame(c.vertices))[0].max() < 1e-6
+
+
+def test_given_units_and_up_are_used_and_checked(person):
+    v, f = person
+    mesh = trimesh.Trimesh(_yup_cm(v), f, process=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        c = clean_scan(mesh, units="cm", up="y")
+    assert c.units == "cm" and c.up == "+y"
+    assert abs(c.vertices[:, 2].max() - v[:, 2].max()) < 1e-9  # the head is up again
+    with pytest.raises(ScanError, match="no human size"):
+        clean_scan(mesh, units="m", up="y")  # 170 m tall
+    with pytest.raises(ScanError, match="up"):
+        clean_scan(mesh, up="w")
+
+
+def test_implausible_size_is_an_error(person):
+    v, f = person
+    with pytest.raises(ScanError, match="no human size"):
+        clean_scan(trimesh.Trimesh(v * 10.0, f, process=False), name="giant")  # 17 m tall, 1700 cm, 17 000 mm
+
+
+def test_two_people_are_warned_and_the_largest_kept(person):
+    v, f = person
+    small = (v - v.mean(0)) * 0.6 + v.mean(0) + np.array([2.0, 0, 0])  # a child two metres away
+    mesh = trimesh.Trimesh(np.vstack([v, small]), np.vstack([f, f + len(v)]), process=False)
+    with pytest.warns(UserWarning, match="several people"):
+        c = clean_scan(mesh, up="z", name="pair")
+    assert c.info["other_people"] == 1
+    assert np.ptp(c.vertices[:, 0]) < 1.5  # only one person left
+
+
+def test_non_manifold_edges_are_warned(person):
+    v, f = person
+    extra = np.array([[f[0, 0], f[0, 1], len(v)]])  # a third face on the edge of face 0
+    tip = v[f[0, :2]].mean(0) + np.array([0.0, 0.0, 0.02])
+    mesh = trimesh.Trimesh(np.vstack([v, tip]), np.vstack([f, extra]), process=False)
+    with pytest.warns(UserWarning, match="non-manifold"):
+        c = clean_scan(mesh, up="z")
+    assert c.info["non_manifold_edges"] >= 1
+
+
+def test_holes_are_tolerated(person):
+    v, f = person
+    keep = np.linalg.norm(v[f].mean(1) - v[f[100]].mean(0), axis=1) > 0.05
+    with pytest.warns(UserWarning, match="boundary edges"):
+        c = clean_scan(trimesh.Trimesh(v, f[keep], process=False), up="z")
+    assert c.info["boundary_edges"] > 0
+
+
+# ------------------------------------------------------------------------------------------------ non-rigid, report
+
+
+def test_nonrigid_moves_a_sphere_onto_a_larger_offset_sphere():
+    from mgt.registration.nonrigid import NonrigidConfig, ScanSurface, register_nonrigid
+
+    s = trimesh.creation.icosphere(3)
+    v0 = np.asarray(s.vertices) * 0.3
+    target = trimesh.creation.icosphere(4)
+    tv = np.asarray(target.vertices) * 0.33 + np.array([0.01, 0.0, 0.0])
+    scan = ScanSurface(tv, np.asarray(target.faces), samples=4000)
+    cfg = NonrigidConfig(alphas=(10.0, 1.0), gates_m=(0.1, 0.05), iters_per_level=2)
+    v, info = register_nonrigid(v0, np.asarray(s.faces), scan, cfg=cfg)
+    before = scan.closest(v0)[0].mean()
+    after = scan.closest(v)[0].mean()
+    assert after < 0.2 * before  # 3 cm -> a few mm
+    r = np.linalg.norm(v - [0.01, 0, 0], axis=1)
+    assert abs(r.mean() - 0.33) < 0.005 and r.std() < 0.003  # still a sphere (no folds)
+
+
+def test_report_of_a_perfect_registration(person):
+    from mgt.registration.report import quality, verdict
+
+    v, f = person
+    pts = trimesh.sample.sample_surface(trimesh.Trimesh(v, f, process=False), 3000, seed=0)[0]
+    q = quality(v, f, pts, v, f, v)
+    assert q["scan_reached"] == 1.0 and q["stretched_faces"] == 0.0 and q["chamfer_cm"] < 1e-6
+    assert verdict(q) == "good"
+    w = v.copy()
+    w[f[:200].ravel()] *= 1.5  # torn faces
+    q2 = quality(w, f, pts, v, f, v)
+    assert q2["stretched_faces"] > 0 and verdict(q2) != "good"
+    from mesh_ops.normals import vertex_normals
+
+    q3 = quality(v + 0.03 * vertex_normals(v, f), f, pts, v, f, v)  # 3 cm out: the scan is not reached
+    assert q3["scan_reached"] < 0.2
+
+
+# ------------------------------------------------------------------------------------------------ whole registration
+
+
+def _fast_cfg():
+    from mgt.registration import RegisterConfig
+    from mgt.registration.body_fit import BodyFitConfig
+    from mgt.registration.nonrigid import NonrigidConfig
+
+    return RegisterConfig(samples=6000, fit_samples=3000, use_detector=False,
+                          body_fit=BodyFitConfig(body_vertices=1200, scan_points=1500, yaw_hypotheses=4,
+                                                 rigid_rounds=2, rigid_iters=10, shape_rounds=1, shape_iters=5,
+                                                 pose_rounds=2, pose_iters=10, full_rounds=1, full_iters=10),
+                          nonrigid=NonrigidConfig(alphas=(10.0, 1.0), gates_m=(0.08, 0.03), iters_per_level=2))
+
+
+def test_register_recovers_a_turned_body_in_centimetres(person, tmp_path):
+    """The unclothed body itself, turned by 90 degrees, Y up, in cm: the registration finds it vertex by vertex."""
+    from scipy.spatial.transform import Rotation
+
+    from mgt.registration import register
+
+    v, f = person
+    turned = Rotation.from_euler("z", math.pi / 2).apply(v - v.mean(0))
+    path = tmp_path / "scan.ply"
+    trimesh.Trimesh(_yup_cm(turned), f, process=False).export(path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = register(path, cfg=_fast_cfg())
+    assert res.vertices.shape == v.shape and res.scan.units == "cm"
+    back = res.vertices_in("file") / 100.0 @ np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])  # Z up, metres
+    err = np.linalg.norm(back - turned, axis=1)
+    assert np.median(err) < 0.03, np.median(err)
+    rep = res.report
+    assert rep["quality"]["scan_reached"] > 0.9
+    assert set(rep) >= {"verdict", "quality", "scan", "body_fit", "warnings", "seconds"}
+    json.dumps(rep)  # JSON-ready
+
+
+def test_cli_register_writes_the_registered_layout_and_names_bad_files(person, tmp_path, monkeypatch, capsys):
+    from mgt.cli.main import main
+    from mgt.data.registered import RegisteredDataset
+    from mgt.registration import pipeline
+
+    empty = tmp_path / "empty.obj"
+    empty.write_bytes(b"")
+    assert main(["register", str(empty), "--out", str(tmp_path / "out")]) == 2
+    assert "empty.obj" in capsys.readouterr().err
+    assert not (tmp_path / "out" / "meshes").exists()  # nothing half-written
+
+    v, f = person
+    path = tmp_path / "p01.ply"
+    trimesh.Trimesh(v + np.array([0.3, -0.2, 0.0]), f, process=False).export(path)
+    real = pipeline.register
+    monkeypatch.setattr(pipeline, "register", lambda *a, **k: real(*a, **{**k, "cfg": _fast_cfg()}))
+    import mgt.registration as reg_pkg
+
+    monkeypatch.setattr(reg_pkg, "register", pipeline.register, raising=False)
+    out = tmp_path / "out"
+    assert main(["register", str(path), "--out", str(out), "--up", "z", "--no-progress"]) == 0
+    for rel in ("meshes/p01.ply", "bodies/p01.json", "reports/p01.json", "images/p01.png", "masks/p01.png",
+                "cameras.json"):
+        assert (out / rel).is_file(), rel
+    ds = RegisteredDataset(out)
+    assert len(ds) == 1
+    item = ds.raw(0)
+    assert item["gt_vertices"].shape == v.shape
+    assert np.linalg.norm(item["gt_vertices"] - (v + [0.3, -0.2, 0.0]), axis=1).mean() < 0.05
+    # the mesh projects into its image: the camera and the mesh share a frame
+    from mgt.render.camera import Camera
+
+    c = Camera(K=item["K"], R=item["R"], t=item["t"], width=512, height=512)
+    uv, depth = c.project(item["gt_vertices"].astype(np.float64))
+    assert (depth > 0).all() and c.in_image(uv, depth).mean() > 0.99
+
+
+def test_triangulation_recovers_points_and_drops_a_disagreeing_view():
+    from mgt.registration.views import look_camera, triangulate
+
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-0.5, 0.5, size=(17, 3)) + [0.0, 0.0, 1.0]
+    cams = [look_camera(pts, 2 * math.pi * k / 4, 256) for k in range(4)]
+    kps = [np.concatenate([c.project(pts)[0], np.ones((17, 1))], axis=1) for c in cams]
+    kps[3][5, :2] += 60.0  # one view has the left shoulder somewhere else (a swap)
+    kps[2][7, 2] = 0.1  # and one view doubts the left elbow
+    out, conf = triangulate(cams, kps, 256)
+    np.testing.assert_allclose(out, pts, atol=1e-6)
+    assert conf[5] == pytest.approx(0.75) and conf[7] == pytest.approx(0.75) and conf[0] == pytest.approx(1.0)
+    out2, conf2 = triangulate(cams[:1], kps[:1], 256)  # one view: nothing to triangulate
+    assert (conf2 == 0).all()
