@@ -39,7 +39,7 @@ from scipy.spatial.transform import Rotation
 
 from mgt.config import to_dict
 from mgt.data.estimator import EstimatorErrorConfig, TemporalErrorConfig, estimator_error_sequence
-from mgt.data.generate import GenerateConfig, _ground_truth, split_id
+from mgt.data.generate import GenerateConfig, _ground_truth, read_manifest, split_id
 from mgt.io import atomic_write, require_free_space
 
 log = logging.getLogger(__name__)
@@ -395,13 +395,7 @@ def generate_clips(root: str | Path, split: str, count: int, seed: int, cfg: Cli
     settings = {"kind": "clips", "seed": int(seed), "config": to_dict(cfg), "version": CLIP_VERSION,
                 "template_hash": body.template_hash(), "body_model": cfg.body_model}
     if manifest_path.exists():
-        try:
-            old = json.loads(manifest_path.read_text())
-            if not isinstance(old, dict):
-                raise ValueError("not a JSON object")
-        except (ValueError, UnicodeDecodeError) as exc:
-            raise ValueError(f"{manifest_path}: unreadable manifest ({exc}); remove the folder or choose another "
-                             "one") from None
+        old = read_manifest(manifest_path)
         differ = [k for k in ("kind", "seed", "config", "version", "template_hash") if old.get(k) != settings[k]]
         if differ:
             raise ValueError(f"{manifest_path}: existing clips were made with other settings ({', '.join(differ)} "

@@ -107,6 +107,25 @@ def _truncated_normal(rng, shape, truncate):
     return np.clip(x, -truncate, truncate) if truncate > 0 else x
 
 
+
+def _checked_inputs(body, params, rng, cfg) -> EstimatorErrorConfig:
+    """The estimator functions' common arguments checked (clear errors naming the argument); returns ``cfg`` or the
+    default ``EstimatorErrorConfig``."""
+    if not isinstance(body, BodyModel):
+        raise ValueError(f"body: expected a BodyModel, got {type(body).__name__}")
+    if not isinstance(params, BodyParams):
+        raise ValueError(f"params: expected BodyParams, got {type(params).__name__}")
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
+    cfg = EstimatorErrorConfig() if cfg is None else cfg
+    if not isinstance(cfg, EstimatorErrorConfig):
+        raise ValueError(f"cfg: expected an EstimatorErrorConfig, got {type(cfg).__name__}")
+    try:
+        body.check_params(params)
+    except ValueError as exc:
+        raise ValueError(f"params: {exc}") from exc
+    return cfg
+
 def estimator_error(
     body: BodyModel,
     params: BodyParams,
@@ -135,19 +154,7 @@ def estimator_error(
     Returns:
         New ``BodyParams`` of batch B (float64).
     """
-    if not isinstance(body, BodyModel):
-        raise ValueError(f"body: expected a BodyModel, got {type(body).__name__}")
-    if not isinstance(params, BodyParams):
-        raise ValueError(f"params: expected BodyParams, got {type(params).__name__}")
-    if not isinstance(rng, np.random.Generator):
-        raise ValueError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
-    cfg = EstimatorErrorConfig() if cfg is None else cfg
-    if not isinstance(cfg, EstimatorErrorConfig):
-        raise ValueError(f"cfg: expected an EstimatorErrorConfig, got {type(cfg).__name__}")
-    try:
-        body.check_params(params)
-    except ValueError as exc:
-        raise ValueError(f"params: {exc}") from exc
+    cfg = _checked_inputs(body, params, rng, cfg)
     n_ph = len(body.phenotype_labels)
     cfg.validate(n_ph)
     cam = None
@@ -268,22 +275,10 @@ def estimator_error_sequence(
     Returns:
         New ``BodyParams`` of batch F (float64).
     """
-    if not isinstance(body, BodyModel):
-        raise ValueError(f"body: expected a BodyModel, got {type(body).__name__}")
-    if not isinstance(params, BodyParams):
-        raise ValueError(f"params: expected BodyParams, got {type(params).__name__}")
-    if not isinstance(rng, np.random.Generator):
-        raise ValueError(f"rng: expected a numpy.random.Generator, got {type(rng).__name__}")
-    cfg = EstimatorErrorConfig() if cfg is None else cfg
+    cfg = _checked_inputs(body, params, rng, cfg)
     temporal = TemporalErrorConfig() if temporal is None else temporal
-    if not isinstance(cfg, EstimatorErrorConfig):
-        raise ValueError(f"cfg: expected an EstimatorErrorConfig, got {type(cfg).__name__}")
     if not isinstance(temporal, TemporalErrorConfig):
         raise ValueError(f"temporal: expected a TemporalErrorConfig, got {type(temporal).__name__}")
-    try:
-        body.check_params(params)
-    except ValueError as exc:
-        raise ValueError(f"params: {exc}") from exc
     cfg.validate(len(body.phenotype_labels))
     temporal.validate()
     p = params.to(torch.float64)

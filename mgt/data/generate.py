@@ -218,6 +218,17 @@ def _with_defaults(saved: dict, defaults: dict) -> dict:
     return out
 
 
+def read_manifest(path: Path) -> dict:
+    """A split folder's ``manifest.json`` as a dict; a clear error naming the file when it is not a JSON object."""
+    try:
+        old = json.loads(Path(path).read_text())
+        if not isinstance(old, dict):
+            raise ValueError("not a JSON object")
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: unreadable manifest ({exc}); remove the folder or choose another one") from None
+    return old
+
+
 def generate_split(root: str | Path, split: str, count: int, seed: int, cfg: GenerateConfig,
                    workers: int = 1, progress: bool = True, ray: str | None = None) -> dict:
     """Generate (or resume) ``count`` samples of ``split`` under ``root``; returns the split manifest.
@@ -246,13 +257,7 @@ def generate_split(root: str | Path, split: str, count: int, seed: int, cfg: Gen
                 "template_hash": body.template_hash(), "body_model": cfg.body_model}
     keys = ("seed", "config", "data_version", "template_hash")
     if manifest_path.exists():
-        try:
-            old = json.loads(manifest_path.read_text())
-            if not isinstance(old, dict):
-                raise ValueError("not a JSON object")
-        except (ValueError, UnicodeDecodeError) as exc:
-            raise ValueError(f"{manifest_path}: unreadable manifest ({exc}); remove the folder or choose another "
-                             "one") from None
+        old = read_manifest(manifest_path)
         if isinstance(old.get("config"), dict):  # made before a config key existed: as with its default
             old["config"] = _with_defaults(old["config"], to_dict(GenerateConfig()))
         differ = [k for k in keys if old.get(k) != settings[k]]
