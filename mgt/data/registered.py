@@ -14,6 +14,10 @@ Folder layout (documented with an example in ``datasets/README.md``)::
 
 Camera convention: ``x_cam = R x_world + t`` (OpenCV: x right, y down, z forward), ``K`` in pixels with
 pixel centres at integer coordinates.
+
+Training and evaluation take such folders as splits: ``mgt train data=DIR`` (and ``mgt evaluate DIR --split S``)
+read ``DIR/<split>`` as a registered folder where it has this layout (``mgt register-dataset SCANS --out
+DIR/train``), and as generated shards otherwise (``open_split``).
 """
 
 from __future__ import annotations
@@ -106,6 +110,7 @@ class RegisteredDataset(Dataset):
         self.folder = Path(folder)
         if not self.folder.is_dir():
             raise FileNotFoundError(f"data folder not found: {self.folder}")
+        self.body_model = body_model
         self.body = get_body_model(body_model)
         cam_path = self.folder / "cameras.json"
         if not cam_path.is_file():
@@ -177,6 +182,31 @@ class RegisteredDataset(Dataset):
         sample = self.raw(i)
         sample.pop("meta")
         return to_tensors(sample, index=i)
+
+
+def is_registered(folder: str | Path) -> bool:
+    """Whether ``folder`` has the registered-data layout (``cameras.json``, ``images/``, ``meshes/``)."""
+    f = Path(folder)
+    return (f / "cameras.json").is_file() and (f / "images").is_dir() and (f / "meshes").is_dir()
+
+
+def open_split(root: str | Path, split: str, augment=None, seed: int = 0, input_body=None, body_model: str = "anny"):
+    """The dataset of ``root/split``: a ``RegisteredDataset`` where that folder has the registered layout, else the
+    generated shards (``mgt.data.dataset.ShardDataset``, with ``augment``, ``seed``, ``input_body``).
+
+    Registered data has no ground-truth body and no augmentation yet: ``augment`` or ``input_body`` with a
+    registered split is an error naming the split (rather than silently training without them)."""
+    folder = Path(root) / split
+    if is_registered(folder):
+        active = augment is not None and augment != type(augment)()  # an Augment with everything off is no augmentation
+        asked = [name for name, v in (("augment", active), ("input_body (gt_body_prob)", input_body)) if v]
+        if asked:
+            raise ValueError(f"{folder}: a registered-data folder has no ground-truth body and takes no augmentation "
+                             f"yet; turn off {', '.join(asked)} for it")
+        return RegisteredDataset(folder, body_model=body_model)
+    from mgt.data.dataset import ShardDataset
+
+    return ShardDataset(root, split, augment=augment, seed=seed, input_body=input_body)
 
 
 def export_registered(samples, out_dir: str | Path, faces: np.ndarray) -> Path:

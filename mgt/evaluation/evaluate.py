@@ -75,7 +75,7 @@ def evaluate(data: str | Path, split: str, models: dict[str, str], count: int | 
 
     from mesh_ops import encode
     from mgt.body import get_body_model
-    from mgt.data.dataset import ShardDataset
+    from mgt.data.registered import RegisteredDataset, open_split
     from mgt.evaluation.metrics import evaluate_mesh, icp_align, per_vertex_error, render_heatmap
 
     if count is not None and (isinstance(count, bool) or not isinstance(count, int) or count < 1):
@@ -83,7 +83,9 @@ def evaluate(data: str | Path, split: str, models: dict[str, str], count: int | 
     if isinstance(start, bool) or not isinstance(start, int) or start < 0:
         raise ValueError(f"start: expected an integer >= 0, got {start!r}")
     loaded = {name: model_from_checkpoint(path) for name, path in models.items()}  # bad files fail before any work
-    ds = ShardDataset(data, split, augment=degrade, seed=degrade_seed)
+    ds = open_split(data, split, augment=degrade, seed=degrade_seed)
+    if isinstance(ds, RegisteredDataset):  # users' own data: no ground-truth body to give an upper bound with
+        gt_body_upper_bound = False
     body = get_body_model(ds.body_model)
     faces = body.faces
     if start >= len(ds):

@@ -176,14 +176,17 @@ class MGTTask(Task):
         return torch.as_tensor(self.template[1], dtype=torch.int64)
 
     def datasets(self):
-        from mgt.data.dataset import ShardDataset
+        from mgt.data.registered import open_split
 
         cfg = self.cfg
         swap = GroundTruthBodyInput(cfg.gt_body_prob, *self.template) if cfg.gt_body_prob > 0 else None
-        return (ShardDataset(cfg.data, cfg.train_split, augment=cfg.augment, seed=cfg.seed, input_body=swap),
-                ShardDataset(cfg.data, cfg.val_split))
+        return (open_split(cfg.data, cfg.train_split, augment=cfg.augment, seed=cfg.seed, input_body=swap,
+                           body_model=cfg.body_model),
+                open_split(cfg.data, cfg.val_split, body_model=cfg.body_model))
 
     def check_data(self, train_ds) -> None:
+        if not hasattr(train_ds, "shards"):  # a registered folder: its loader checked every mesh's vertex count
+            return
         n_vertices = train_ds.shards[0].fields["dr_gt"]["shape"][0]
         if n_vertices != len(self.template[0]):
             raise ValueError(f"{self.cfg.data}: samples have {n_vertices} vertices, the template has "
