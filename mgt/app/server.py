@@ -151,6 +151,12 @@ def create_app(config: AppConfig | None = None, worker=None):
     def refused(message: str, status: int = 400) -> JSONResponse:
         return JSONResponse({"status": "refused", "error": message}, status_code=status)
 
+    def give_back(folder: Path | None) -> None:
+        """A job that was not queued after all: its worker place released, its folder (if made) removed."""
+        holder["worker"].release()
+        if folder is not None:
+            shutil.rmtree(folder, ignore_errors=True)
+
     def busy() -> JSONResponse:
         w = holder["worker"].status()
         why = (f"the model could not be loaded: {w['error']}" if w["state"] == "failed" else
@@ -212,14 +218,10 @@ def create_app(config: AppConfig | None = None, worker=None):
             state = new_state(job_id, up.kind, name, stored, options, upload)
             return enqueue(folder, job_id, state)
         except UploadError as exc:
-            holder["worker"].release()
-            if folder is not None:
-                shutil.rmtree(folder, ignore_errors=True)
+            give_back(folder)
             return refused(str(exc), exc.status)
         except BaseException:
-            holder["worker"].release()
-            if folder is not None:
-                shutil.rmtree(folder, ignore_errors=True)
+            give_back(folder)
             raise
 
     @app.post("/api/jobs/{job_id}/person")
@@ -250,9 +252,7 @@ def create_app(config: AppConfig | None = None, worker=None):
                               parent=job_id)
             return enqueue(folder, new_id, fresh)
         except BaseException:
-            holder["worker"].release()
-            if folder is not None:
-                shutil.rmtree(folder, ignore_errors=True)
+            give_back(folder)
             raise
 
     @app.get("/api/jobs")

@@ -69,24 +69,20 @@ def jitter(x) -> np.ndarray:
 
 
 def rigid_parts(body, threshold: float = 0.97, min_vertices: int = 30) -> list[np.ndarray]:
-    """Vertex indices of the rigid cores of ``body``'s parts: per bone, the template vertices it skins with weight
-    > ``threshold`` (bones with fewer than ``min_vertices`` such vertices left out)."""
-    w = body.skinning_weights()
-    dom, rigid = w.argmax(1), w.max(1) > threshold
-    parts = [np.flatnonzero(rigid & (dom == b)) for b in range(w.shape[1])]
-    return [p for p in parts if len(p) >= min_vertices]
+    """Vertex indices of the rigid cores of ``body``'s parts (``mgt.inference.temporal.rigid_cores`` of its skinning
+    weights: the parts the video pipeline's one-size step measures too)."""
+    from mgt.inference.temporal import rigid_cores
+
+    return rigid_cores(body.skinning_weights(), threshold, min_vertices)
 
 
 def part_size(vertices, parts: list[np.ndarray]) -> np.ndarray:
-    """Pose-independent size per frame: the RMS distance of the ``parts``' vertices to their own part's centroid.
-    (F, n, 3) -> (F,), in the input units."""
+    """Pose-independent size per frame (``mgt.inference.temporal.part_size`` of each frame): the RMS distance of the
+    ``parts``' vertices to their own part's centroid. (F, n, 3) -> (F,), in the input units."""
+    from mgt.inference.temporal import part_size as frame_size
+
     v = _trajectory(vertices, "vertices")
-    total, count = np.zeros(len(v)), 0
-    for p in parts:
-        x = v[:, p]
-        total += ((x - x.mean(1, keepdims=True)) ** 2).sum((1, 2))
-        count += len(p)
-    return np.sqrt(total / max(count, 1))
+    return np.array([frame_size(f, parts) for f in v])
 
 
 def rest_height(body, phenotype) -> float:
