@@ -209,6 +209,25 @@ class FitOperators:
     faces: np.ndarray | None = None  # (m, 3) the template's faces (hierarchy level 0)
     edges: torch.Tensor | None = None  # (E, 2) int64 the template's edges (the stretch term)
     _adjacency: tuple | None = field(default=None, repr=False)
+    _differences: dict = field(default_factory=dict, repr=False)
+
+    def differences(self, name: str) -> SparseMatrix | None:
+        """The (E, n) signed incidence matrix of ``edges`` (``"edges"``) or ``rigid_edges`` (``"rigid"``): row k
+        is ``x[a_k] - x[b_k]``, built on first use: one sparse product forward and one backward, instead of two
+        gathers and their scattered (index_put) backward, the largest single cost of an evaluation before."""
+        if name not in self._differences:
+            e = self.edges if name == "edges" else self.rigid_edges
+            if e is None or not len(e):
+                self._differences[name] = None
+            else:
+                import scipy.sparse as sp
+
+                e = e.numpy()
+                rows = np.repeat(np.arange(len(e)), 2)
+                vals = np.tile([1.0, -1.0], len(e))
+                self._differences[name] = SparseMatrix(sp.csr_matrix((vals, (rows, e.reshape(-1))),
+                                                                     shape=(len(e), self.laplacian.shape[0])))
+        return self._differences[name]
 
     def face_adjacency(self) -> tuple:
         """((F, 2) faces sharing an edge, (F, 2) that edge) of the template (trimesh), built on first use."""
@@ -505,7 +524,9 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
         if int(e.max()) >= len(v0):
             raise ValueError("operators: the edges were built for another template")
         length = (base[e[:, 0]] - base[e[:, 1]]).norm(dim=1)
-        stretch = {"edges": e, "length": length.clamp_min(0.05 * operators.mean_edge)}
+        length = length.clamp_min(0.05 * operators.mean_edge)
+        stretch = {"diff": operators.differences("edges"), "length": length,
+                   "free_l2": (cfg.stretch_free * length) ** 2}
     trans = torch.zeros(3, dtype=torch.float64, requires_grad=True)
     coarse = [torch.zeros((u.shape[1], 3), dtype=torch.float64, requires_grad=True) for u in operators.up]
     articulated = operators.segment_weights is not None and cfg.pose_iters > 0
@@ -583,17 +604,21 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
                 d = offsets()
             if lap_d is None:
                 lap_d = operators.laplacian @ d
-            out["smooth"] = (lap_d ** 2).sum(1).mean() / h2
-            re = operators.rigid_edges
-            if len(re):  # face and hands: offsets (nearly) equal along their edges = moved, not deformed
-                out["rigid"] = ((d[re[:, 0]] - d[re[:, 1]]) ** 2).sum(1).mean() / h2
-            out["offset"] = (d ** 2).sum(1).mean() / cfg.offset_scale_m ** 2
+            out["smooth"] = (lap_d * lap_d).sum() / (len(lap_d) * h2)
+            rigid_diff = operators.differences("rigid")
+            if rigid_diff is not None:  # face and hands: offsets (nearly) equal along their edges = moved, not deformed
+                dd = rigid_diff @ d
+                out["rigid"] = (dd * dd).sum() / (len(dd) * h2)
+            out["offset"] = (d * d).sum() / (len(d) * cfg.offset_scale_m ** 2)
         if rot is not None:
             out["pose"] = (rot ** 2).sum()
         if stretch is not None and (with_shape or rot is not None):
-            e = stretch["edges"]
-            ratio = (v_kp[e[:, 0]] - v_kp[e[:, 1]]).norm(dim=1) / stretch["length"]
-            out["stretch"] = (torch.relu(ratio - cfg.stretch_free) ** 2).sum()
+            ev = stretch["diff"] @ v_kp
+            l2 = (ev * ev).sum(1)
+            # only edges beyond the free ratio cost (and have a gradient): the square roots for those alone
+            over = torch.nonzero(l2.detach() > stretch["free_l2"])[:, 0]
+            ratio = l2[over].sqrt() / stretch["length"][over]
+            out["stretch"] = ((ratio - cfg.stretch_free) ** 2).sum()
         if ray is not None:
             r2 = ((trans @ ray) / depth_sigma) ** 2
             c = cfg.depth_robust
@@ -629,11 +654,14 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
             robust["cover_s"] = cover
             robust["cover_gain"] = (cover / scale) ** 2 if balance else 1.0
 
+    last_iou = {}  # the IoU of the latest refresh: the current vertices' (the fitted mesh's after the last stage)
+
     def refresh() -> float:
         with torch.no_grad():
             v = current()
             uv, _ = project(v, K, R, tc, min_depth=1e-3)
-        return sil_state.refresh(v.numpy(), f, cam, uv.numpy())
+        last_iou["value"] = sil_state.refresh(v.numpy(), f, cam, uv.numpy())
+        return last_iou["value"]
 
     iou_start = refresh()  # the start's IoU: the network's output, or its warm-started placement
     iou_before = iou_start if warm is None else iou(silhouette(v0, f, cam)[0], m)  # the network's, for the check
@@ -719,7 +747,8 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
     with torch.no_grad():
         fitted = current().numpy().copy()
         d = offsets().numpy()
-    iou_after = iou(silhouette(fitted, f, cam)[0], m)
+    # every stage ends with a refresh of the vertices that are now ``fitted``: its IoU is theirs (no render again)
+    iou_after = last_iou["value"] if stages else iou(silhouette(fitted, f, cam)[0], m)
     moved = float(np.linalg.norm(trans.detach().numpy()))
     checks = _checks(v0, fitted, f, centre, cfg, keypoints, regressor, camera)
     # the share of the mesh the image does not show (cut off by the frame)

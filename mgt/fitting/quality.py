@@ -11,15 +11,27 @@ All functions are pure, on arrays: ``vertices`` (n, 3) float world positions, ``
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 
 def _edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(E, 2) unique undirected edges of ``faces`` and (m, 3) the edge index of each face side."""
-    f = np.asarray(faces, dtype=np.int64)
+    """(E, 2) unique undirected edges of ``faces`` and (m, 3) the edge index of each face side (read-only arrays,
+    computed once per distinct ``faces``: every video frame asks for the same template's)."""
+    f = np.ascontiguousarray(faces, dtype=np.int64)
+    return _edges_cached(f.shape, f.tobytes())
+
+
+@functools.lru_cache(maxsize=8)
+def _edges_cached(shape: tuple, data: bytes) -> tuple[np.ndarray, np.ndarray]:
+    f = np.frombuffer(data, dtype=np.int64).reshape(shape)
     sides = np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1).reshape(-1, 2)  # (3m, 2)
     edges, inverse = np.unique(np.sort(sides, axis=1), axis=0, return_inverse=True)
-    return edges, inverse.reshape(-1, 3)
+    face_edges = inverse.reshape(-1, 3)
+    edges.setflags(write=False)
+    face_edges.setflags(write=False)
+    return edges, face_edges
 
 
 def edge_stretch(reference: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
