@@ -94,6 +94,30 @@ def test_summary_markers_and_leftovers(tmp_path):
     assert (tmp_path / ".p.keep").is_dir() and (tmp_path / ".pp.partial-abcd1234").is_dir()
 
 
+def test_a_second_batch_into_a_busy_folder_is_refused_and_touches_nothing(tmp_path):
+    """Two batches into one OUT would each rewrite the summary with their own rows: while another live run holds
+    the folder's lock, a batch stops with an error naming the folder and that run, before writing anything."""
+    from mgt.outputs import LOCK, _start_time
+
+    src = tmp_path / "p.png"
+    src.write_bytes(b"photo")
+    out = tmp_path / "out"
+    out.mkdir()
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        (out / LOCK).write_text(json.dumps({"pid": other.pid, "start": _start_time(other.pid),
+                                            "command": "reconstruct"}))
+        ran = []
+        with pytest.raises(OSError, match=rf"{out.name}: another run .*pid {other.pid}"):
+            batch.batch_over([str(src)], out, {}, lambda todo, o, on_row: ran.append(todo) or "here", False)
+        assert not ran and sorted(p.name for p in out.iterdir()) == [LOCK]
+    finally:
+        other.kill()
+        other.wait()
+    rep = batch.batch_over([str(src)], out, {}, lambda todo, o, on_row: "here", False)  # its holder gone: stale
+    assert rep.summary_json.is_file() and not (out / LOCK).exists()
+
+
 class _DeadWorker:
     """A front-end worker that has died before its first result."""
 

@@ -669,12 +669,22 @@ def batch_over(specs: list[str], out_dir, fingerprint: dict, runner, progress: b
                what: str = "reconstruct", kind: InputKind = PHOTOS) -> BatchReport:
     """The batch machinery of any per-input command: plan ``specs`` (inputs of ``kind``), skip the inputs finished
     with ``fingerprint``, ``runner(items, out_dir, on_row) -> where`` on the rest (calling ``on_row(k, row)`` after
-    each), the summary (``kind``'s table) rewritten after each row, a progress bar named ``what``."""
-    from tqdm import tqdm
+    each), the summary (``kind``'s table) rewritten after each row, a progress bar named ``what``; one batch at a
+    time writes into ``out_dir`` (its ``OutputLock``: a second one is an ``OSError`` naming the folder)."""
+    from mgt.outputs import OutputLock
 
     items = plan(specs, kind)
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    # one batch at a time per folder: a second one would rewrite the summary with its own rows only
+    with OutputLock(out_dir, what):
+        return _batch_over(items, out_dir, fingerprint, runner, progress, what, kind)
+
+
+def _batch_over(items: list[BatchItem], out_dir: Path, fingerprint: dict, runner, progress: bool, what: str,
+                kind: InputKind) -> BatchReport:
+    """``batch_over`` under the folder's lock."""
+    from tqdm import tqdm
+
     t0 = time.perf_counter()
     rows: list[dict] = []
     todo: list[int] = []
