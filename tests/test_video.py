@@ -220,3 +220,29 @@ def test_video_frames_are_fitted_to_their_masks_with_warm_start(recon, clip, tin
     (masks / "m004.png").unlink()
     with pytest.raises(ValueError, match="4 mask images for 5 frames"):
         _run(recon, clip, tmp_path / "o2", overlay=False, masks=masks, fit_cfg=cfg)
+
+
+def test_warm_start_states_of_every_chain_round_trip_and_an_old_single_state_serves_each(tmp_path):
+    """The fit's warm-start chains (``FIT_CHAINS``) are saved together, a chain without a state stays without one,
+    and an unfinished run of an earlier version (one state, no chains) resumes with that state in every chain."""
+    import torch
+
+    from mgt.inference import video
+
+    state = {"translation": torch.tensor([0.1, -0.2, 0.3], dtype=torch.float64),
+             "coarse": [torch.arange(6, dtype=torch.float64).reshape(2, 3), torch.ones((4, 3), dtype=torch.float64)],
+             "rotations": torch.full((2, 3), 0.5, dtype=torch.float64)}
+    warm = [None] * video.FIT_CHAINS
+    warm[-1] = state
+    name = video._save_warm(tmp_path / "w.npz", warm)
+    back = video._load_warm(tmp_path / name)
+    assert len(back) == video.FIT_CHAINS and all(b is None for b in back[:-1])
+    assert torch.equal(back[-1]["translation"], state["translation"])
+    assert all(torch.equal(a, b) for a, b in zip(back[-1]["coarse"], state["coarse"], strict=True))
+    assert torch.equal(back[-1]["rotations"], state["rotations"])
+    assert video._save_warm(tmp_path / "none.npz", [None] * video.FIT_CHAINS) is None
+    assert not (tmp_path / "none.npz").exists()
+    np.savez(tmp_path / "old.npz", translation=state["translation"].numpy(), coarse_0=state["coarse"][0].numpy())
+    old = video._load_warm(tmp_path / "old.npz")
+    assert len(old) == video.FIT_CHAINS and all(torch.equal(o["translation"], state["translation"]) for o in old)
+    assert all(o["rotations"] is None and len(o["coarse"]) == 1 for o in old)

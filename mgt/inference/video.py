@@ -28,6 +28,7 @@ import json
 import os
 import shutil
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +41,10 @@ from mgt.schemas import validate_body
 
 PARTIAL = ".partial"
 OUTPUTS = ("vertices.npz", "sequence.glb", "overlay.mp4", "report.json", f"{PARTIAL}/")  # checked before any work
+FIT_CHAINS = 2  # warm-start chains of the fit to the masks: frame k warm-starts from frame k - FIT_CHAINS, and the
+# chains' frames are fitted at the same time, in threads with one torch thread each (the fit's small tensor operations
+# use a second core poorly: 230 ms a frame with two torch threads, 150 ms with two chains; scripts/bench_video.py).
+# Fixed, not the machine's core count: the outputs do not depend on the machine.
 FAULT_ENV = "MGT_FAULT_AFTER_FRAME"  # fault injection for the resume tests: "N:SIGTERM" (SIGINT, SIGKILL, ...)
 
 
@@ -61,31 +66,46 @@ def _fault_injection(first: int, end: int) -> None:
         os.kill(os.getpid(), getattr(signal, name or "SIGTERM"))
 
 
-def _save_warm(path: Path, warm: dict | None) -> str | None:
-    """Write the fit's warm-start state (``fit_info["state"]``: translation, coarse offsets, limb rotations) to
-    ``path`` (npz, exact float64); returns the file's name, or None (and no file) when there is no state."""
-    if warm is None:
+def _save_warm(path: Path, warm: list | None) -> str | None:
+    """Write the fit's warm-start states (one per chain, ``FIT_CHAINS``; each the ``fit_info["state"]`` of a frame:
+    translation, coarse offsets, limb rotations, or None) to ``path`` (npz, exact float64); returns the file's name,
+    or None (and no file) when there is no state."""
+    if warm is None or all(w is None for w in warm):
         return None
-    arrays = {"translation": np.asarray(warm["translation"], dtype=np.float64)}
-    for i, c in enumerate(warm["coarse"]):
-        arrays[f"coarse_{i}"] = np.asarray(c, dtype=np.float64)
-    if warm.get("rotations") is not None:
-        arrays["rotations"] = np.asarray(warm["rotations"], dtype=np.float64)
+    arrays = {}
+    for k, w in enumerate(warm):
+        if w is None:
+            continue
+        arrays[f"chain{k}_translation"] = np.asarray(w["translation"], dtype=np.float64)
+        for i, c in enumerate(w["coarse"]):
+            arrays[f"chain{k}_coarse_{i}"] = np.asarray(c, dtype=np.float64)
+        if w.get("rotations") is not None:
+            arrays[f"chain{k}_rotations"] = np.asarray(w["rotations"], dtype=np.float64)
     atomic_write(path, lambda tmp: np.savez(tmp, **arrays))
     return path.name
 
 
-def _load_warm(path: Path) -> dict:
-    """The warm-start state ``_save_warm`` wrote, as the torch tensors the fit returned."""
+def _load_warm(path: Path) -> list:
+    """The warm-start states ``_save_warm`` wrote (``FIT_CHAINS`` entries, None where a chain had none), as the
+    torch tensors the fit returned. A file of an earlier version (one state, no chains) gives that state to every
+    chain."""
     import torch
+
+    def state(arrays: dict, prefix: str) -> dict | None:
+        if f"{prefix}translation" not in arrays:
+            return None
+        n_coarse = sum(k.startswith(f"{prefix}coarse_") for k in arrays)
+        return {"translation": torch.from_numpy(arrays[f"{prefix}translation"]),
+                "coarse": [torch.from_numpy(arrays[f"{prefix}coarse_{i}"]) for i in range(n_coarse)],
+                "rotations": torch.from_numpy(arrays[f"{prefix}rotations"]) if f"{prefix}rotations" in arrays
+                else None}
 
     try:
         with np.load(path) as data:
             arrays = {k: data[k] for k in data.files}
-        coarse = [torch.from_numpy(arrays[f"coarse_{i}"]) for i in range(sum(k.startswith("coarse_")
-                                                                          for k in arrays))]
-        return {"translation": torch.from_numpy(arrays["translation"]), "coarse": coarse,
-                "rotations": torch.from_numpy(arrays["rotations"]) if "rotations" in arrays else None}
+        if "translation" in arrays:  # one state (an earlier version's file)
+            return [state(arrays, "")] * FIT_CHAINS
+        return [state(arrays, f"chain{k}_") for k in range(FIT_CHAINS)]
     except (OSError, ValueError, KeyError) as exc:
         raise ValueError(f"{path}: unreadable warm-start state of an unfinished run ({exc}); rerun with --restart "
                          "to start over") from None
@@ -321,7 +341,7 @@ def _run_video(recon, video: Path, bodies: Path, out_dir: Path, camera, batch: i
     from tqdm import tqdm
 
     body_rows = _bodies(bodies, recon.body_model)
-    mask_src = None
+    mask_src = pool = None
     cap = _open_video(video)
     try:
         width, height = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
@@ -372,6 +392,7 @@ def _run_video(recon, video: Path, bodies: Path, out_dir: Path, camera, batch: i
         if mask_src is not None:
             mask_src.skip(done if done < n_frames else 0)
         bar = tqdm(total=n_frames, initial=done, unit="frame", desc="video", disable=not progress)
+        pool = ThreadPoolExecutor(FIT_CHAINS, thread_name_prefix="mgt-fit") if mask_src is not None else None
         k = done
         timing = {"network": 0.0, "prepare": 0.0, "fit": 0.0}
         per_frame = {"prepare": [], "network": [], "fit": []}  # seconds of each frame done in this run
@@ -399,17 +420,21 @@ def _run_video(recon, video: Path, bodies: Path, out_dir: Path, camera, batch: i
             per_frame["network"] += [t_net / len(results)] * len(results)
             if mask_src is not None:
                 t2 = time.perf_counter()
-                for j, r in enumerate(results):
+                warm = warm if warm is not None else [None] * FIT_CHAINS
+                for r0 in range(0, len(results), FIT_CHAINS):  # a round: the next frame of every chain at once
                     t3 = time.perf_counter()
-                    r = recon.fit(r, masks[j], cfg=fit_cfg, warm=warm)
-                    per_frame["fit"].append(time.perf_counter() - t3)
-                    results[j] = r
-                    info = r.fit_info
-                    warm = info.get("state") if info.get("accepted") else None
-                    fit_report["frames"] += 1
-                    fit_report["accepted"] += int(bool(info.get("accepted")))
-                    fit_report["iou_before"].append(info.get("iou_before"))
-                    fit_report["iou_after"].append(info.get("iou_after"))
+                    js = list(range(r0, min(r0 + FIT_CHAINS, len(results))))
+                    fitted = _fit_round(recon, pool, [(results[j], masks[j], warm[(k + j) % FIT_CHAINS])
+                                                      for j in js], fit_cfg)
+                    for j, r in zip(js, fitted, strict=True):
+                        per_frame["fit"].append((time.perf_counter() - t3) / len(js))
+                        results[j] = r
+                        info = r.fit_info
+                        warm[(k + j) % FIT_CHAINS] = info.get("state") if info.get("accepted") else None
+                        fit_report["frames"] += 1
+                        fit_report["accepted"] += int(bool(info.get("accepted")))
+                        fit_report["iou_before"].append(info.get("iou_before"))
+                        fit_report["iou_after"].append(info.get("iou_after"))
                 timing["fit"] += time.perf_counter() - t2
             else:
                 per_frame["fit"] += [0.0] * len(results)
@@ -429,6 +454,8 @@ def _run_video(recon, video: Path, bodies: Path, out_dir: Path, camera, batch: i
         bar.close()
         t_frames = time.perf_counter() - t_start
     finally:
+        if pool is not None:
+            pool.shutdown(wait=True)
         cap.release()
         if mask_src is not None:
             mask_src.close()
@@ -463,7 +490,24 @@ def _run_video(recon, video: Path, bodies: Path, out_dir: Path, camera, batch: i
     return report
 
 
-def _save_progress(part: Path, job: dict, done: int, warm: dict | None, fit_report: dict) -> None:
+def _fit_round(recon, pool, jobs: list, fit_cfg) -> list:
+    """One frame of each warm-start chain fitted to its mask at once: ``jobs`` [(result, mask, warm)], one per chain,
+    in ``pool``'s threads with torch on one thread each (set back afterwards). Returns the fitted results in order."""
+    import torch
+
+    if len(jobs) == 1:
+        r, m, w = jobs[0]
+        return [recon.fit(r, m, cfg=fit_cfg, warm=w)]
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        futures = [pool.submit(recon.fit, r, m, cfg=fit_cfg, warm=w) for r, m, w in jobs]
+        return [f.result() for f in futures]
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _save_progress(part: Path, job: dict, done: int, warm: list | None, fit_report: dict) -> None:
     """After a batch: the warm-start state for frame ``done`` (``warm-NNNNNN.npz``), then the progress file that
     names it (replaced atomically: a kill at any moment leaves a consistent pair), then older states go."""
     name = _save_warm(part / f"warm-{done:06d}.npz", warm)
