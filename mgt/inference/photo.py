@@ -373,10 +373,11 @@ class PersonFollower:
     Call once per frame, in order: ``follow(rgb) -> (Person | None, fresh)`` (fresh: a full detection ran).
     """
 
-    def __init__(self, detector, person_index: int = 0, check_every: int = 15, tracker=None):
+    def __init__(self, detector, person_index: int = 0, check_every: int = 15, tracker=None, mirror: bool = True):
         from mgt.inference.tracking import Tracker
 
         self.detector, self.person_index, self.check_every = detector, int(person_index), int(check_every)
+        self.mirror = bool(mirror)  # the ROI read checked against a read of the mirrored ROI (as detections are)
         self.tracker = tracker or Tracker()
         self.track_id: int | None = None
         self.last = None  # the followed person's last ``Person``
@@ -387,7 +388,7 @@ class PersonFollower:
 
     def _roi_read(self, rgb):
         """The landmark model on the followed person's predicted ROI: a ``Person`` or None."""
-        from mgt.detect.detector import MIN_PRESENCE
+        from mgt.detect.detector import MIN_PRESENCE, mirror_checked, unmirror
 
         if self.last is None:
             return None
@@ -397,7 +398,16 @@ class PersonFollower:
             v = 0.5 * (track.velocity[:2] + track.velocity[2:])
             centre = np.asarray(centre) + track.missed * v
         person = self.detector.person(rgb, (centre, side, rot), score=self.last.score, min_presence=MIN_PRESENCE)
-        return person if person.presence >= MIN_PRESENCE else None
+        if person.presence < MIN_PRESENCE:
+            return None
+        if self.mirror:  # left-right confusions: the same ROI in the mirrored frame, mapped back, fused or chosen
+            w = rgb.shape[1]
+            flipped = np.ascontiguousarray(rgb[:, ::-1])
+            mirrored = self.detector.person(flipped, (np.array([w - 1.0 - centre[0], centre[1]]), side, -rot),
+                                            score=self.last.score, min_presence=MIN_PRESENCE)
+            if mirrored.presence >= MIN_PRESENCE:
+                person, _ = mirror_checked(person, [unmirror(mirrored, w)])
+        return person
 
     def __call__(self, rgb):
         from mgt.detect.detector import detect_people
