@@ -1,7 +1,7 @@
 """Reconstruct every clip of a ``mgt generate --clips`` split three ways, for ``scripts/eval_video.py``:
 
     python scripts/video_clips.py CLIPS/SPLIT PRED_ROOT [--mode temporal|per-frame|bodies] [--frames N]
-                                  [--smooth-frames SIGMA] [--limit K]
+                                  [--smooth-frames SIGMA] [--limit K] [--stride N]
 
 * ``temporal``: the photo-only ``mgt video`` as a user runs it (``mgt video video.mp4 --camera cameras.jsonl``):
   tracking, one phenotype for the clip, the body fit over time, network, warm-started fit to the detected masks;
@@ -62,8 +62,12 @@ def cut_clip(src: Path, dst: Path, frames: int) -> Path:
     return dst
 
 
-def per_frame(recon, det, clip: Path, out: Path) -> None:
-    """Independent per-frame reconstruction of ``clip`` into ``out/vertices.npz`` (see the module docstring)."""
+def per_frame(recon, det, clip: Path, out: Path, stride: int = 1) -> None:
+    """Independent per-frame reconstruction of ``clip`` into ``out/vertices.npz`` (see the module docstring).
+
+    ``stride`` > 1 reconstructs every ``stride``-th frame only and holds it over the frames up to the next one (the
+    npz says ``stride``): only the surface figures at those frames (``scripts/eval_video.py eval --stride`` the
+    same) mean anything; its trajectory figures (acceleration, jitter, V2V) are those of a held sequence."""
     import cv2
 
     from mgt.detect.detector import detect_people
@@ -79,6 +83,9 @@ def per_frame(recon, det, clip: Path, out: Path) -> None:
         ok, frame = cap.read()
         if not ok:
             break
+        if k % stride:
+            verts.append(prev)
+            continue
         rgb = cv2.cvtColor(frame, cv2.COLOR_BGR2RGB)
         cam = read_camera({k2: v for k2, v in row.items() if k2 != "frame"}, rgb.shape[1], rgb.shape[0])
         try:
@@ -94,7 +101,7 @@ def per_frame(recon, det, clip: Path, out: Path) -> None:
     cap.release()
     out.mkdir(parents=True, exist_ok=True)
     np.savez(out / "vertices.npz", vertices=np.stack(verts), faces=np.asarray(recon.faces, np.int32),
-             fps=np.float64(fps))
+             fps=np.float64(fps), stride=np.int64(stride))
 
 
 def main() -> None:
@@ -108,7 +115,12 @@ def main() -> None:
     ap.add_argument("--limit", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--reverse", action="store_true", help="last clip first (a second process on the same split)")
+    ap.add_argument("--stride", type=int, default=1,
+                    help="per-frame mode: every N-th frame only, held in between (surface figures at those frames "
+                         "only: eval --stride N)")
     args = ap.parse_args()
+    if args.stride < 1 or (args.stride > 1 and args.mode != "per-frame"):
+        ap.error("--stride: an integer >= 1, and only with --mode per-frame")
 
     import torch
 
@@ -132,7 +144,7 @@ def main() -> None:
         src = cut_clip(clip, pred / "_inputs" / clip.name, args.frames) if args.frames else clip
         t0 = time.perf_counter()
         if args.mode == "per-frame":
-            per_frame(recon, det, src, out)
+            per_frame(recon, det, src, out, args.stride)
         else:
             cmd = ["video", str(src / "video.mp4"), "--camera", str(src / "cameras.jsonl"), "--out", str(out),
                    "--no-overlay", "--no-progress"]
