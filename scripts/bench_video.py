@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -63,12 +64,19 @@ def main() -> None:
     import torch
 
     torch.set_num_threads(args.threads)
+    tmp = Path(tempfile.mkdtemp(prefix="mgt-bench-video-"))
+    try:
+        _bench(args, tmp)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)  # the clip and (without --keep) the outputs
+
+
+def _bench(args, tmp: Path) -> None:
     from mgt.detect.detector import PoseDetector
     from mgt.inference.api import Reconstructor
     from mgt.inference.photo import video_bodies
     from mgt.inference.video import run_video
 
-    tmp = Path(tempfile.mkdtemp(prefix="mgt-bench-video-"))
     if args.video is None:
         video, camera = make_clip(tmp, args.frames, args.size)
     else:

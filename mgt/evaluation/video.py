@@ -433,9 +433,11 @@ def jitter_plot_png(series: dict, out: str | Path, fps: float | None = None, tit
     for frac in (0.0, 0.5, 1.0):
         y = int(top + ph * (1 - frac))
         cv2.putText(img, f"{frac * top_v:.1f}", (4, y + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
-    for i in range(0, n, max(1, n // 5)):
+    step = max(1, n // 5)
+    digits = 1 if not fps or step / fps >= 0.1 else 2  # ticks closer than 0.1 s apart: two decimals (none equal)
+    for i in range(0, n, step):
         x, _ = xy(i, 0)
-        label = f"{(i + 1) / fps:.1f}s" if fps else str(i + 1)
+        label = f"{(i + 1) / fps:.{digits}f}s" if fps else str(i + 1)
         cv2.putText(img, label, (x - 8, top + ph + 16), cv2.FONT_HERSHEY_SIMPLEX, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.putText(img, f"{title} ({unit})", (left, 17), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     labels = [f"{name}: mean {np.nanmean(c):.1f}" for name, c in curves.items()]
