@@ -85,6 +85,22 @@ def test_resume_and_workers_give_the_same_data(data, tiny_data_config, tmp_path)
         generate_split(root, "test", 3, seed=6, cfg=cfg, workers=1, progress=False)
 
 
+def test_a_larger_count_extends_a_split_whose_last_shard_was_short(data, tiny_data_config, tmp_path):
+    """1 sample (one short shard of 2), then 3: the short shard is made again whole and a new one added, the same
+    samples as a split made with 3 at once; a smaller count afterwards keeps what is there."""
+    cfg = tiny_data_config
+    root = tmp_path / "grow"
+    generate_split(root, "test", 1, seed=5, cfg=cfg, workers=1, progress=False)
+    m = generate_split(root, "test", 3, seed=5, cfg=cfg, workers=1, progress=False)
+    assert [s["count"] for s in m["shards"]] == [2, 1] and m["last_run"]["generated"] == 3
+    a, b = ShardDataset(data, "test"), ShardDataset(root, "test")
+    assert len(b) == 3
+    for i in range(3):
+        np.testing.assert_array_equal(a.raw(i)["image"], b.raw(i)["image"])
+    m = generate_split(root, "test", 2, seed=5, cfg=cfg, workers=1, progress=False)
+    assert m["last_run"]["generated"] == 0 and len(ShardDataset(root, "test")) == 3
+
+
 def test_corrupt_shard_is_reported_with_its_file(data, tmp_path):
     root = tmp_path / "copy"
     shutil.copytree(data, root)

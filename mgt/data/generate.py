@@ -229,6 +229,14 @@ def read_manifest(path: Path) -> dict:
     return old
 
 
+def _shard_count(path: Path) -> int:
+    """Samples in a finished shard folder (its meta.json), -1 when unreadable (made again)."""
+    try:
+        return int(json.loads((path / "meta.json").read_text())["count"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return -1
+
+
 def generate_split(root: str | Path, split: str, count: int, seed: int, cfg: GenerateConfig,
                    workers: int = 1, progress: bool = True, ray: str | None = None) -> dict:
     """Generate (or resume) ``count`` samples of ``split`` under ``root``; returns the split manifest.
@@ -276,11 +284,14 @@ def generate_split(root: str | Path, split: str, count: int, seed: int, cfg: Gen
     for p in remove_partial_shards(split_dir):
         log.info("removed the unfinished shard %s", p)
     n_shards = (count + cfg.shard_size - 1) // cfg.shard_size
-    done = {p.name for p in list_shards(split_dir)}
+    done = {p.name: _shard_count(p) for p in list_shards(split_dir)}
     jobs = []
     for s in range(n_shards):
         start, stop = s * cfg.shard_size, min(count, (s + 1) * cfg.shard_size)
-        if shard_name(s) not in done:
+        # a shard shorter than this count wants (the last shard of a smaller split being extended) is made again,
+        # whole: its first samples come out the same (each sample's own seed), and it replaces the short one only
+        # once written
+        if done.get(shard_name(s), -1) < stop - start:
             jobs.append((str(root), split, s, start, stop, int(seed), to_dict(cfg)))
     if jobs:  # a shard of this size must fit (a full disk is one clear error, not a failure deep in numpy)
         need = 2 * cfg.shard_size * (cfg.width * cfg.height * 40 + (4 << 20)) + (64 << 20)  # pixels + vertex fields
