@@ -118,6 +118,9 @@ def evaluate_one(index, gt, garments, faces, rng, cfg, tmp: Path) -> dict:
         "verdict": res.report["verdict"], "seconds": seconds, "cpu_seconds": cpu, "units": tf["unit"], "up": tf["up"],
         "detected": {"units": res.scan.units, "up": res.scan.up}, "flipped": res.report["body_fit"]["flipped"],
         "fit_score_cm": 100 * res.report["body_fit"]["score_m"],
+        "up_fits": [{k: (round(100 * v, 3) if isinstance(v, float) else v) for k, v in o.items()}
+                    for o in res.report["body_fit"].get("orientations", [])],  # scores in cm
+        "start": res.report["body_fit"].get("start"),
     }
 
 

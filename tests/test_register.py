@@ -252,3 +252,149 @@ def test_triangulation_recovers_points_and_drops_a_disagreeing_view():
     assert conf[5] == pytest.approx(0.75) and conf[7] == pytest.approx(0.75) and conf[0] == pytest.approx(1.0)
     out2, conf2 = triangulate(cams[:1], kps[:1], 256)  # one view: nothing to triangulate
     assert (conf2 == 0).all()
+
+
+# ---------------------------------------------------------------------------------------- up-direction candidates
+
+
+def test_orientation_candidates_are_rotations_taking_their_axis_up():
+    """Each candidate D is a proper rotation taking its named registration direction to +Z; a tall scan gets only
+    the turned-over candidate, a compact one (crouching) the horizontal axes as well."""
+    from mgt.registration.pipeline import _orientation_candidates
+
+    tall = np.random.default_rng(0).uniform(-1, 1, (500, 3)) * np.array([0.3, 0.2, 0.9])
+    assert [c[0] for c in _orientation_candidates(tall, 0.7)] == ["turned over"]
+    compact = np.random.default_rng(1).uniform(-1, 1, (500, 3)) * np.array([0.5, 0.45, 0.55])
+    cands = _orientation_candidates(compact, 0.7)
+    assert len(cands) == 5
+    for label, D in cands:
+        assert np.allclose(D @ D.T, np.eye(3)) and np.isclose(np.linalg.det(D), 1.0)
+        if label == "turned over":
+            assert np.allclose(D @ [0, 0, -1], [0, 0, 1])
+        else:
+            sign = 1.0 if label.split()[-1][0] == "+" else -1.0
+            axis = {"x": 0, "y": 1}[label[-1]]
+            e = np.zeros(3)
+            e[axis] = sign
+            assert np.allclose(D @ e, [0, 0, 1]), label
+
+
+def test_body_fit_keeps_the_better_of_several_starts(body, person):
+    """Two starts compete: the body's own pose and a wrong one (upper arms swung 70 degrees); the fit keeps the
+    start with the better two-way score and lands on the body."""
+    from mgt.body import BodyParams
+    from mgt.registration.body_fit import BodyFitConfig, fit_body_to_scan
+
+    v, f = person
+    mesh = trimesh.Trimesh(v, f, process=False)
+    pts, fid = trimesh.sample.sample_surface(mesh, 4000, seed=0)
+    nrm = np.asarray(mesh.face_normals)[fid]
+    good = body.default_params()
+    rot = good.bone_rotations.clone()
+    labels = [str(b) for b in body.bone_labels]
+    for s in "LR":
+        rot[0, labels.index(f"upperarm01.{s}"), 1] = math.radians(70.0)
+    bad = BodyParams(phenotype=good.phenotype, bone_rotations=rot, global_orient=good.global_orient,
+                     translation=good.translation)
+    cfg = BodyFitConfig(body_vertices=1200, scan_points=1500, rigid_rounds=1, rigid_iters=6, shape_rounds=1,
+                        shape_iters=3, pose_rounds=1, pose_iters=5, full_rounds=1, full_iters=5, pose_starts=2)
+    params, info = fit_body_to_scan(np.asarray(pts), nrm, body, cfg, init=[bad, good], use_starts=False)
+    with torch.no_grad():
+        fitted = body.pose(params)[0].numpy()
+    assert info["score_m"] < 0.025, info  # the floor of 4000 samples: about 1.8 cm
+    assert np.linalg.norm(fitted - v, axis=1).mean() < 0.02
+    assert len(info["pose_scores"]) == 2 and min(info["pose_scores"]) < max(info["pose_scores"])
+
+
+# ------------------------------------------------------------------------------------------------ --landmarks
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path
+
+
+def test_landmark_file_errors_name_the_file_and_the_entry(tmp_path):
+    from mgt.registration.landmarks import read_landmarks
+
+    with pytest.raises(ValueError, match="cannot read"):
+        read_landmarks(tmp_path / "missing.json")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        read_landmarks(_write(tmp_path / "a.json", "{nope"))
+    with pytest.raises(ValueError, match="unknown keypoint names"):
+        read_landmarks(_write(tmp_path / "b.json", '{"left_elbowz": [0, 0, 0]}'))
+    with pytest.raises(ValueError, match="'left_hip'.*three finite numbers"):
+        read_landmarks(_write(tmp_path / "c.json", '{"left_hip": [0, 0]}'))
+    with pytest.raises(ValueError, match="2 body joints given"):
+        read_landmarks(_write(tmp_path / "d.json",
+                              '{"nose": [0, 0, 1], "left_hip": [0, 0, 0], "right_hip": [1, 0, 0]}'))
+    pts, conf = read_landmarks(_write(tmp_path / "e.json", json.dumps(
+        {"nose": None, "left_shoulder": [1, 2, 3], "right_shoulder": [4, 5, 6], "left_hip": [0, 0, 0],
+         "right_hip": [1.5, 0, 0]})))
+    assert conf.tolist() == [0] * 5 + [1, 1] + [0] * 4 + [1, 1] + [0] * 4
+    assert pts[6].tolist() == [4, 5, 6] and pts[0].tolist() == [0, 0, 0]
+
+
+def test_register_uses_given_landmarks_in_the_file_frame(body, person, tmp_path):
+    """Landmarks given in the scan file's axes and unit (Y up, cm) reach the body fit in the registration frame: the
+    body turned by 90 degrees is found, and the report says the keypoints were given."""
+    from scipy.spatial.transform import Rotation
+
+    from mgt.keypoint_layouts import COCO17_NAMES
+    from mgt.registration import register
+
+    v, f = person
+    turned = Rotation.from_euler("z", math.pi / 2).apply(v - v.mean(0))
+    kp = np.asarray(body.keypoint_regressor()) @ turned  # (17, 3) metres, Z up
+    path = tmp_path / "scan.ply"
+    trimesh.Trimesh(_yup_cm(turned), f, process=False).export(path)
+    lm = _write(tmp_path / "lm.json", json.dumps({n: p.tolist() for n, p in zip(COCO17_NAMES, _yup_cm(kp),
+                                                                                strict=True)}))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = register(path, cfg=_fast_cfg(), landmarks=lm)
+    assert res.report["body_fit"]["keypoints3d"] == "given (--landmarks)"
+    back = res.vertices_in("file") / 100.0 @ np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
+    assert np.median(np.linalg.norm(back - turned, axis=1)) < 0.03
+    with pytest.raises(ValueError, match="landmarks: expected"):
+        register(path, cfg=_fast_cfg(), landmarks=(np.zeros((12, 3)), np.ones(12)))
+
+
+def test_hand_curl_is_fitted_when_asked(body):
+    """A body with its fingers curled (45 degrees at the middle joints): the last stage's hand-curl angles bend the
+    fitted fingers toward the scan and the hand error drops; without ``fit_hands`` the fingers stay flat."""
+    from mgt.body import BodyParams
+    from mgt.body.skeleton import anatomical_angles
+    from mgt.registration.body_fit import BodyFitConfig, fit_body_to_scan
+
+    labels = [str(b) for b in body.bone_labels]
+    p0 = body.default_params()
+    J = len(labels)
+    frames = np.stack([anatomical_angles(body, np.tile(e, (J, 1))) for e in np.eye(3)], axis=-1)
+    anat = np.zeros((J, 3))
+    for s in "LR":
+        for k in range(2, 6):
+            for i, w in ((1, 0.8), (2, 1.0), (3, 0.7)):
+                anat[labels.index(f"finger{k}-{i}.{s}"), 0] = math.radians(45.0 * w)
+    local = np.einsum("jab,ja->jb", frames, anat)
+    gt = BodyParams(p0.phenotype, torch.from_numpy(local)[None], p0.global_orient, p0.translation)
+    with torch.no_grad():
+        v = body.pose(gt)[0].numpy()
+    mesh = trimesh.Trimesh(v, body.faces, process=False)
+    pts, fid = trimesh.sample.sample_surface(mesh, 6000, seed=0)
+    hand = body.regions()["hand"]
+    errs = {}
+    for fit_hands in (False, True):
+        cfg = BodyFitConfig(fit_hands=fit_hands, shape_rounds=1, shape_iters=3, pose_rounds=1, pose_iters=5,
+                            rigid_rounds=1, rigid_iters=4)
+        params, info = fit_body_to_scan(np.asarray(pts), np.asarray(mesh.face_normals)[fid], body, cfg, init=[p0],
+                                        use_starts=False)
+        with torch.no_grad():
+            fitted = body.pose(params)[0].numpy()
+        errs[fit_hands] = np.linalg.norm(fitted - v, axis=1)[hand].mean()
+        if fit_hands:
+            curl = info["hand_curl_deg"]
+            assert len(curl) == 6 and curl[1] > 15 and curl[4] > 15, curl  # the middle joints of both hands
+        else:
+            assert info["hand_curl_deg"] is None
+    assert errs[True] < 0.8 * errs[False], errs

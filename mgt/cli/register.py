@@ -52,7 +52,8 @@ def run_register(args: argparse.Namespace) -> int:
     sid = args.id or scan.stem
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # listed in the report and printed below
-        result = register(scan, units=args.units, up=args.up, progress=not args.no_progress)
+        result = register(scan, units=args.units, up=args.up, progress=not args.no_progress,
+                          landmarks=args.landmarks)
     entry = write_sample(result, args.out, sid, image=args.image, camera=args.camera, fmt=args.format)
     merge_cameras(args.out, {sid: entry})
     rep = result.report
@@ -153,6 +154,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--image", default=None, help="the photo of the person (with --camera); default: a render")
     p.add_argument("--camera", default=None, help="camera JSON (K, R, t in the scan's axes, metres) for --image")
     p.add_argument("--id", default=None, help="sample id (default: the scan's file name stem)")
+    p.add_argument("--landmarks", default=None, help="JSON of 3D COCO-17 keypoints in the scan file's axes and "
+                   "unit, e.g. {\"left_shoulder\": [x, y, z], ...} (default: triangulated from renders)")
     _common(p)
     p.set_defaults(func=run_register)
     q = sub.add_parser("register-dataset", help="register every scan of a folder into the registered-data layout",

@@ -40,6 +40,7 @@ class BodyFitConfig:
     facing_spread_deg: tuple = (0.0,)  # rigid starts about a facing estimate from renders (beside the keypoint fit)
     try_flip: bool = False  # also try the scan upside down
     keep: int = 1  # rigid starts carried into the pose stage (beside the keypoint fit of a render)
+    pose_starts: int = 3  # of all starts (keypoint fits + rigid), the best this many by start score get the pose stages
     rigid_rounds: int = 3  # correspondence refreshes x iterations, per stage
     rigid_iters: int = 15
     shape_rounds: int = 2  # phenotype (+ rigid) stages: each evaluation rebuilds the rest model (slow)
@@ -53,9 +54,17 @@ class BodyFitConfig:
     w_pose: float = 1e-3  # L2 of the local bone rotations (rad^2)
     w_phenotype: float = 1e-2  # L2 of the phenotype change from 0.5
     w_plane: float = 0.7  # share of point-to-plane in the body -> scan term
+    w_wide: float = 0.0  # weight of a second, wide Geman-McClure kernel (scale sigma_wide) in both directions
+    sigma_wide: float = 0.15
     w_keypoints: float = 0.5  # 3D keypoints triangulated from renders (when given), Geman-McClure of scale below
     keypoint_sigma: float = 0.05
     keypoint_support: int = 40  # template vertices per keypoint in the (sparsified) regressor
+    fit_hands: bool = False  # the last stage fits finger flexion: per hand, 3 angles (knuckle, middle, tip joint)
+    #                         shared by fingers 2-5 (a relaxed hand curls them together); the thumb stays at rest
+    w_curl: float = 1e-3  # L2 of those angles (rad^2)
+
+
+_CURL_SCALE = 10.0  # the curl variables are radians / this: steps the size of the bone rotations' for L-BFGS
 
 
 def _gm(r2: torch.Tensor, sigma: float) -> torch.Tensor:
@@ -99,6 +108,46 @@ class _Fitter:
         self.all_bones = [i for i, s in enumerate(stems) if not s.startswith(_SKIP_STEMS)]
         self.height = list(body.phenotype_labels).index("height") if "height" in body.phenotype_labels else None
         self.kp = None
+        self._area = None
+        self.curl = self._curl_basis(labels) if cfg.fit_hands else None
+
+    def _curl_basis(self, labels: list[str]):
+        """(bones (k,), basis (6, k, 3)): the local rotation vector per unit of each hand-curl angle (L then R; knuckle,
+        middle, tip), i.e. flexion about each finger joint's anatomical flexion axis (``mgt.body.skeleton``)."""
+        from mgt.body.skeleton import anatomical_angles
+
+        J = len(labels)
+        # anatomical = frames @ local: the frames' rows, recovered through the public map of the basis vectors
+        frames = np.stack([anatomical_angles(self.body, np.tile(e, (J, 1))) for e in np.eye(3)], axis=-1)  # (J,3,3)
+        bones, rows = [], []
+        for h, side in enumerate("LR"):
+            for k in range(2, 6):
+                for level in range(3):
+                    name = f"finger{k}-{level + 1}.{side}"
+                    if name in labels:
+                        j = labels.index(name)
+                        bones.append(j)
+                        rows.append((3 * h + level, frames[j][0]))  # local direction of anatomical component 0
+        if len(bones) < 6:
+            return None
+        basis = np.zeros((6, len(bones), 3))
+        for c, (a, d) in enumerate(rows):
+            basis[a, c] = d
+        return torch.tensor(bones), torch.from_numpy(basis)
+
+    def area_centroid(self, verts: np.ndarray) -> np.ndarray:
+        """Area-weighted centroid (3,) of the posed subset ``verts`` (k, 3), weights from the rest template's
+        vertex areas (the first ``len(verts)`` subset vertices)."""
+        if self._area is None:
+            import trimesh
+
+            rest = np.asarray(self.body.template_vertices, dtype=np.float64)
+            mesh = trimesh.Trimesh(rest, np.asarray(self.body.faces), process=False)
+            area = np.zeros(len(rest))
+            np.add.at(area, np.asarray(self.body.faces).ravel(), np.repeat(mesh.area_faces / 3.0, 3))
+            self._area = area
+        w = self._area[self.index.numpy()[: len(verts)]]
+        return (w[:, None] * verts).sum(0) / max(w.sum(), 1e-12)
 
     def set_keypoints(self, kp3d: np.ndarray, conf: np.ndarray) -> None:
         """3D COCO-17 targets (17, 3) with confidences (17,); only the body joints (shoulders .. ankles) are used."""
@@ -124,11 +173,15 @@ class _Fitter:
         joints = W @ verts[start:]  # (12, 3)
         return self.cfg.w_keypoints * (c * _gm(((joints - target) ** 2).sum(-1), self.cfg.keypoint_sigma)).sum()
 
-    def params(self, orient, trans, rot_free, bones, pheno) -> BodyParams:
+    def params(self, orient, trans, rot_free, bones, pheno, curl=None) -> BodyParams:
         J = len(self.body.bone_labels)
         rot = torch.zeros(1, J, 3, dtype=torch.float64)
         if bones:
             rot = rot.index_put((torch.zeros(len(bones), dtype=torch.long), torch.tensor(bones)), rot_free)
+        if curl is not None and self.curl is not None:
+            fb, basis = self.curl
+            rot = rot.index_put((torch.zeros(len(fb), dtype=torch.long), fb),
+                                torch.einsum("a,akc->kc", curl * _CURL_SCALE, basis))
         return BodyParams(phenotype=pheno, bone_rotations=rot, global_orient=orient, translation=trans)
 
     def loss(self, verts: torch.Tensor, corr, sigma: float) -> torch.Tensor:
@@ -139,7 +192,12 @@ class _Fitter:
         point = (d * d).sum(-1)
         w = self.cfg.w_plane
         fwd = _gm(w * plane + (1 - w) * point, sigma).mean()
-        bwd = _gm(((self.scan.sub - verts[back]) ** 2).sum(-1), sigma).mean()
+        back2 = ((self.scan.sub - verts[back]) ** 2).sum(-1)
+        bwd = _gm(back2, sigma).mean()
+        if self.cfg.w_wide > 0:  # a wide kernel as well: parts missed by far (a head, a hand) keep pulling
+            s = self.cfg.sigma_wide
+            fwd = fwd + self.cfg.w_wide * _gm(point, s).mean()
+            bwd = bwd + self.cfg.w_wide * _gm(back2, s).mean()
         return fwd + bwd
 
     def correspondences(self, verts: np.ndarray):
@@ -150,9 +208,11 @@ class _Fitter:
         return (torch.from_numpy(self.scan.points[nn]), torch.from_numpy(self.scan.normals[nn]),
                 torch.from_numpy(back))
 
-    def run(self, state: dict, bones: list[int], fit_pheno: str, rounds: int, iters: int, sigmas) -> float:
-        """Optimise ``state`` (orient (1,3), trans (1,3), rot (len(bones), 3) over ``state['bones']``, pheno (1,P))
-        in place; fit_pheno: "none", "height" or "all". Returns the last loss."""
+    def run(self, state: dict, bones: list[int], fit_pheno: str, rounds: int, iters: int, sigmas,
+            fit_curl: bool = False) -> float:
+        """Optimise ``state`` (orient (1,3), trans (1,3), rot (len(bones), 3) over ``state['bones']``, pheno (1,P),
+        optional curl (6,): the hand-curl angles) in place; fit_pheno: "none", "height" or "all"; fit_curl: the
+        hand-curl angles too. Returns the last loss."""
         from mgt.fitting.lbfgs import lbfgs
 
         cfg = self.cfg
@@ -171,12 +231,17 @@ class _Fitter:
             mask[:] = 1.0
         elif fit_pheno == "height" and self.height is not None:
             mask[0, self.height] = 1.0
-        variables = [orient, trans] + ([rot] if bones else []) + ([dph] if fit_pheno != "none" else [])
+        fit_curl = fit_curl and self.curl is not None
+        curl0 = state.get("curl")
+        curl = (torch.zeros(6, dtype=torch.float64) if curl0 is None else curl0.clone()).requires_grad_(fit_curl)
+        use_curl = curl if (fit_curl or curl0 is not None) else None
+        variables = [orient, trans] + ([rot] if bones else []) + ([dph] if fit_pheno != "none" else []) + \
+            ([curl] if fit_curl else [])
         last = float("nan")
         for r in range(rounds):
             sigma = sigmas[min(r, len(sigmas) - 1)]
             with torch.no_grad():
-                p = self.params(orient, trans, rot, bones, (pheno0 + dph * mask).clamp(0, 1))
+                p = self.params(orient, trans, rot, bones, (pheno0 + dph * mask).clamp(0, 1), use_curl)
                 verts = self.body.pose_vertices(p, self.index)[0].numpy()
             corr = self.correspondences(verts)
 
@@ -184,7 +249,7 @@ class _Fitter:
                 for v in variables:
                     v.grad = None
                 ph = (pheno0 + dph * mask).clamp(0, 1)
-                p = self.params(orient, trans, rot, bones, ph)
+                p = self.params(orient, trans, rot, bones, ph, use_curl)
                 verts = self.body.pose_vertices(p, self.index)[0]
                 loss = self.loss(verts, corr, sigma)
                 if self.kp is not None:
@@ -192,6 +257,8 @@ class _Fitter:
                 if bones:
                     loss = loss + cfg.w_pose * (rot * rot).sum()
                 loss = loss + cfg.w_phenotype * ((ph - 0.5) ** 2).sum()
+                if fit_curl:
+                    loss = loss + cfg.w_curl * _CURL_SCALE ** 2 * (curl * curl).sum()
                 loss.backward()
                 return loss
 
@@ -199,12 +266,14 @@ class _Fitter:
             last = float(out["loss"])
         state["orient"], state["trans"], state["rot"] = orient.detach(), trans.detach(), rot.detach()
         state["pheno"] = (pheno0 + dph.detach() * mask).clamp(0, 1)
+        if use_curl is not None:
+            state["curl"] = curl.detach()
         return last
 
     def score(self, state: dict) -> float:
         """Mean two-way distance (m) of the state's body subset to the scan (for ranking starts)."""
         with torch.no_grad():
-            p = self.params(state["orient"], state["trans"], state["rot"], state["bones"], state["pheno"])
+            p = self.to_params(state)
             verts = self.body.pose_vertices(p, self.index)[0].numpy()
         from scipy.spatial import cKDTree
 
@@ -213,7 +282,8 @@ class _Fitter:
         return float(0.5 * (np.mean(np.minimum(d1, 0.3)) + np.mean(np.minimum(d2, 0.3))))
 
     def to_params(self, state: dict) -> BodyParams:
-        return self.params(state["orient"], state["trans"], state["rot"], state["bones"], state["pheno"])
+        return self.params(state["orient"], state["trans"], state["rot"], state["bones"], state["pheno"],
+                           state.get("curl"))
 
 
 def _rigid_starts(fitter: _Fitter, centre: np.ndarray, yaws, flips, cfg: BodyFitConfig) -> tuple[list, list]:
@@ -270,7 +340,7 @@ def _rigid_starts(fitter: _Fitter, centre: np.ndarray, yaws, flips, cfg: BodyFit
 def fit_body_to_scan(points: np.ndarray, normals: np.ndarray, body: BodyModel, cfg: BodyFitConfig | None = None,
                      init: BodyParams | None = None, seed: int = 0, facing: float | None = None,
                      allow_flip: bool | None = None, use_starts: bool = True,
-                     keypoints3d=None) -> tuple[BodyParams, dict]:
+                     keypoints3d=None, reject_above: float | None = None) -> tuple[BodyParams | None, dict]:
     """Pose and phenotype of ``body`` fitted to scan samples.
 
     Args:
@@ -282,6 +352,8 @@ def fit_body_to_scan(points: np.ndarray, normals: np.ndarray, body: BodyModel, c
         allow_flip: also try the scan upside down (default ``cfg.try_flip``).
         keypoints3d: optional ((17, 3) COCO-17 points, (17,) confidences), e.g. triangulated from renders
             (``mgt.registration.views.triangulate``): a robust 3D term on the body's joints.
+        reject_above: optional score (m): when every start scores worse, stop early and return
+            (None, {"rejected": True, "start_best_m": ...}).
     Returns:
         (BodyParams batch 1 float64, info: ``score_m`` (mean two-way distance of the fitted body, m, distances
         capped at 0.3 m), ``starts`` (score of every rigid start), ``flipped``, ``seconds``).
@@ -302,17 +374,21 @@ def fit_body_to_scan(points: np.ndarray, normals: np.ndarray, body: BodyModel, c
     anneal = [s0 * (s1 / s0) ** (k / max(1, cfg.pose_rounds - 1)) for k in range(cfg.pose_rounds)]
     starts: list = []
     states = []
-    if init is not None:
-        st = {"orient": init.global_orient.clone().double(), "trans": init.translation.clone().double(),
-              "pheno": init.phenotype.clone().double(), "bones": fitter.all_bones,
-              "rot": init.bone_rotations[0, fitter.all_bones].clone().double(), "init": True}
+    inits = [] if init is None else list(init) if isinstance(init, (list, tuple)) else [init]
+    for one in inits:
+        st = {"orient": one.global_orient.clone().double(), "trans": one.translation.clone().double(),
+              "pheno": one.phenotype.clone().double(), "bones": fitter.all_bones,
+              "rot": one.bone_rotations[0, fitter.all_bones].clone().double(), "init": True}
         with torch.no_grad():  # move the start onto the scan's centroid (a keypoint fit's depth is a guess)
             v = body.pose_vertices(fitter.to_params(st), fitter.index)[0].numpy()
-        st["trans"] = st["trans"] + torch.from_numpy(centre - v.mean(0))[None]
+        # the subset is dense on hands and face: weigh its vertices by their surface area (the scan's centroid is
+        # an area centroid)
+        st["trans"] = st["trans"] + torch.from_numpy(centre - fitter.area_centroid(v))[None]
         fitter.run(st, fitter.all_bones, "none", cfg.rigid_rounds, cfg.rigid_iters // 2, [s0, 0.5 * (s0 + s1)])
         starts.append(fitter.score(st))
         states.append(st)
-    if init is None or use_starts:
+    state_scores = list(starts)
+    if not inits or use_starts:
         if facing is not None:
             yaws = [facing + math.radians(d) for d in cfg.facing_spread_deg]
         else:
@@ -321,7 +397,15 @@ def fit_body_to_scan(points: np.ndarray, normals: np.ndarray, body: BodyModel, c
         rigid, scores = _rigid_starts(fitter, centre, yaws, (False, True) if flip else (False,), cfg)
         order = np.argsort(scores)[: cfg.keep]
         states += [rigid[i] for i in order]
+        state_scores += [scores[i] for i in order]
         starts += scores
+    if reject_above is not None and min(state_scores) > reject_above:
+        # early reject: every start is clearly worse than a competitor's (e.g. another up direction)
+        return None, {"rejected": True, "start_best_m": float(min(state_scores)), "starts": starts,
+                      "seconds": time.perf_counter() - t0}
+    # only the best few starts get the (costly) pose stages
+    keep = np.argsort(state_scores)[: max(1, cfg.pose_starts)]
+    states = [states[i] for i in sorted(keep)]
     t_rigid = time.perf_counter()
     results = []
     for st in states:
@@ -332,7 +416,7 @@ def fit_body_to_scan(points: np.ndarray, normals: np.ndarray, body: BodyModel, c
         results.append(fitter.score(st))
     best = states[int(np.argmin(results))]
     fitter.run(best, best["bones"], "all", cfg.shape_rounds, cfg.shape_iters, [s1])
-    fitter.run(best, fitter.all_bones, "none", cfg.full_rounds, cfg.full_iters, [s1])
+    fitter.run(best, fitter.all_bones, "none", cfg.full_rounds, cfg.full_iters, [s1], fit_curl=cfg.fit_hands)
     from mgt.body.skeleton import clip_to_limits
 
     params = fitter.to_params(best)
@@ -343,5 +427,7 @@ def fit_body_to_scan(points: np.ndarray, normals: np.ndarray, body: BodyModel, c
     info = {"score_m": fitter.score(best), "starts": [float(s) for s in starts],
             "flipped": bool(best.get("flip", False)), "seconds": time.perf_counter() - t0,
             "start": "keypoint fit of a render" if best.get("init") else "rigid start", "pose_scores": results,
-            "rigid_seconds": t_rigid - t0}
+            "rigid_seconds": t_rigid - t0, "start_best_m": float(min(state_scores)),
+            "hand_curl_deg": None if best.get("curl") is None else
+            [round(math.degrees(_CURL_SCALE * float(c)), 1) for c in best["curl"]]}
     return params, info

@@ -32,6 +32,11 @@ class RegisterConfig:
     seed: int = 0
     use_detector: bool = True  # facing and up sign from renders through the built-in detector
     use_keypoints3d: bool = True  # and keypoints triangulated from those renders as a term of the body fit
+    axis_ratio: float = 0.7  # a detected up axis competes with a horizontal axis at least this long (x its height)
+    orientation_fits: int = 3  # candidate up directions that get a body fit: clean's own, then the others as ranked
+    #                            by the renders
+    keypoint_starts: int = 2  # keypoint fits of the best views (by facing spread) as body-fit starts, per direction
+    reject_ratio: float = 1.3  # a direction whose best start scores over this x an earlier one's best is dropped
 
 
 @dataclass
@@ -87,8 +92,34 @@ def _rigid_mask(body) -> np.ndarray:
     return mask
 
 
+_FLIP = np.diag([1.0, -1.0, -1.0])  # half turn about X: the scan upside down
+_TO_Z = {"+x": np.array([[0.0, 0, -1], [0, 1, 0], [1, 0, 0]]), "-x": np.array([[0.0, 0, 1], [0, 1, 0], [-1, 0, 0]]),
+         "+y": np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]), "-y": np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])}
+
+
+def _orientation_candidates(vertices: np.ndarray, axis_ratio: float) -> list:
+    """Other up directions worth a look, as (label, (3, 3) rotation D taking that direction to +Z): the scan turned
+    over, and each horizontal axis (both signs) whose extent is at least ``axis_ratio`` x the height (a crouching or
+    sitting scan's longest axis need not be its up axis)."""
+    ext = np.ptp(vertices, axis=0)  # (3,)
+    out = [("turned over", _FLIP)]
+    for a, name in ((0, "x"), (1, "y")):
+        if ext[a] >= axis_ratio * ext[2]:
+            out += [(f"registration {s}{name}", _TO_Z[s + name]) for s in "+-"]
+    return out
+
+
+def _sureness(facing) -> tuple:
+    """How surely the renders show an upright person facing a camera (larger is surer; ranks up directions)."""
+    if facing is None:
+        return (False, 0.0)
+    best = max(facing["views"], key=lambda v: v["spread"])
+    return (facing["yaw"] is not None and facing["upright"] is True, best["spread"])
+
+
 def register(scan, units: str | None = None, up: str | None = None, cfg: RegisterConfig | None = None,
-             init: BodyParams | None = None, name: str | None = None, progress: bool = False) -> RegistrationResult:
+             init: BodyParams | None = None, name: str | None = None, progress: bool = False,
+             landmarks=None) -> RegistrationResult:
     """Register a clothed scan to the body template.
 
     Args:
@@ -96,6 +127,9 @@ def register(scan, units: str | None = None, up: str | None = None, cfg: Registe
         units: "m" / "cm" / "mm" or None (detected); up: "x" / "-y" ... or None (detected).
         cfg: RegisterConfig; init: optional BodyParams start in the registration frame (skips the rigid starts).
         name: how messages name the scan; progress: print a tqdm bar over the non-rigid iterations.
+        landmarks: optional user keypoints: a JSON file path (``mgt.registration.landmarks``) or a tuple
+            ((17, 3) COCO-17 points in the scan file's axes and unit, (17,) confidences); they replace the keypoints
+            triangulated from renders in the body fit.
     Returns:
         RegistrationResult. Raises ScanError (a ValueError) for scans that cannot be registered.
     """
@@ -111,50 +145,90 @@ def register(scan, units: str | None = None, up: str | None = None, cfg: Registe
         if not hasattr(scan, "vertices") or not hasattr(scan, "faces"):
             raise ScanError(f"{name}: expected a path or a trimesh.Trimesh, got {type(scan).__name__}")
         mesh = scan
+    user_kp = None
+    if landmarks is not None:
+        if isinstance(landmarks, (str, Path)):
+            from mgt.registration.landmarks import read_landmarks
+
+            landmarks = read_landmarks(landmarks)
+        pts, conf = (np.asarray(a, dtype=np.float64) for a in landmarks)
+        if pts.shape != (17, 3) or conf.shape != (17,) or not (np.isfinite(pts).all() and np.isfinite(conf).all()):
+            raise ValueError(f"landmarks: expected finite (17, 3) points and (17,) confidences, got {pts.shape}, "
+                             f"{conf.shape}")
     clean = clean_scan(mesh, units=units, up=up, name=name)
+    if landmarks is not None:
+        user_kp = (clean.scale * pts @ clean.rotation.T, conf)  # registration frame
     t_clean = time.perf_counter()
     body = get_body_model(cfg.body_model)
-    facing = None
-    if init is None and cfg.use_detector:
-        from mgt.registration.views import facing_from_renders
-
-        facing = facing_from_renders(clean.vertices, clean.faces)
-        if clean.info.get("up_source") == "detected":
-            # the up axis's sign is a guess: look at the scan turned over as well, keep the surer upright view
-            flip = np.diag([1.0, -1.0, -1.0])  # half turn about X
-            other = facing_from_renders(clean.vertices @ flip.T, clean.faces)
-
-            def sureness(f):
-                best = max(f["views"], key=lambda v: v["spread"])
-                return (f["yaw"] is not None and f["upright"] is True, best["spread"])
-
-            if sureness(other) > sureness(facing):
-                facing = other
-                clean.vertices = clean.vertices @ flip.T
-                clean.rotation = flip @ clean.rotation
-                clean.up = ("-" if clean.up.startswith("+") else "+") + clean.up[1:]
-                clean.info["up"] = clean.up
-                clean.info["up_source"] = "detected (renders)"
-        if facing["yaw"] is None:
-            clean.warnings.append("no person found in renders of the scan: every facing was tried (slower, less sure)")
-    kp_init, kp_info = None, {}
-    if facing is not None and facing.get("best") is not None:
-        from mgt.registration.views import body_from_view
-
-        kp_init, kp_info = body_from_view(facing["best"], body)
-    t_views = time.perf_counter()
     surface = ScanSurface(clean.vertices, clean.faces, samples=cfg.samples, seed=cfg.seed)
     k = min(cfg.fit_samples, len(surface.samples))
-    params, fit_info = fit_body_to_scan(surface.samples[:k], surface.sample_normals[:k], body, cfg.body_fit,
-                                        init=init if init is not None else kp_init, seed=cfg.seed,
-                                        use_starts=init is None, keypoints3d=None if facing is None or not
-                                        cfg.use_keypoints3d else (facing["keypoints3d"], facing["keypoint_conf"]),
-                                        facing=None if facing is None else facing["yaw"],
-                                        allow_flip=facing is None or facing["yaw"] is None)
-    if facing is not None:
-        fit_info["facing_deg"] = None if facing["yaw"] is None else float(np.degrees(facing["yaw"]))
-        fit_info["facing_confidence"] = facing["confidence"]
-        fit_info["keypoint_fit"] = kp_info
+    detected = clean.info.get("up_source") == "detected"
+    cands = [("given" if not detected else "detected", np.eye(3))]
+    if init is None and cfg.use_detector and detected:
+        # the up axis is a guess: the scan turned over (and, for a compact scan - crouching, sitting - the other
+        # axes) compete; the renders rank them, the body fit's two-way score decides
+        cands += _orientation_candidates(clean.vertices, cfg.axis_ratio)
+    tried = []
+    for label, D in cands:
+        facing = None
+        if init is None and cfg.use_detector:
+            from mgt.registration.views import facing_from_renders
+
+            facing = facing_from_renders(clean.vertices @ D.T, clean.faces)
+        tried.append({"label": label, "D": D, "facing": facing, "sure": _sureness(facing)})
+    # the up direction found by clean (given, or the principal axis) is always fitted; the others in the renders'
+    # order (a compact scan's side view can look surer than its upright one)
+    tried = tried[:1] + sorted(tried[1:], key=lambda c: c["sure"], reverse=True)
+    t_views = time.perf_counter()
+    fits, rejected = [], []
+    best_start = None
+    for cand in tried[: max(1, cfg.orientation_fits)]:
+        facing, D = cand["facing"], cand["D"]
+        kp_inits, kp_info = [], []
+        if facing is not None:
+            from mgt.registration.views import body_from_view
+
+            for view in facing["good"][: cfg.keypoint_starts]:
+                p, info = body_from_view(view, body)
+                kp_info.append(info)
+                if p is not None:
+                    kp_inits.append(p)
+        params, fit_info = fit_body_to_scan(
+            surface.samples[:k] @ D.T, surface.sample_normals[:k] @ D.T, body, cfg.body_fit,
+            init=[init] if init is not None else kp_inits, seed=cfg.seed, use_starts=init is None,
+            keypoints3d=(user_kp[0] @ D.T, user_kp[1]) if user_kp is not None
+            else None if facing is None or "keypoints3d" not in facing or not cfg.use_keypoints3d
+            else (facing["keypoints3d"], facing["keypoint_conf"]),
+            facing=None if facing is None else facing["yaw"],
+            allow_flip=facing is None or facing["yaw"] is None,
+            reject_above=None if best_start is None else cfg.reject_ratio * best_start)
+        if params is None:  # early reject: its starts were clearly worse than an earlier direction's
+            rejected.append({"up": cand["label"], "start_score_m": fit_info["start_best_m"]})
+            continue
+        best_start = fit_info["start_best_m"] if best_start is None else min(best_start, fit_info["start_best_m"])
+        if facing is not None:
+            fit_info["facing_deg"] = None if facing["yaw"] is None else float(np.degrees(facing["yaw"]))
+            fit_info["facing_confidence"] = facing["confidence"]
+            fit_info["keypoint_fit"] = kp_info[0] if kp_info else {}
+        fits.append((fit_info["score_m"], cand, params, fit_info))
+    score, cand, params, fit_info = min(fits, key=lambda f: f[0])
+    fit_info["orientations"] = [{"up": f[1]["label"], "score_m": f[0]} for f in fits] + rejected
+    fit_info["orientations_rendered"] = len(tried)
+    fit_info["keypoints3d"] = "given (--landmarks)" if user_kp is not None else \
+        "triangulated from renders" if cfg.use_keypoints3d and cand["facing"] is not None else "none"
+    facing = cand["facing"]
+    if cand["label"] not in ("detected", "given"):
+        D = cand["D"]
+        clean.vertices = clean.vertices @ D.T
+        clean.rotation = D @ clean.rotation
+        row = clean.rotation[2]  # the file direction that became +Z
+        a = int(np.argmax(np.abs(row)))
+        clean.up = ("+" if row[a] > 0 else "-") + "xyz"[a]
+        clean.info["up"] = clean.up
+        clean.info["up_source"] = "detected (body fit over turned scans)"
+        surface = ScanSurface(clean.vertices, clean.faces, samples=cfg.samples, seed=cfg.seed)
+    if facing is not None and facing["yaw"] is None:
+        clean.warnings.append("no person found in renders of the scan: every facing was tried (slower, less sure)")
     with torch.no_grad():
         v0 = body.pose(params)[0].numpy()
     t_fit = time.perf_counter()

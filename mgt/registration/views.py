@@ -41,7 +41,9 @@ def facing_from_renders(vertices: np.ndarray, faces: np.ndarray, n_views: int = 
     Returns:
         dict: ``yaw`` (radians: the body model's yaw, Anny facing -Y at 0, that faces the same way) or None when
         no view showed a person, ``upright`` (bool or None), ``confidence`` (the best view's mean keypoint
-        confidence), ``views`` (per view: azimuth, spread, confidence).
+        confidence), ``views`` (per view: azimuth, spread, confidence), ``best`` (the best view: camera, mask,
+        person), ``good`` (every view that showed a person facing it, best first, same keys + azimuth, spread),
+        ``keypoints3d`` / ``keypoint_conf`` (``triangulate``).
     """
     from mgt.detect import PoseDetector, detect_people
     from mgt.detect.formats import coco17
@@ -84,7 +86,7 @@ def facing_from_renders(vertices: np.ndarray, faces: np.ndarray, n_views: int = 
         views.append({"azimuth": az, "spread": spread * conf, "confidence": conf, "upright": bool(head_v < hip_v)})
     best = max(views, key=lambda v: v["spread"])
     if best["spread"] <= 0.01:
-        return {"yaw": None, "upright": None, "confidence": 0.0, "views": views, "best": None}
+        return {"yaw": None, "upright": None, "confidence": 0.0, "views": views, "best": None, "good": []}
     # the camera at azimuth az sits at -forward; the person faces it: front = -forward(az)
     # the spread goes as the cosine of the angle between the view and the person's front: its first Fourier
     # component over the views gives the facing between them
@@ -95,10 +97,14 @@ def facing_from_renders(vertices: np.ndarray, faces: np.ndarray, n_views: int = 
     # Anny at yaw 0 faces -Y: front(yaw) = Rz(yaw) (0, -1) = (sin yaw, -cos yaw)
     yaw = math.atan2(front[0], -front[1])
     cam, mask, person, _ = shots[views.index(best)]
+    ranked = sorted((k for k, v in enumerate(views) if v["spread"] > 0.01), key=lambda k: -views[k]["spread"])
+    good = [{"camera": shots[k][0], "mask": shots[k][1], "person": shots[k][2], "azimuth": views[k]["azimuth"],
+             "spread": views[k]["spread"]} for k in ranked]
     kp3d, kp_conf = triangulate([s[0] for s in shots if s[3] is not None], [s[3] for s in shots if s[3] is not None],
                                 size)
     return {"yaw": yaw, "upright": best["upright"], "confidence": best["confidence"], "views": views,
-            "best": {"camera": cam, "mask": mask, "person": person}, "keypoints3d": kp3d, "keypoint_conf": kp_conf}
+            "best": {"camera": cam, "mask": mask, "person": person}, "good": good, "keypoints3d": kp3d,
+            "keypoint_conf": kp_conf}
 
 
 def triangulate(cameras: list, keypoints: list, size: int, min_conf: float = 0.5,
