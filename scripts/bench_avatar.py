@@ -1,6 +1,7 @@
 """Benchmark of the rigged avatar (prints figures; not a test): rig quality on generated pairs, and time per image.
 
-Usage: python scripts/bench_avatar.py [--pairs 50] [--seed 0] [--repeats 3]
+Usage: python scripts/bench_avatar.py [--pairs 50] [--seed 0] [--repeats 3] [--no-timing] [--clip]
+       [--weights JSON]
 
 Rig quality: each pair is one generated person (``sample_phenotype``) and outfit (``sample_outfit``, garments from
 ``mgt.data.clothing``) in two poses (``sample_pose``). The avatar is rigged from the ground-truth clothed mesh of
@@ -142,6 +143,50 @@ def timing(body, repeats: int) -> None:
           f"{' '.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} cores")
 
 
+def clip_timing(body, n_frames: int = 48) -> None:
+    """One texture for a clip (``mgt.avatar.clip_texture.write_clip_sequence``): a body turning a full circle in
+    ``n_frames`` 480 x 640 frames (an MJPEG file), 8 frames chosen and baked into the 1024 px atlas, the textured
+    sequence GLB written."""
+    import os
+
+    import cv2
+
+    from mgt.avatar.clip_texture import write_clip_sequence
+    from mgt.render.camera import Camera
+    from mgt.render.raycast import render
+
+    p = body.default_params()
+    p.translation[0] = torch.tensor([0.0, 0.0, 0.9])
+    cam = Camera.look_at(eye=[0.0, -3.0, 0.9], target=[0.0, 0.0, 0.9], fov_deg=40, width=480, height=640)
+    tv = body.template_vertices
+    albedo = np.stack([0.5 + 0.4 * np.sin(tv[:, 2] * 12), 0.5 + 0.4 * np.sin(tv[:, 0] * 9 + 1),
+                       0.5 + 0.4 * np.cos(tv[:, 1] * 11)], axis=1)
+    frames = []
+    with tempfile.TemporaryDirectory() as tmp:
+        video = os.path.join(tmp, "clip.avi")
+        writer = cv2.VideoWriter(video, cv2.VideoWriter_fourcc(*"MJPG"), 24, (cam.width, cam.height))
+        for k in range(n_frames):
+            p.global_orient[0] = torch.tensor([0.0, 0.0, 2 * np.pi * k / n_frames])
+            with torch.no_grad():
+                v = body.pose(p)[0].numpy()
+            frames.append(v)
+            shot = render(v, body.faces, cam, vertex_colors=albedo, supersample=1)
+            writer.write(cv2.cvtColor(shot.rgb, cv2.COLOR_RGB2BGR))
+        writer.release()
+        seq = np.stack(frames).astype(np.float32)
+        write_clip_sequence(os.path.join(tmp, "warm.glb"), video, seq[:2], body.faces, [cam] * 2, fps=24, body=body,
+                            count=1, size=256)  # the UV layout and caches
+        t0 = time.perf_counter()
+        out, rep = write_clip_sequence(os.path.join(tmp, "seq.glb"), video, seq, body.faces, [cam] * n_frames,
+                                       fps=24, body=body)
+        total = time.perf_counter() - t0
+        size_mb = os.path.getsize(out) / 1e6
+    print(f"clip texture: {n_frames} frames of 480 x 640, {len(rep['frame_indices'])} baked ({rep['frame_indices']}), "
+          f"1024 px: bake {rep['seconds']:.2f} s, with the GLB {total:.2f} s ({size_mb:.1f} MB); texels seen "
+          f"{100 * rep['seen']:.1f} %, mirrored {100 * rep['mirrored']:.1f} %, diffused {100 * rep['diffused']:.1f} %; "
+          f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} cores")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--pairs", type=int, default=50)
@@ -149,10 +194,13 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--weights", default=None, help='clothing_weights settings as JSON, e.g. \'{"radius_m": 0.05}\'')
     ap.add_argument("--no-timing", action="store_true")
+    ap.add_argument("--clip", action="store_true", help="also time one texture for a clip (mgt.avatar.clip_texture)")
     args = ap.parse_args()
     body = get_body_model("anny")
     if not args.no_timing:
         timing(body, args.repeats)
+    if args.clip:
+        clip_timing(body)
     import json
 
     if args.pairs > 0:

@@ -1,6 +1,7 @@
 """Acceptance figures of the avatar from the network's reconstructions (prints figures; not a test).
 
-Usage: python scripts/eval_avatar.py [--pairs 50] [--samples 20] [--seed 0] [--no-rig] [--no-texture]
+Usage: python scripts/eval_avatar.py [--pairs 50] [--samples 20] [--start 0] [--seed 0] [--no-rig] [--no-texture]
+       [--shading MODE[:ORDER[:LO:HI]] ...] [--front-back] [--fill-facing C ...]
 
 Rig accuracy (``--pairs``): pair ``k`` is sample ``k`` of the generator's split ``avatar_pairs``
 (``mgt.data.generate.synthesize``, default settings: a person, outfit, pose, camera, body estimate and render) and
@@ -35,6 +36,14 @@ texture holds the photo's shaded colours):
   albedo, the sample's SH lighting, 2 x 2 supersampling) from there. Error inside the ground-truth back
   silhouette where the avatar covers it too: mean absolute RGB error (0-255) and PSNR, beside the flat baseline
   (the same mesh in one colour: the mean of the texels seen from the front, ``report["texture"]["seen_mean_rgb"]``).
+
+  Geometries rendered from behind: the network's output where it is (``fit=False``) and centred (its vertex
+  centroid on the GT's); **the product's output** (``mgt reconstruct --avatar`` and the app): the network's output
+  fitted to the person mask (``Reconstructor.fit``, here the render's own mask and no keypoints), the avatar built
+  with the fit's translation when the fit was accepted (as ``mgt.cli.avatar.reconstruction_avatar``), where it is
+  and centred; and the GT mesh with the same photo baked onto it. ``--shading`` adds textures baked with
+  ``bake_texture(shading=...)`` (de-lighting) beside the default; ``--start`` picks the first test sample (tune on
+  100.., report on 0..).
 
 Time: ``rig + texture + files`` (``build_avatar`` with the photo + ``save_avatar`` with the rest pose) per
 reconstruction, the median over the samples, with the machine's load average.
@@ -234,7 +243,7 @@ def _gain(got: np.ndarray, want: np.ndarray) -> np.ndarray:
     return np.clip(got * g, 0.0, 1.0)
 
 
-GEOMETRIES = ("network", "network, centred", "GT mesh")
+GEOMETRIES = ("network", "network, centred", "network + fit", "network + fit, centred", "GT mesh")
 
 
 def _back_errors(vertices, av, back_cam: Camera, gt_back, textures: dict) -> dict:
@@ -277,16 +286,17 @@ def body_front_back(body) -> np.ndarray:
     return front_back_map(body.template_vertices, body.faces, groups)
 
 
-def texture_quality(body, rec, cfg: GenerateConfig, samples: int, seed: int, variants: dict | None = None) -> None:
+def texture_quality(body, rec, cfg: GenerateConfig, samples: int, seed: int, variants: dict | None = None,
+                    start: int = 0) -> None:
     """Front and back texture figures (module docstring). ``variants``: {name: bake_texture keyword arguments},
     extra textures baked on the same meshes and compared beside the default."""
     from mgt.avatar.texture import bake_texture
     from mgt.render.raycast import render
 
     variants = variants or {}
-    rows, times, split = [], [], []
+    rows, times, split, fits = [], [], [], []
     with tempfile.TemporaryDirectory() as tmp:
-        for i in range(samples):
+        for i in range(start, start + samples):
             arrays, _ = synthesize(body, cfg, seed, "test", i)
             gtm = _replay(body, cfg, seed, "test", i, arrays)
             cam = _camera(arrays)
@@ -294,6 +304,14 @@ def texture_quality(body, rec, cfg: GenerateConfig, samples: int, seed: int, var
             est_body = arrays["est_body_vertices"].astype(np.float64)
             gt_v = arrays["gt_vertices"].astype(np.float64)
             out = rec.reconstruct(arrays["image"], est_body, camera=cam, mask=mask, fit=False)
+            # the product's path (mgt reconstruct --avatar, the app): the network's output fitted to the mask, the
+            # fit's translation added to the skeleton when the fit was accepted
+            out_fit = rec.fit(out, mask)
+            info = out_fit.fit_info or {}
+            shift = None
+            if info.get("accepted") and info.get("translation_m") is not None:
+                shift = np.asarray(info["translation_m"], dtype=np.float64)
+            fits.append((bool(info.get("accepted")), float(np.abs(out_fit.vertices - out.vertices).max())))
             t0 = time.perf_counter()
             av = build_avatar(body, _params(arrays, "est_"), out.vertices, body_vertices=est_body, camera=cam,
                               image=arrays["image"], mask=mask)
@@ -304,14 +322,17 @@ def texture_quality(body, rec, cfg: GenerateConfig, samples: int, seed: int, var
             av_gt = build_avatar(body, _params(arrays, "gt_"), gt_v,
                                  body_vertices=arrays["gt_body_vertices"].astype(np.float64), camera=cam,
                                  image=arrays["image"], mask=mask)
+            av_fit = build_avatar(body, _params(arrays, "est_"), out_fit.vertices,
+                                  body_vertices=est_body + (0.0 if shift is None else shift), extra_translation=shift,
+                                  camera=cam, image=arrays["image"], mask=mask)
             mirror = body._mgt_mirror_map
             texs = {"ours": None}
+            texs_fit = {"ours": None}
             texs_gt = {"ours": None}
             for name, kw in variants.items():
-                texs[name] = bake_texture(av.vertices, av.faces, av.corner_uv, cam, arrays["image"], mask,
-                                          mirror=mirror, **kw)[0]
-                texs_gt[name] = bake_texture(gt_v, av.faces, av.corner_uv, cam, arrays["image"], mask,
-                                             mirror=mirror, **kw)[0]
+                for verts, into in ((av.vertices, texs), (av_fit.vertices, texs_fit), (gt_v, texs_gt)):
+                    into[name] = bake_texture(verts, av.faces, av.corner_uv, cam, arrays["image"], mask,
+                                              mirror=mirror, **kw)[0]
             # front: the input camera against the photo
             front, fm = textured_render(av.vertices, av, cam)
             sel = mask & fm
@@ -323,6 +344,9 @@ def texture_quality(body, rec, cfg: GenerateConfig, samples: int, seed: int, var
             centred = av.vertices + (gt_v.mean(0) - av.vertices.mean(0))
             res = {"network": _back_errors(av.vertices, av, back_cam, gt_back, texs),
                    "network, centred": _back_errors(centred, av, back_cam, gt_back, texs),
+                   "network + fit": _back_errors(av_fit.vertices, av_fit, back_cam, gt_back, texs_fit),
+                   "network + fit, centred": _back_errors(av_fit.vertices + (gt_v.mean(0) - av_fit.vertices.mean(0)),
+                                                          av_fit, back_cam, gt_back, texs_fit),
                    "GT mesh": _back_errors(gt_v, av_gt, back_cam, gt_back, texs_gt)}
             rows.append({"front": (f_mae, f_psnr), **res})
             t = av.report["texture"]
@@ -333,8 +357,11 @@ def texture_quality(body, rec, cfg: GenerateConfig, samples: int, seed: int, var
                   f"mirrored {100 * t['mirrored']:.0f} % diffused {100 * t['diffused']:.0f} % | rig + texture + files "
                   f"{times[-1]:.2f} s", flush=True)
     n = len(rows)
+    fa = np.array(fits)
+    print(f"\nfit to the mask (the product's path): accepted on {int(fa[:, 0].sum())}/{n} samples, largest vertex "
+          f"move median {100 * np.median(fa[:, 1]):.1f} cm")
     fr = np.array([r["front"] for r in rows])
-    print(f"\ntexture over {n} test samples (load {_load()}):")
+    print(f"texture over {n} test samples {start}..{start + n - 1} (load {_load()}):")
     print(f"  front re-render from the input camera, inside the mask: PSNR {fr[:, 1].mean():.2f} dB (min "
           f"{fr[:, 1].min():.2f}, samples >= 25 dB: {int((fr[:, 1] >= 25).sum())}/{n}; MAE {fr[:, 0].mean():.2f})")
     for g in GEOMETRIES:
@@ -369,6 +396,10 @@ def main() -> None:
                     help="also bake with bake_texture(fill_min_facing=C) for each C and compare")
     ap.add_argument("--front-back", action="store_true",
                     help="also bake with the front/back copy (bake_texture(front_back=...)) and compare")
+    ap.add_argument("--shading", nargs="*", default=[],
+                    help="also bake with bake_texture(shading=MODE, shading_order=K, shading_clamp=(LO, HI)) for "
+                    "each MODE[:K[:LO:HI]] (MODE delight or relight) and compare")
+    ap.add_argument("--start", type=int, default=0, help="first test sample of the texture figures")
     ap.add_argument("--no-texture", action="store_true")
     args = ap.parse_args()
     from mgt.inference.api import Reconstructor
@@ -383,7 +414,15 @@ def main() -> None:
             variants["front-back"] = {"front_back": body_front_back(body)}
         for c in args.fill_facing:
             variants[f"seeds>={c:g}"] = {"fill_min_facing": c}
-        texture_quality(body, rec, cfg, args.samples, args.seed, variants)
+        for spec in args.shading:
+            mode, *rest = spec.split(":")
+            kw = {"shading": mode}
+            if rest:
+                kw["shading_order"] = int(rest[0])
+            if len(rest) >= 3:
+                kw["shading_clamp"] = (float(rest[1]), float(rest[2]))
+            variants[spec] = kw
+        texture_quality(body, rec, cfg, args.samples, args.seed, variants, args.start)
     if not args.no_rig and args.pairs > 0:
         rig_accuracy(body, rec, cfg, args.pairs, args.seed)
 

@@ -113,6 +113,28 @@ def test_clothing_weights_join_touching_limbs():
     np.testing.assert_allclose(far, w, atol=1e-9)
 
 
+def test_min_mobility_smooths_skin_tight_weights():
+    """A skin-tight strip whose weights step from joint 0 to joint 1 at mid-height: with the floor 0 the weights
+    stay exactly; with a floor the step is smoothed (the largest jump along an edge shrinks), rows stay
+    non-negative and sum to 1, and far from the step nothing changes much."""
+    from mesh_ops.topology import unique_edges
+
+    v, f, _ = _two_tubes(gap=0.01)
+    left = v[:, 0] < 0
+    v, f = v[left], f[(f < left.sum()).all(1)]
+    w = np.where(v[:, 2:3] < 0.2, [[1.0, 0.0]], [[0.0, 1.0]])
+    np.testing.assert_array_equal(clothing_weights(w, v, v, f), w)
+    out = clothing_weights(w, v, v, f, tau=150.0, min_mobility=0.1)
+    assert np.all(out >= 0) and np.allclose(out.sum(1), 1.0)
+    e = unique_edges(f)
+    jump = lambda x: np.abs(x[e[:, 0], 0] - x[e[:, 1], 0]).max()  # noqa: E731
+    assert jump(w) == 1.0 and jump(out) < 0.5
+    ends = (v[:, 2] < 0.01) | (v[:, 2] > 0.39)
+    assert np.abs(out[ends] - w[ends]).max() < 0.2
+    with pytest.raises(ValueError, match="min_mobility"):
+        clothing_weights(w, v, v, f, min_mobility=1.5)
+
+
 # ---------------------------------------------------------------------------------------------------- the body
 
 

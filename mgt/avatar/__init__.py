@@ -8,6 +8,7 @@ Modules, one job each (pure functions on arrays; shapes in the docstrings):
 * ``weights``: skinning weights per vertex (the body's; diffused over loose clothing; at most 4 influences);
 * ``uv``: the body model's own UV layout on the template, seams split for glTF;
 * ``texture``: the texture image baked from the photo (seen, mirrored, diffused, push-pull gutter);
+* ``clip_texture``: one texture for a video clip (baked from several frames) and the textured sequence GLB;
 * ``gltf``: the GLB container (buffer views, accessors), shared with ``mgt.inference.export``;
 * ``rigged``: skinned GLB files (skeleton nodes, skin, texture, animation), written and read;
 * ``obj``: textured OBJ + MTL + PNG;

@@ -31,6 +31,16 @@ import numpy as np
 from mgt.avatar.rig import Rig, body_rig, rigid_inverse
 
 RIG_VERSION = 1  # of the extras["mgt"] record
+# clothing_weights settings of the avatar (docs/avatar.md, "Measured"): the function's defaults (tau 50, no floor).
+# SMOOTH_WEIGHTS (weight_cfg=SMOOTH_WEIGHTS): a longer diffusion and a light smoothing of the body's own weights
+# everywhere; every pair of the rig benchmark <= 0.5 % faces stretched over 3x (3 of 50 above with the default),
+# the whole avatar 0.59 s against 0.53 s (6 test samples, quiet machine), but the skin-tight vertices' weights move
+# off the body's (total variation 0.089 mean, 0.27 at the 95th percentile, against 0.004 / 0.024; main bone kept on
+# 94.6 % against 100 %: tests/test_avatar.py's scene) and P2S against the generator's skinned ground truth 0.47 cm
+# (0.31): not the default
+SMOOTH_WEIGHTS = {"tau": 150.0, "min_mobility": 0.1}
+PLAIN_WEIGHTS = {"tau": 50.0, "min_mobility": 0.0}
+AVATAR_WEIGHTS: dict = {}
 OPENCV_TO_GLTF = np.diag([1.0, -1.0, -1.0])  # camera axes (x right, y down, z forward) -> glTF's (y up, z back)
 
 
@@ -76,7 +86,8 @@ def build_avatar(body, params, vertices, faces=None, body_vertices=None, extra_t
             ``translation_m``): added to the skeleton's translation.
         camera / image / mask: the photo (``Camera``, (H, W, 3) uint8, optional (H, W) bool) to bake the
             texture from; without an image there is no texture (the UVs are still set).
-        texture_size: atlas side in texels; weight_cfg: keyword arguments of ``clothing_weights``.
+        texture_size: atlas side in texels; weight_cfg: keyword arguments of ``clothing_weights`` (over
+            ``AVATAR_WEIGHTS``).
     """
     import torch
 
@@ -112,7 +123,7 @@ def build_avatar(body, params, vertices, faces=None, body_vertices=None, extra_t
     regions = body.regions()
     lower = regions["pelvis"] | regions["upper_leg"] | regions["lower_leg"]  # where garments span two limbs
     dense = clothing_weights(body.skinning_weights(), v, b, f, link_vertices=unposed, link_mask=lower,
-                             **(weight_cfg or {}))
+                             **{**AVATAR_WEIGHTS, **(weight_cfg or {})})
     joints, weights = top_influences(dense)
     rest = unskin(v, joints, weights, transforms)
     roundtrip = float(np.abs(skin(rest, joints, weights, transforms) - v).max())
@@ -197,4 +208,5 @@ def save_avatar(avatar: Avatar, out_dir: str | os.PathLike, stem: str = "avatar"
     return files
 
 
-__all__ = ["Avatar", "avatar_extras", "avatar_skin", "build_avatar", "png_bytes", "save_avatar"]
+__all__ = ["AVATAR_WEIGHTS", "PLAIN_WEIGHTS", "SMOOTH_WEIGHTS", "Avatar", "avatar_extras", "avatar_skin",
+           "build_avatar", "png_bytes", "save_avatar"]

@@ -22,6 +22,17 @@ run on the layout itself, and the barycentric coordinates there). Its colour, in
    known-weighted means, each level's holes filled from the coarser level) so that bilinear and mipmapped lookups
    near the seams do not bleed in black.
 
+**Lighting** (``shading``, off by default: ``None`` keeps the photo's shaded colours). The photo's colours are
+albedo times shading; the unseen back, filled from the seen edges, would carry the front's shading. The option fits
+low-order spherical-harmonics shading to the seen vertices (``fit_shading``: per channel, the colour as a linear
+function of the SH basis of the posed mesh's world normals, least squares with a small ridge, albedo variation
+treated as noise) and takes each sample's colour divided by the fitted shading at the normal it was sampled at,
+relative to the mean over the seen vertices and clamped (``shading_ratio``):
+
+* ``"delight"``: the texture holds that estimate of the albedo (times the mean shading);
+* ``"relight"``: the same, then every texel multiplied by the fitted shading at its own normal: the unseen back
+  gets the photo's lighting extrapolated around the body instead of the front's copied.
+
 ``bake_texture`` returns the image and the share of texels each rule filled.
 """
 
@@ -122,8 +133,9 @@ def front_back_map(template_vertices, faces, groups, tol_m: float = 0.03, min_no
 
 
 def _visible_samples(points, normals, camera: Camera, image, depth_cam: Camera, depth, mask, tol_m: float,
-                     min_facing: float) -> tuple[np.ndarray, np.ndarray]:
-    """(k, 3) float colours in [0, 1] and (k,) bool seen of world points (k, 3) with normals (k, 3)."""
+                     min_facing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(k, 3) float colours in [0, 1], (k,) bool seen and (k,) float facing cosine (-1 where not tested) of world
+    points (k, 3) with unit normals (k, 3)."""
     uv, z = camera.project(points)
     # the depth camera is the photo's resized (Camera.resized): the same projection scaled about pixel centres
     sx, sy = depth_cam.width / camera.width, depth_cam.height / camera.height
@@ -136,13 +148,100 @@ def _visible_samples(points, normals, camera: Camera, image, depth_cam: Camera, 
     front = (d > 0) & (zd[idx] <= d + tol_m)
     to_cam = camera.center - points[idx]
     to_cam /= np.maximum(np.linalg.norm(to_cam, axis=1, keepdims=True), 1e-12)
-    facing = (normals[idx] * to_cam).sum(axis=1) >= min_facing
-    ok[idx] = front & facing
+    cosine = np.full(len(points), -1.0)
+    cosine[idx] = (normals[idx] * to_cam).sum(axis=1)
+    ok[idx] = front & (cosine[idx] >= min_facing)
     if mask is not None:
         full = np.clip(np.rint(np.nan_to_num(uv, nan=0.0, posinf=0.0, neginf=0.0)).astype(np.int64), 0,
                        [camera.width - 1, camera.height - 1])
         ok &= mask[full[:, 1], full[:, 0]]
-    return bilinear(image, np.where(ok[:, None], uv, 0.0)), ok
+    return bilinear(image, np.where(ok[:, None], uv, 0.0)), ok, cosine
+
+
+def surface_points(vertices, normals, tri, bary) -> tuple[np.ndarray, np.ndarray]:
+    """World points (k, 3) and unit normals (k, 3) at barycentric ``bary`` (k, 3) of the corners ``tri`` (k, 3) int
+    of a mesh with ``vertices`` (n, 3) and vertex ``normals`` (n, 3)."""
+    pts = np.einsum("kc,kcd->kd", bary, vertices[tri])
+    nrm = np.einsum("kc,kcd->kd", bary, normals[tri])
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
+    return pts, nrm
+
+
+class PhotoSampler:
+    """The visibility test and colour sample of surface points of one posed mesh seen by one photo.
+
+    ``PhotoSampler(vertices, faces, camera, image, mask, tol_m)`` builds the z-buffer once; calling it with
+    corner indices ``tri`` (k, 3), barycentrics ``bary`` (k, 3) and a minimum facing cosine returns the colours
+    (k, 3) in [0, 1], the (k,) bool seen and the (k,) facing cosine (``_visible_samples``).
+    """
+
+    def __init__(self, vertices, faces, camera: Camera, image, mask=None, tol_m: float = 0.02) -> None:
+        from mesh_ops.normals import vertex_normals
+        from mgt.render.raster import face_ids
+
+        self.v = np.asarray(vertices, dtype=np.float64)
+        self.f = np.asarray(faces, dtype=np.int64)
+        img = np.asarray(image)
+        if img.ndim != 3 or img.shape[:2] != (camera.height, camera.width) or img.dtype != np.uint8:
+            raise ValueError(f"image: expected ({camera.height}, {camera.width}, 3) uint8, got {img.shape} "
+                             f"{img.dtype}")
+        m = None if mask is None else np.asarray(mask, dtype=bool)
+        if m is not None and m.shape != img.shape[:2]:
+            raise ValueError(f"mask: expected {img.shape[:2]}, got {m.shape}")
+        self.image, self.mask, self.camera, self.tol_m = img[..., :3], m, camera, tol_m
+        self.normals = vertex_normals(self.v, self.f)
+        self.depth_cam = camera.resized(VISIBILITY_MAX_SIDE)
+        _, self.depth = face_ids(self.v, self.f, self.depth_cam, depth=True)
+
+    def __call__(self, tri, bary, min_facing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Colours (k, 3), seen (k,), facing cosine (k,) and the unit normals (k, 3) at the points."""
+        pts, nrm = surface_points(self.v, self.normals, tri, bary)
+        col, ok, cos = _visible_samples(pts, nrm, self.camera, self.image, self.depth_cam, self.depth, self.mask,
+                                        self.tol_m, min_facing)
+        return col, ok, cos, nrm
+
+
+SHADING_MODES = (None, "delight", "relight")
+
+
+def fit_shading(colors, normals, order: int = 1, ridge: float = 1e-3) -> np.ndarray:
+    """Per-channel low-order SH shading fitted to colours seen at unit normals.
+
+    Least squares ``colors[:, c] ~ B(normals) @ L[:, c]`` with ``B`` the real SH basis (``mgt.render.lighting.
+    sh_basis``) truncated to bands ``<= order`` (1: 4 terms, 2: 9), the higher terms damped by ``ridge`` times the
+    number of samples (the constant term free).
+
+    Args:
+        colors: (k, C) float; normals: (k, 3) unit world normals (k >= the number of terms).
+        order: 1 or 2; ridge: >= 0.
+    Returns:
+        (T, C) float64 coefficients, T = (order + 1)^2.
+    """
+    from mgt.render.lighting import sh_basis
+
+    if order not in (1, 2):
+        raise ValueError(f"order: expected 1 or 2, got {order}")
+    c = np.asarray(colors, dtype=np.float64)
+    terms = (order + 1) ** 2
+    b = sh_basis(np.asarray(normals, dtype=np.float64))[:, :terms]
+    if c.ndim != 2 or len(c) != len(b) or len(b) < terms:
+        raise ValueError(f"colors / normals: expected (k, C) and (k, 3) with k >= {terms}, got {c.shape}, "
+                         f"{np.shape(normals)}")
+    reg = np.full(terms, ridge * len(b))
+    reg[0] = 0.0
+    return np.linalg.solve(b.T @ b + np.diag(reg), b.T @ c)
+
+
+def shading_ratio(coeffs, normals, reference, clamp: tuple[float, float] = (0.5, 2.0)) -> np.ndarray:
+    """(k, C) fitted shading ``B(normals) @ coeffs`` (``fit_shading``'s (T, C)) at unit ``normals`` (k, 3) divided by
+    ``reference`` (C,) (the mean over the seen vertices), clamped to ``clamp`` (also where the extrapolated shading
+    is <= 0)."""
+    from mgt.render.lighting import sh_basis
+
+    coef = np.asarray(coeffs, dtype=np.float64)
+    s = sh_basis(np.asarray(normals, dtype=np.float64))[:, :len(coef)] @ coef
+    ref = np.maximum(np.asarray(reference, dtype=np.float64), 1e-6)
+    return np.clip(s / ref, clamp[0], clamp[1])
 
 
 def bilinear(image, points) -> np.ndarray:
@@ -214,52 +313,31 @@ def push_pull(image, known) -> np.ndarray:
     return np.where(np.asarray(known, bool)[..., None], np.asarray(image, dtype=np.float64), filled)
 
 
-def bake_texture(vertices, faces, corner_uv, camera: Camera, image, mask=None, size: int = TEXTURE_SIZE,
-                 mirror: np.ndarray | None = None, tol_m: float = 0.02,
-                 min_facing: float = 0.15, front_back: np.ndarray | None = None,
-                 fill_min_facing: float | None = None) -> tuple[np.ndarray, dict]:
-    """Bake a (size, size, 3) uint8 texture of the posed mesh from the photo (rules: module docstring).
+def _vertex_corners(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``tri`` / ``bary`` that put a surface point on each of ``n`` vertices."""
+    return np.repeat(np.arange(n)[:, None], 3, axis=1), np.tile([1.0, 0.0, 0.0], (n, 1))
+
+
+def fill_atlas(sample, faces, n_vertices: int, corner_uv, size: int, mirror=None, front_back=None,
+               seed_facing: float = 0.15, min_facing: float = 0.15) -> tuple[np.ndarray, dict]:
+    """Rules 1-4 of the module docstring with any sampler of surface points (one photo or several frames).
 
     Args:
-        vertices: (n, 3) the posed mesh (world); faces: (m, 3); corner_uv: (m, 3, 2) glTF-convention UVs.
-        camera: the photo's ``Camera``; image: (H, W, 3) uint8 RGB of the camera's size; mask: optional (H, W) bool.
-        size: atlas side; mirror: optional (n,) ``mirror_map`` (-1 where none), None: no mirroring.
-        tol_m: depth tolerance of the visibility test; min_facing: minimum cosine to the camera.
-        front_back: optional (n,) ``front_back_map``: before the diffusion (rule 3), a vertex neither seen nor
-            mirrored whose front/back counterpart is takes that vertex's colour (None: no such copy).
-        fill_min_facing: optional larger minimum cosine for the per-vertex colours the diffusion (rule 3) starts
-            from (silhouette vertices, seen at grazing angles, blend in the background; None: ``min_facing``).
+        sample: ``sample(tri (k, 3) int, bary (k, 3), min_facing) -> (colours (k, 3) in [0, 1], seen (k,) bool)``.
+        faces: (m, 3); n_vertices: n; corner_uv: (m, 3, 2); size: atlas side; mirror / front_back: optional (n,)
+            maps (-1 where none); seed_facing: the minimum cosine of the per-vertex colours the diffusion starts
+            from; min_facing: that of the texels.
     Returns:
-        texture (size, size, 3) uint8 (row 0 = v 0, the top) and a report: the shares of the atlas's surface
-        texels ``seen``, ``mirrored``, ``diffused``, ``unreached`` (grey), ``gutter`` texels (of all), the share of
-        vertices ``front_back_vertices`` coloured by the front/back copy, and ``seen_mean_rgb``: the mean colour
-        (3 floats in [0, 1]) of the seen texels (a flat-colour baseline's).
+        (size, size, 3) float texture in [0, 1] (gutter filled) and {"report": shares as ``bake_texture``'s,
+        "texels": (tri, bary) of the surface texels, "pixels": their (rows, cols), "colors", "seen"}.
     """
-    from mesh_ops.normals import vertex_normals
-    from mgt.render.raster import face_ids
-
-    v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64)
-    img = np.asarray(image)
-    if img.shape[:2] != (camera.height, camera.width) or img.ndim != 3 or img.dtype != np.uint8:
-        raise ValueError(f"image: expected ({camera.height}, {camera.width}, 3) uint8, got {img.shape} {img.dtype}")
-    m = None if mask is None else np.asarray(mask, dtype=bool)
-    if m is not None and m.shape != img.shape[:2]:
-        raise ValueError(f"mask: expected {img.shape[:2]}, got {m.shape}")
-    nrm = vertex_normals(v, f)
-    dcam = camera.resized(VISIBILITY_MAX_SIDE)
-    _, depth = face_ids(v, f, dcam, depth=True)
-
-    def sample(points, normals, facing=min_facing):
-        return _visible_samples(points, normals, camera, img[..., :3], dcam, depth, m, tol_m, facing)
-
-    # per-vertex colours: seen, else mirrored, then diffused over the mesh (rule 3's base)
-    seed_facing = min_facing if fill_min_facing is None else max(min_facing, fill_min_facing)
-    vcol, vseen = sample(v, nrm, seed_facing)
+    vt, vb = _vertex_corners(n_vertices)
+    vcol, vseen = sample(vt, vb, seed_facing)
     if mirror is not None:
         mi = np.asarray(mirror, dtype=np.int64)
         cand = np.flatnonzero(~vseen & (mi >= 0))
-        mc, mok = sample(v[mi[cand]], nrm[mi[cand]], seed_facing)
+        mc, mok = sample(np.repeat(mi[cand][:, None], 3, axis=1), vb[cand], seed_facing)
         vcol[cand[mok]] = mc[mok]
         vseen[cand[mok]] = True
     copied = 0
@@ -277,36 +355,105 @@ def bake_texture(vertices, faces, corner_uv, camera: Camera, image, mask=None, s
     rows, cols = np.nonzero(face >= 0)
     tf = f[face[rows, cols]]  # (k, 3) corner vertices of each surface texel
     b = bary[rows, cols]
-    pts = np.einsum("kc,kcd->kd", b, v[tf])
-    tn = np.einsum("kc,kcd->kd", b, nrm[tf])
-    tn /= np.maximum(np.linalg.norm(tn, axis=1, keepdims=True), 1e-12)
-    col, seen = sample(pts, tn)
-    mirrored = np.zeros(len(pts), bool)
+    col, seen = sample(tf, b, min_facing)
+    mirrored = np.zeros(len(tf), bool)
     if mirror is not None:
         mt = np.asarray(mirror, dtype=np.int64)[tf]
         cand = np.flatnonzero(~seen & (mt >= 0).all(axis=1))
         if len(cand):
-            mp = np.einsum("kc,kcd->kd", b[cand], v[mt[cand]])
-            mn = np.einsum("kc,kcd->kd", b[cand], nrm[mt[cand]])
-            mn /= np.maximum(np.linalg.norm(mn, axis=1, keepdims=True), 1e-12)
-            mc, mok = sample(mp, mn)
+            mc, mok = sample(mt[cand], b[cand], min_facing)
             col[cand[mok]] = mc[mok]
             mirrored[cand[mok]] = True
     rest = ~seen & ~mirrored
     col[rest] = np.einsum("kc,kcd->kd", b[rest], vcol[tf[rest]])
     unreached = rest & ~reached[tf].any(axis=1)
-
-    tex = np.zeros((size, size, 3))
-    tex[rows, cols] = col
-    surface = face >= 0
-    tex = push_pull(tex, surface)
-    k = max(len(pts), 1)
+    k = max(len(tf), 1)
     report = {"size": size, "seen": float(seen.sum() / k), "mirrored": float(mirrored.sum() / k),
               "diffused": float((rest & ~unreached).sum() / k), "unreached": float(unreached.sum() / k),
-              "gutter": float((~surface).sum() / surface.size),
-              "front_back_vertices": float(copied / max(len(v), 1)),
-              "seen_mean_rgb": (col[seen].mean(axis=0) if seen.any() else np.full(3, 0.5)).tolist()}
-    return np.clip(np.rint(tex * 255.0), 0, 255).astype(np.uint8), report
+              "gutter": float((face < 0).sum() / face.size),
+              "front_back_vertices": float(copied / max(n_vertices, 1))}
+    return col, {"report": report, "texels": (tf, b), "pixels": (rows, cols), "seen": seen, "face": face}
+
+
+def atlas_image(colors, pixels, face) -> np.ndarray:
+    """(S, S, 3) uint8 atlas: the surface texels' ``colors`` (k, 3) in [0, 1] at ``pixels`` (rows, cols), the
+    gutter (``face < 0``) filled by push-pull."""
+    size = face.shape[0]
+    tex = np.zeros((size, size, 3))
+    tex[pixels[0], pixels[1]] = colors
+    tex = push_pull(tex, face >= 0)
+    return np.clip(np.rint(tex * 255.0), 0, 255).astype(np.uint8)
+
+
+def bake_texture(vertices, faces, corner_uv, camera: Camera, image, mask=None, size: int = TEXTURE_SIZE,
+                 mirror: np.ndarray | None = None, tol_m: float = 0.02,
+                 min_facing: float = 0.15, front_back: np.ndarray | None = None,
+                 fill_min_facing: float | None = None, shading: str | None = None, shading_order: int = 1,
+                 shading_clamp: tuple[float, float] = (0.5, 2.0)) -> tuple[np.ndarray, dict]:
+    """Bake a (size, size, 3) uint8 texture of the posed mesh from the photo (rules: module docstring).
+
+    Args:
+        vertices: (n, 3) the posed mesh (world); faces: (m, 3); corner_uv: (m, 3, 2) glTF-convention UVs.
+        camera: the photo's ``Camera``; image: (H, W, 3) uint8 RGB of the camera's size; mask: optional (H, W) bool.
+        size: atlas side; mirror: optional (n,) ``mirror_map`` (-1 where none), None: no mirroring.
+        tol_m: depth tolerance of the visibility test; min_facing: minimum cosine to the camera.
+        front_back: optional (n,) ``front_back_map``: before the diffusion (rule 3), a vertex neither seen nor
+            mirrored whose front/back counterpart is takes that vertex's colour (None: no such copy).
+        fill_min_facing: optional larger minimum cosine for the per-vertex colours the diffusion (rule 3) starts
+            from (silhouette vertices, seen at grazing angles, blend in the background; None: ``min_facing``).
+        shading: None (the photo's colours), ``"delight"`` or ``"relight"`` (module docstring); shading_order: SH
+            bands of the fitted shading (1 or 2); shading_clamp: (low, high) bounds of the shading ratio.
+    Returns:
+        texture (size, size, 3) uint8 (row 0 = v 0, the top) and a report: the shares of the atlas's surface
+        texels ``seen``, ``mirrored``, ``diffused``, ``unreached`` (grey), ``gutter`` texels (of all), the share of
+        vertices ``front_back_vertices`` coloured by the front/back copy, ``seen_mean_rgb``: the mean colour
+        (3 floats in [0, 1]) of the seen texels as photographed (a flat-colour baseline's), and with ``shading``
+        ``shading_fit_r2``: the share of the seen vertices' colour variance the fitted shading explains.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    if shading not in SHADING_MODES:
+        raise ValueError(f"shading: expected one of {SHADING_MODES}, got {shading!r}")
+    lo, hi = (float(x) for x in shading_clamp)
+    if not 0.0 < lo <= 1.0 <= hi:
+        raise ValueError(f"shading_clamp: expected 0 < low <= 1 <= high, got {shading_clamp}")
+    photo = PhotoSampler(v, f, camera, image, mask, tol_m)
+    shade = None  # (coefficients, reference) of the fitted shading
+
+    def sample(tri, bary, facing):
+        col, ok, _, nrm = photo(tri, bary, facing)
+        if shade is not None and ok.any():
+            col[ok] = np.clip(col[ok] / shading_ratio(shade[0], nrm[ok], shade[1], (lo, hi)), 0.0, 1.0)
+        return col, ok
+
+    fit_r2 = None
+    if shading is not None:
+        vc, vs = sample(*_vertex_corners(len(v)), min_facing)
+        nv = photo.normals[vs]
+        if vs.sum() >= 3 * (shading_order + 1) ** 2:
+            from mgt.render.lighting import sh_basis
+
+            coeffs = fit_shading(vc[vs], nv, shading_order)
+            pred = sh_basis(nv)[:, :len(coeffs)] @ coeffs
+            var = float(((vc[vs] - vc[vs].mean(0)) ** 2).sum())
+            fit_r2 = float(1.0 - ((vc[vs] - pred) ** 2).sum() / max(var, 1e-12))
+            shade = (coeffs, pred.mean(axis=0))
+
+    seed_facing = min_facing if fill_min_facing is None else max(min_facing, fill_min_facing)
+    col, info = fill_atlas(sample, f, len(v), corner_uv, size, mirror, front_back, seed_facing, min_facing)
+    seen = info["seen"]
+    tri, bary = info["texels"]
+    # the flat baseline's colour: the seen texels' mean as photographed, whatever ``shading``
+    seen_raw = (col[seen] if shade is None else photo(tri[seen], bary[seen], min_facing)[0]) if seen.any() else None
+    if shade is not None and shading == "relight":
+        _, tn = surface_points(v, photo.normals, tri, bary)
+        col = np.clip(col * shading_ratio(shade[0], tn, shade[1], (lo, hi)), 0.0, 1.0)
+    report = info["report"]
+    report["seen_mean_rgb"] = (seen_raw.mean(axis=0) if seen_raw is not None else np.full(3, 0.5)).tolist()
+    if shading is not None:
+        report["shading"] = shading if shade is not None else None  # None: too few seen vertices to fit
+        report["shading_fit_r2"] = fit_r2
+    return atlas_image(col, info["pixels"], info["face"]), report
 
 
 def sample_texture(texture, uv) -> np.ndarray:
@@ -315,6 +462,6 @@ def sample_texture(texture, uv) -> np.ndarray:
     return bilinear(t, np.asarray(uv, dtype=np.float64) * [t.shape[1], t.shape[0]] - 0.5)
 
 
-__all__ = ["TEXTURE_SIZE", "bake_texture", "bilinear", "diffuse_colors", "front_back_map", "mirror_map", "push_pull",
-           "sample_texture",
-           "texel_surface"]
+__all__ = ["PhotoSampler", "SHADING_MODES", "TEXTURE_SIZE", "atlas_image", "bake_texture", "bilinear",
+           "diffuse_colors", "fill_atlas", "fit_shading", "front_back_map", "mirror_map", "push_pull",
+           "sample_texture", "shading_ratio", "surface_points", "texel_surface"]

@@ -6,7 +6,9 @@ the body's weights **diffused over the surface and across nearby clothing** so t
 the other's:
 
 1. **mobility** ``a_i`` in [0, 1] (``mobility``): a smoothstep of the offset ``|v_i - b_i|`` between the clothed
-   vertex and its body vertex, 0 below ``start_m`` (skin-tight), 1 above ``full_m``;
+   vertex and its body vertex, 0 below ``start_m`` (skin-tight), 1 above ``full_m``, floored at ``min_mobility``
+   (default 0; ``mgt.avatar.build.SMOOTH_WEIGHTS`` uses 0.1: a light smoothing of the body's own weights, which
+   softens the sharp weight boundaries that stretch skinning in extreme poses);
 2. a **graph** over the clothed mesh: its edges plus, between mobile vertices of the legs and pelvis
    (``link_mask``; sleeves are left to their arms), the ``k`` nearest neighbours within
    ``radius_m`` (found in the mesh unposed with the body's own weights, ``link_vertices``): in the template
@@ -75,7 +77,7 @@ def mobility(offsets_m, start_m: float = 0.03, full_m: float = 0.08) -> np.ndarr
 
 def clothing_weights(weights, vertices, body_vertices, faces, tau: float = 50.0, radius_m: float = 0.08,
                      neighbours: int = 8, start_m: float = 0.03, full_m: float = 0.08,
-                     link_vertices=None, link_mask=None) -> np.ndarray:
+                     link_vertices=None, link_mask=None, min_mobility: float = 0.0) -> np.ndarray:
     """Dense weights (n, J) for a clothed mesh: the body's where skin-tight, diffused where clothing is loose.
 
     Args:
@@ -89,6 +91,9 @@ def clothing_weights(weights, vertices, body_vertices, faces, tau: float = 50.0,
             against the belly when crouching) are not linked, while a skirt's halves (touching at rest) are.
         link_mask: optional (n,) bool: only these vertices get proximity links (``build_avatar``: the legs and
             pelvis, where garments span two limbs; a sleeve linked to the jacket's side would follow the torso).
+        min_mobility: in [0, 1], a floor on every vertex's mobility: > 0 smooths the body's own weights a little
+            everywhere (diffusion time ``tau * min_mobility`` where skin-tight), which softens the sharp weight
+            boundaries that stretch linear blend skinning in extreme poses (the groin, the armpits).
     Returns:
         (n, J) float64 non-negative weights, rows summing to 1 (equal to ``weights`` where mobility is 0).
     """
@@ -105,9 +110,12 @@ def clothing_weights(weights, vertices, body_vertices, faces, tau: float = 50.0,
     if w0.ndim != 2 or len(w0) != n or v.shape != (n, 3) or b.shape != (n, 3):
         raise ValueError(f"weights / vertices / body_vertices: expected (n, J), (n, 3), (n, 3); got {w0.shape}, "
                          f"{v.shape}, {b.shape}")
-    a = mobility(np.linalg.norm(v - b, axis=1), start_m, full_m)
-    mobile = np.flatnonzero(a > 0)
-    if len(mobile) == 0:
+    if not 0.0 <= min_mobility <= 1.0:
+        raise ValueError(f"min_mobility: expected a value in [0, 1], got {min_mobility}")
+    offset_mobility = mobility(np.linalg.norm(v - b, axis=1), start_m, full_m)
+    a = np.maximum(offset_mobility, min_mobility)
+    mobile = np.flatnonzero(offset_mobility > 0)  # the proximity links join loose clothing only
+    if not (a > 0).any():
         return w0.copy()
     linkable = mobile if link_mask is None else mobile[np.asarray(link_mask, dtype=bool)[mobile]]
     edges = unique_edges(np.asarray(faces, dtype=np.int64))
@@ -139,7 +147,7 @@ def clothing_weights(weights, vertices, body_vertices, faces, tau: float = 50.0,
     system = (sp.identity(n, format="csc") + tau * sp.diags(a) @ lap).tocsc()
     used = np.flatnonzero(w0.max(axis=0) > 0)
     out = np.zeros_like(w0)
-    out[:, used] = splu(system).solve(np.ascontiguousarray(w0[:, used]))
+    out[:, used] = splu(system).solve(np.asfortranarray(w0[:, used]))
     out = np.clip(out, 0.0, None)  # round-off only: the exact solution is non-negative
     return out / out.sum(axis=1, keepdims=True)
 
