@@ -246,3 +246,20 @@ def test_warm_start_states_of_every_chain_round_trip_and_an_old_single_state_ser
     old = video._load_warm(tmp_path / "old.npz")
     assert len(old) == video.FIT_CHAINS and all(torch.equal(o["translation"], state["translation"]) for o in old)
     assert all(o["rotations"] is None and len(o["coarse"]) == 1 for o in old)
+
+
+def test_texture_writes_one_textured_sequence_of_the_same_frames(recon, clip, tmp_path, body):
+    """``texture=True`` (``mgt video --texture``): sequence_textured.glb holds every frame of vertices.npz (seams
+    split: each of its vertices is one template vertex) and one texture image baked from the clip."""
+    from mgt.avatar.clip_texture import read_textured_sequence_glb
+
+    rep = _run(recon, clip, tmp_path / "v", batch=2, overlay=False, texture=True)
+    data = np.load(tmp_path / "v" / "vertices.npz")
+    got = read_textured_sequence_glb(tmp_path / "v" / "sequence_textured.glb")
+    assert got["frames"].shape[0] == FRAMES and got["texture"].ndim == 3 and got["texture"].std() > 0
+    # every vertex of the split mesh is a copy of a template vertex: the nearest one of frame 2 is at 0
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(data["vertices"][2]).query(got["frames"][2])
+    assert d.max() < 1e-5
+    assert rep["files"]["textured_glb"].endswith("sequence_textured.glb") and rep["texture"] is not None

@@ -205,7 +205,8 @@ def _video_batch(args: argparse.Namespace, smooth) -> int:
     fp = options_fingerprint({"weights": args.weights, "camera": args.camera, "person_index": args.person_index or 0,
                               "ply": args.ply, "smooth": smooth, "one_size": not args.free_size,
                               "overlay": not args.no_overlay,
-                              "overlay_size": args.overlay_size, "fit": not args.no_fit}, ("weights", "camera"))
+                              "overlay_size": args.overlay_size, "fit": not args.no_fit,
+                              **({"texture": True} if args.texture else {})}, ("weights", "camera"))
     loaded = []  # the Reconstructor, loaded for the first video to do and kept for the others
 
     def run_one(video: str, folder: Path) -> dict:
@@ -254,7 +255,7 @@ def _video(args: argparse.Namespace, smooth, recon=None) -> dict:
     rep = run_video(recon, args.video, bodies, args.out, camera=args.camera, batch=args.batch, ply=args.ply,
                     smooth=smooth, overlay=not args.no_overlay, overlay_size=args.overlay_size,
                     progress=not args.no_progress, restart=args.restart,
-                    masks=None if args.no_fit else masks, one_size=not args.free_size)
+                    masks=None if args.no_fit else masks, one_size=not args.free_size, texture=args.texture)
     print(f"{rep['frames']} frames ({rep['resumed_from']} from an earlier run), "
           f"{rep['frames_per_s']:.2f} frames/s; outputs written in {rep['write_seconds']:.1f} s")
     for kind, path in rep["files"].items():
@@ -369,6 +370,9 @@ def add_parsers(sub) -> None:
     vd.add_argument("--overlay-size", type=size_px, default=512,
                     help="longer side of the overlay video in pixels (default: %(default)s)")
     vd.add_argument("--no-overlay", action="store_true", help="skip overlay.mp4")
+    vd.add_argument("--texture", action="store_true",
+                    help="also write sequence_textured.glb: one texture for the clip, baked from the frames that see "
+                    "the body most squarely (the body model's UV layout; docs/avatar.md)")
     vd.add_argument("--masks", default=None,
                     help="person masks, one per frame: a folder of images (sorted by name) or a mask video; each "
                     "frame is fitted to its mask, warm-started from the previous frame")

@@ -40,7 +40,8 @@ from mgt.outputs import OutputLock, StagedOutputs, check_output_paths
 from mgt.schemas import validate_body
 
 PARTIAL = ".partial"
-OUTPUTS = ("vertices.npz", "sequence.glb", "overlay.mp4", "report.json", f"{PARTIAL}/")  # checked before any work
+# checked before any work
+OUTPUTS = ("vertices.npz", "sequence.glb", "sequence_textured.glb", "overlay.mp4", "report.json", f"{PARTIAL}/")
 FIT_CHAINS = 2  # warm-start chains of the fit to the masks: frame k warm-starts from frame k - FIT_CHAINS, and the
 # chains' frames are fitted at the same time, in threads with one torch thread each (the fit's small tensor operations
 # use a second core poorly: 230 ms a frame with two torch threads, 150 ms with two chains; scripts/bench_video.py).
@@ -255,7 +256,8 @@ class _Masks:
 
 def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path, camera=None, batch: int = 4,
               ply: bool = False, smooth: dict | None = None, overlay: bool = True, overlay_size: int = 512,
-              progress: bool = True, restart: bool = False, masks=None, fit_cfg=None, one_size: bool = False) -> dict:
+              progress: bool = True, restart: bool = False, masks=None, fit_cfg=None, one_size: bool = False,
+              texture: bool = False) -> dict:
     """Reconstruct all frames of ``video``; see the module docstring for the outputs.
 
     Args:
@@ -272,6 +274,8 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
         one_size: give the person one size over the clip (``mgt.inference.temporal.constant_size``: each frame
             scaled about its centroid to the clip's median size, after the smoothing), so that its height does not
             change between frames.
+        texture: also write ``sequence_textured.glb``: the same sequence with one texture for the clip baked from
+            its frames (``mgt.avatar.clip_texture``; the body model's UV layout).
 
     Resuming needs the same job: the contents of the video, bodies, camera and weights files and every
     option that changes an output; anything else is refused with a message naming what differs. A resumed run
@@ -291,7 +295,7 @@ def run_video(recon, video: str | Path, bodies: str | Path, out_dir: str | Path,
     check_output_paths(out_dir, output_paths(ply))
     with OutputLock(out_dir, "video"):
         return _run_video(recon, Path(video), Path(bodies), out_dir, camera, batch, ply, smooth, overlay,
-                          overlay_size, progress, restart, masks, fit_cfg, one_size)
+                          overlay_size, progress, restart, masks, fit_cfg, one_size, texture)
 
 
 def _check_smooth(smooth: dict | None) -> dict | None:
@@ -333,7 +337,8 @@ def _new_fit_report() -> dict:
 
 
 def _run_video(recon, video: Path, bodies: Path, out_dir: Path, camera, batch: int, ply: bool, smooth, overlay: bool,
-               overlay_size: int, progress: bool, restart: bool, masks, fit_cfg, one_size: bool = False) -> dict:
+               overlay_size: int, progress: bool, restart: bool, masks, fit_cfg, one_size: bool = False,
+               texture: bool = False) -> dict:
     """``run_video`` under the output folder's lock."""
     import logging
 
@@ -362,6 +367,8 @@ def _run_video(recon, video: Path, bodies: Path, out_dir: Path, camera, batch: i
                "fit": None if mask_src is None else to_dict(fit_cfg) if fit_cfg is not None else "default"}
         if one_size:  # (only when asked: unfinished runs of earlier versions still resume)
             job["one_size"] = True
+        if texture:
+            job["texture"] = True
         part = out_dir / PARTIAL
         state_path = part / "progress.json"
         done, warm, fit_report = 0, None, _new_fit_report()
@@ -465,7 +472,8 @@ def _run_video(recon, video: Path, bodies: Path, out_dir: Path, camera, batch: i
             from mgt.inference.temporal import rigid_cores
 
             parts = rigid_cores(recon.body_model.skinning_weights())
-        report = _finish(raw_path, stage, faces, fps, video, cams, smooth, overlay, overlay_size, progress, parts)
+        report = _finish(raw_path, stage, faces, fps, video, cams, smooth, overlay, overlay_size, progress, parts,
+                         texture=texture, body=recon.body_model)
         if ply:
             for j in range(n_frames):
                 name = f"frames/{j:06d}.ply"
@@ -519,9 +527,9 @@ def _save_progress(part: Path, job: dict, done: int, warm: list | None, fit_repo
 
 
 def _finish(raw_path: Path, stage: StagedOutputs, faces, fps: float, video: Path, cams, smooth, overlay: bool,
-            overlay_size: int, progress: bool, parts=None) -> dict:
-    """Filter (optional) and write vertices.npz, sequence.glb and overlay.mp4 from the raw memory map into the
-    staging folder; the report's ``files`` name their final paths."""
+            overlay_size: int, progress: bool, parts=None, texture: bool = False, body=None) -> dict:
+    """Filter (optional) and write vertices.npz, sequence.glb, overlay.mp4 and (``texture``) sequence_textured.glb
+    from the raw memory map into the staging folder; the report's ``files`` name their final paths."""
     from mgt.inference.export import write_animated_glb
 
     t0 = time.perf_counter()
@@ -556,17 +564,23 @@ def _finish(raw_path: Path, stage: StagedOutputs, faces, fps: float, video: Path
         raise ValueError("video: non-finite vertices in the reconstruction (no outputs written)")
     # vertices.npz + sequence.glb (float32 vertex arrays each)
     out = stage.stage
-    require_free_space(out, 2 * raw.nbytes + (16 << 20), "writing the outputs",
+    require_free_space(out, (3 if texture else 2) * raw.nbytes + (16 << 20), "writing the outputs",
                        "the finished frames are kept: free some space and rerun")
     files = {}
     files["npz"] = atomic_write(out / "vertices.npz", lambda tmp: np.savez(
         tmp, vertices=seq, faces=np.asarray(faces, dtype=np.int32), fps=np.float64(fps)))
     files["glb"] = write_animated_glb(out / "sequence.glb", faces, seq, fps=fps)
+    texture_report = None
+    if texture:
+        from mgt.avatar.clip_texture import write_clip_sequence
+
+        files["textured_glb"], texture_report = write_clip_sequence(out / "sequence_textured.glb", video, seq, faces,
+                                                                    cams, fps=fps, body=body)
     if overlay:
         files["mp4"] = _write_overlay(out / "overlay.mp4", video, seq, faces, cams, fps, overlay_size,
                                       progress)
     return {"files": {k: str(stage.final(v)) for k, v in files.items()}, "write_seconds": time.perf_counter() - t0,
-            "smooth": smooth or None, "one_size": size}
+            "smooth": smooth or None, "one_size": size, "texture": texture_report}
 
 
 def _write_overlay(path: Path, video: Path, seq, faces, cams, fps: float, max_side: int, progress: bool) -> Path:
