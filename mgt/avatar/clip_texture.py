@@ -285,30 +285,10 @@ def write_clip_sequence(path: str | os.PathLike, video, frames, faces, cameras, 
 
 def _sequence_gltf(n_frames: int, n: int, m: int, png_len: int, fps: float, bounds, extras: dict) -> dict:
     """The glTF JSON of ``write_textured_sequence_glb`` (its buffer's byteLength: the BIN data before padding)."""
-    from mgt.avatar.gltf import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, FLOAT, TRIANGLES, UINT32, floats, pad4
+    from mgt.avatar.gltf import ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER, FLOAT, TRIANGLES, UINT32, Layout, floats
 
-    views, accessors = [], []
-    offset = 0
-
-    def view(nbytes, target=None, stride=None):
-        nonlocal offset
-        offset = pad4(offset)
-        vw = {"buffer": 0, "byteOffset": offset, "byteLength": nbytes}
-        if stride is not None:
-            vw["byteStride"] = stride
-        if target is not None:
-            vw["target"] = target
-        views.append(vw)
-        offset += nbytes
-        return len(views) - 1
-
-    def accessor(vw, comp, count, kind, byte_offset=0, **extra):
-        acc = {"bufferView": vw, "componentType": comp, "count": count, "type": kind}
-        if byte_offset:
-            acc["byteOffset"] = byte_offset
-        acc.update(extra)
-        accessors.append(acc)
-        return len(accessors) - 1
+    lay = Layout()
+    view, accessor = lay.view, lay.accessor
 
     indices = accessor(view(m * 12, ELEMENT_ARRAY_BUFFER), UINT32, m * 3, "SCALAR")
     lo, hi = bounds[0]
@@ -339,9 +319,9 @@ def _sequence_gltf(n_frames: int, n: int, m: int, png_len: int, fps: float, boun
         w_out = accessor(view(n_frames * nt * 4), FLOAT, n_frames * nt, "SCALAR")
         gltf["animations"] = [{"name": "frames", "channels": [{"sampler": 0, "target": {"node": 0, "path": "weights"}}],
                                "samplers": [{"input": t_in, "output": w_out, "interpolation": "STEP"}]}]
-    gltf["buffers"] = [{"byteLength": offset}]
-    gltf["bufferViews"] = views
-    gltf["accessors"] = accessors
+    gltf["buffers"] = [{"byteLength": lay.length}]
+    gltf["bufferViews"] = lay.views
+    gltf["accessors"] = lay.accessors
     return gltf
 
 

@@ -39,6 +39,40 @@ def floats(a) -> list[float]:
     return [float(x) for x in np.asarray(a, dtype=np.float32).ravel()]
 
 
+class Layout:
+    """The bufferViews and accessors of a buffer whose bytes are streamed later (frame after frame), by size only.
+
+    ``view(nbytes, target, stride)`` reserves ``nbytes`` (4-byte aligned) and returns the view index;
+    ``accessor(view, component, count, kind, byte_offset, **extra)`` describes data in a view and returns its index;
+    ``length`` is the buffer's byte length so far (before the final padding). A writer then emits the sections in
+    the same order, each padded to 4 bytes.
+    """
+
+    def __init__(self) -> None:
+        self.views: list[dict] = []
+        self.accessors: list[dict] = []
+        self.length = 0
+
+    def view(self, nbytes: int, target: int | None = None, stride: int | None = None) -> int:
+        self.length = pad4(self.length)
+        vw = {"buffer": 0, "byteOffset": self.length, "byteLength": int(nbytes)}
+        if stride is not None:
+            vw["byteStride"] = stride
+        if target is not None:
+            vw["target"] = target
+        self.views.append(vw)
+        self.length += int(nbytes)
+        return len(self.views) - 1
+
+    def accessor(self, view: int, component: int, count: int, kind: str, byte_offset: int = 0, **extra) -> int:
+        acc = {"bufferView": view, "componentType": component, "count": count, "type": kind}
+        if byte_offset:
+            acc["byteOffset"] = byte_offset
+        acc.update(extra)
+        self.accessors.append(acc)
+        return len(self.accessors) - 1
+
+
 class Buffer:
     """One glTF buffer under construction: byte sections, their ``bufferViews`` and the ``accessors``.
 

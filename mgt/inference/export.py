@@ -39,6 +39,7 @@ from mgt.avatar.gltf import (
     TRIANGLES,
     UINT8,
     UINT32,
+    Layout,
     floats,
     pad4,
     parse_glb,
@@ -276,29 +277,8 @@ def _color_bytes(c: np.ndarray) -> bytes:
 def _animated_gltf(n_frames: int, n: int, m: int, fps: float, colors: np.ndarray | None,
                    bounds: list[tuple[np.ndarray, np.ndarray]]) -> tuple[dict, int]:
     """The glTF JSON of ``write_animated_glb`` and the byte length of its binary buffer (before padding)."""
-    views: list[dict] = []
-    accessors: list[dict] = []
-    offset = 0
-
-    def add_view(nbytes: int, target: int | None = None, stride: int | None = None) -> int:
-        nonlocal offset
-        offset = _pad4(offset)
-        view = {"buffer": 0, "byteOffset": offset, "byteLength": nbytes}
-        if stride is not None:
-            view["byteStride"] = stride
-        if target is not None:
-            view["target"] = target
-        views.append(view)
-        offset += nbytes
-        return len(views) - 1
-
-    def add_accessor(view: int, component: int, count: int, kind: str, byte_offset: int = 0, **extra) -> int:
-        acc = {"bufferView": view, "componentType": component, "count": count, "type": kind}
-        if byte_offset:
-            acc["byteOffset"] = byte_offset
-        acc.update(extra)
-        accessors.append(acc)
-        return len(accessors) - 1
+    lay = Layout()
+    add_view, add_accessor = lay.view, lay.accessor
 
     indices = add_accessor(add_view(m * 3 * 4, _ELEMENT_ARRAY_BUFFER), _UINT32, m * 3, "SCALAR")
     lo, hi = bounds[0]
@@ -339,10 +319,10 @@ def _animated_gltf(n_frames: int, n: int, m: int, fps: float, colors: np.ndarray
             "channels": [{"sampler": 0, "target": {"node": 0, "path": "weights"}}],
             "samplers": [{"input": t_in, "output": w_out, "interpolation": "STEP"}],
         }]
-    gltf["buffers"] = [{"byteLength": offset}]
-    gltf["bufferViews"] = views
-    gltf["accessors"] = accessors
-    return gltf, offset
+    gltf["buffers"] = [{"byteLength": lay.length}]
+    gltf["bufferViews"] = lay.views
+    gltf["accessors"] = lay.accessors
+    return gltf, lay.length
 
 
 # ---------------------------------------------------------------------------- reading
