@@ -341,7 +341,7 @@ def write_textured_sequence_glb(path: str | os.PathLike, faces, frames, corner_u
         template's in order); every frame moves a duplicate with its source vertex.
     """
     from mgt.avatar.build import png_bytes
-    from mgt.avatar.gltf import CHUNK_BIN, CHUNK_JSON, GLB_MAGIC, pad4
+    from mgt.avatar.gltf import CHUNK_BIN, CHUNK_JSON, GLB_MAGIC, pad4, write_step_weights
     from mgt.avatar.uv import split_seams
     from mgt.io import atomic_write
 
@@ -412,13 +412,7 @@ def write_textured_sequence_glb(path: str | os.PathLike, faces, frames, corner_u
                     fh.write((frame(k) - base32).astype(np.float32)[source].astype("<f4").tobytes())
                 section((np.arange(len(frames)) / fps).astype("<f4").tobytes())
                 fh.write(b"\0" * (pad4(fh.tell() - start) - (fh.tell() - start)))
-                row = np.zeros(len(frames) - 1, dtype="<f4")
-                for k in range(len(frames)):  # keyframe k: weight 1 on the target of frame k
-                    if k >= 1:
-                        row[k - 1] = 1.0
-                    fh.write(row.tobytes())
-                    if k >= 1:
-                        row[k - 1] = 0.0
+                write_step_weights(fh, len(frames))
             written = fh.tell() - start
             if written != bin_len:  # pragma: no cover - internal consistency check
                 raise RuntimeError(f"textured sequence GLB: wrote {written} data bytes, expected {bin_len}")

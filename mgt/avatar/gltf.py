@@ -39,6 +39,19 @@ def floats(a) -> list[float]:
     return [float(x) for x in np.asarray(a, dtype=np.float32).ravel()]
 
 
+def write_step_weights(fh, n_frames: int) -> None:
+    """Write the morph-target weights of a STEP animation through ``n_frames`` frames to the open file ``fh``: keyframe
+    k has weight 1 on target k - 1 (the target of frame k; frame 0 is the base mesh), 0 elsewhere: (F, F - 1)
+    little-endian float32, one row at a time."""
+    row = np.zeros(n_frames - 1, dtype="<f4")
+    for k in range(n_frames):
+        if k >= 1:
+            row[k - 1] = 1.0
+        fh.write(row.tobytes())
+        if k >= 1:
+            row[k - 1] = 0.0
+
+
 class Layout:
     """The bufferViews and accessors of a buffer whose bytes are streamed later (frame after frame), by size only.
 

@@ -44,6 +44,7 @@ from mgt.avatar.gltf import (
     pad4,
     parse_glb,
     read_accessor,
+    write_step_weights,
 )
 from mgt.io import atomic_write
 
@@ -248,13 +249,7 @@ def write_animated_glb(path: str | os.PathLike, faces, frames, fps: float = 30.0
                 for k in range(1, n_frames):
                     fh.write(_displacement(arr, k, base32).astype("<f4").tobytes())
                 fh.write((np.arange(n_frames, dtype=np.float64) / fps).astype("<f4").tobytes())
-                row = np.zeros(n_frames - 1, dtype="<f4")
-                for k in range(n_frames):  # keyframe k: weight 1 on target k - 1, i.e. the target of frame k
-                    if k >= 1:
-                        row[k - 1] = 1.0
-                    fh.write(row.tobytes())
-                    if k >= 1:
-                        row[k - 1] = 0.0
+                write_step_weights(fh, n_frames)
             written = fh.tell() - start
             if written != bin_length:  # pragma: no cover - internal consistency check
                 raise RuntimeError(f"GLB writer: wrote {written} data bytes, expected {bin_length}")
