@@ -342,7 +342,7 @@ def write_textured_sequence_glb(path: str | os.PathLike, faces, frames, corner_u
     """
     from mgt.avatar.build import png_bytes
     from mgt.avatar.gltf import CHUNK_BIN, CHUNK_JSON, GLB_MAGIC, pad4, write_step_weights
-    from mgt.avatar.uv import split_seams
+    from mgt.avatar.uv import check_textured, split_seams
     from mgt.io import atomic_write
 
     p = Path(path)
@@ -357,12 +357,7 @@ def write_textured_sequence_glb(path: str | os.PathLike, faces, frames, corner_u
     f = np.asarray(faces)
     if f.ndim != 2 or f.shape[1] != 3 or not np.issubdtype(f.dtype, np.integer) or f.min() < 0 or f.max() >= n:
         raise ValueError(f"faces: expected (m, 3) integer indices into {n} vertices")
-    cu = np.asarray(corner_uv, dtype=np.float64)
-    if cu.shape != (len(f), 3, 2) or not np.isfinite(cu).all():
-        raise ValueError(f"corner_uv: expected finite ({len(f)}, 3, 2), got {cu.shape}")
-    tex = np.asarray(texture)
-    if tex.ndim != 3 or tex.shape[2] != 3 or tex.dtype != np.uint8:
-        raise ValueError(f"texture: expected (S, S, 3) uint8, got {tex.shape} {tex.dtype}")
+    cu, tex = check_textured(corner_uv, texture, len(f))
     if isinstance(fps, bool) or not isinstance(fps, (int, float, np.integer, np.floating)) or \
             not math.isfinite(float(fps)) or float(fps) <= 0:
         raise ValueError(f"fps: expected a positive finite number, got {fps!r}")

@@ -23,18 +23,14 @@ def write_textured_obj(path: str | os.PathLike, vertices, faces, corner_uv, text
         {"obj": path, "mtl": path, "texture": path}.
     """
     from mesh_ops.checks import check_mesh
+    from mgt.avatar.uv import check_textured
     from mgt.io import atomic_write, write_image
 
     path = Path(path)
     if path.suffix.lower() != ".obj":
         raise ValueError(f"path {str(path)!r}: expected a .obj file")
     v, f = check_mesh(vertices, faces)
-    c = np.asarray(corner_uv, dtype=np.float64)
-    if c.shape != (len(f), 3, 2) or not np.isfinite(c).all():
-        raise ValueError(f"corner_uv: expected finite ({len(f)}, 3, 2), got {c.shape}")
-    tex = np.asarray(texture)
-    if tex.ndim != 3 or tex.shape[2] != 3 or tex.dtype != np.uint8:
-        raise ValueError(f"texture: expected (S, S, 3) uint8, got {tex.shape} {tex.dtype}")
+    c, tex = check_textured(corner_uv, texture, len(f))
     png = path.with_suffix(".png")
     mtl = path.with_suffix(".mtl")
     vt = c.reshape(-1, 2).copy()

@@ -52,6 +52,18 @@ def template_corner_uvs(body) -> np.ndarray:
     return corner
 
 
+def check_textured(corner_uv, texture, n_faces: int) -> tuple[np.ndarray, np.ndarray]:
+    """The UVs and texture image of a textured mesh's writer, checked: ((m, 3, 2) float64 finite corner UVs,
+    (S, S, 3) uint8 RGB texture); ValueError naming the argument otherwise."""
+    c = np.asarray(corner_uv, dtype=np.float64)
+    if c.shape != (n_faces, 3, 2) or not np.isfinite(c).all():
+        raise ValueError(f"corner_uv: expected finite ({n_faces}, 3, 2), got {c.shape}")
+    tex = np.asarray(texture)
+    if tex.ndim != 3 or tex.shape[2] != 3 or tex.dtype != np.uint8:
+        raise ValueError(f"texture: expected (S, S, 3) uint8, got {tex.shape} {tex.dtype}")
+    return c, tex
+
+
 def split_seams(faces, corner_uv, n_vertices: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One UV per vertex: duplicate the vertices that have several.
 
@@ -82,4 +94,4 @@ def split_seams(faces, corner_uv, n_vertices: int) -> tuple[np.ndarray, np.ndarr
     return source, out_uv, out_index[inverse].reshape(-1, 3)
 
 
-__all__ = ["split_seams", "template_corner_uvs"]
+__all__ = ["check_textured", "split_seams", "template_corner_uvs"]

@@ -433,8 +433,8 @@ def _run_video(recon, video: Path, bodies: Path, out_dir: Path, camera, batch: i
                     js = list(range(r0, min(r0 + FIT_CHAINS, len(results))))
                     fitted = _fit_round(recon, pool, [(results[j], masks[j], warm[(k + j) % FIT_CHAINS])
                                                       for j in js], fit_cfg)
+                    per_frame["fit"] += [(time.perf_counter() - t3) / len(js)] * len(js)
                     for j, r in zip(js, fitted, strict=True):
-                        per_frame["fit"].append((time.perf_counter() - t3) / len(js))
                         results[j] = r
                         info = r.fit_info
                         warm[(k + j) % FIT_CHAINS] = info.get("state") if info.get("accepted") else None
