@@ -24,11 +24,11 @@ the sample's mask: the visible person) and ``iou_full`` (with the GT mesh's whol
 The photo chain also: ``upright_deg`` (angle between its body's mid-hip -> mid-shoulder axis and the GT body's; > 90:
 ``upside_down``), ``mpjpe_vis`` (COCO-17 joints whose GT projects inside the image, both sets translated to their
 centroid) and ``on_target`` (the final silhouette's IoU with the intended person's mask or whole silhouette > 0.5; under
-``decoy`` also ``on_decoy``: most of the silhouette inside the decoy's box). Where the API gives one, each stage's own
-``verdict`` (ok / doubtful / failed, with its reasons) is kept beside the figures; ``worse`` marks a result that is
-off (network, fit: a Chamfer over 1.1 x the estimate's + 0.5 cm, i.e. 3D made worse than the input body; photo: upside
-down or off target) and ``silent`` one that is off while its verdict says "ok". Stage errors other than the photo
-chain's ``ValueError`` are kept in the rows (``error``) and counted, never fatal.
+``decoy`` and ``crowd`` also ``on_decoy``: most of the silhouette inside another person's box). Where the API gives one,
+each stage's own ``verdict`` (ok / doubtful / failed, with its reasons) is kept beside the figures; ``worse`` marks a
+result that is off (network, fit: a Chamfer over 1.1 x the estimate's + 0.5 cm, i.e. 3D made worse than the input
+body; photo: upside down or off target) and ``silent`` one that is off while its verdict says "ok". Stage errors
+other than the photo chain's ``ValueError`` are kept in the rows (``error``) and counted, never fatal.
 
 Output: one table per stage, a row per condition, each cell "median/mean"; with ``--out`` a JSON of the arguments,
 the per-condition summaries ({stage: {figure: {median, mean, n}}}, counts) and every sample's row.
@@ -106,10 +106,11 @@ def photo_figures(body_vertices: np.ndarray, gt_body: np.ndarray, regressor: np.
            "on_target": bool(max(iou(sil, mask), iou(sil, full)) > 0.5)}
     people = (meta.get("condition") or {}).get("people") or []
     decoys = [p for p in people if not p.get("intended") and p.get("bbox")]
-    if decoys:
-        c0, r0, c1, r1 = decoys[0]["bbox"]
-        inside = sil[r0:r1 + 1, c0:c1 + 1].sum()
-        out["on_decoy"] = bool(sil.sum() and inside / sil.sum() > 0.5)
+    if decoys:  # most of the silhouette inside one other person's box
+        def inside(box):
+            c0, r0, c1, r1 = box
+            return float(sil[r0:r1 + 1, c0:c1 + 1].sum())
+        out["on_decoy"] = bool(sil.sum() and max(inside(p["bbox"]) for p in decoys) / sil.sum() > 0.5)
     return out
 
 
@@ -129,7 +130,32 @@ def data_root(root: Path, condition: str, estimator: str, count: int) -> Path:
     return folder
 
 
-def evaluate_sample(rec, s: dict, regressor: np.ndarray, photo: bool, detector, points: int) -> dict:
+def judged_figures(out) -> dict:
+    """The numbers a verdict can be judged from (for choosing its thresholds): the verdict's own figures, the photo
+    front end's scores and the fit's checks, plus, for the photo chain, the chosen read's landmark visibilities."""
+    def numbers(d: dict, prefix: str = "") -> dict:
+        return {prefix + k: float(v) for k, v in (d or {}).items()
+                if isinstance(v, (int, float, np.floating, np.integer)) and not isinstance(v, bool)}
+
+    fig = numbers((out.verdict or {}).get("figures"))
+    photo = out.photo or {}
+    fig.update(numbers(photo, "photo."))
+    fig.update(numbers(photo.get("body_fit"), "body_fit."))
+    fig.update(numbers((out.fit_info or {}).get("checks"), "checks."))
+    fig["cut_off_parts"] = float(len(photo.get("cut_off") or ()))
+    inputs = out.photo_inputs or {}
+    people = inputs.get("people") or []
+    if people and photo.get("person_index") is not None:
+        lm = people[int(photo["person_index"])].landmarks
+        vis = lm[:, 3]
+        fig["lm.visibility_body"] = float(vis[11:33].mean())
+        fig["lm.visibility_min_trunk"] = float(vis[[11, 12, 23, 24]].min())
+        fig["lm.invisible_share"] = float((vis[:33] < 0.5).mean())
+    return fig
+
+
+def evaluate_sample(rec, s: dict, regressor: np.ndarray, photo: bool, detector, points: int,
+                    given: bool = True) -> dict:
     """One sample's row: {stage: figures or {"error": ...}}, the photo chain's failure, seconds per stage."""
     from mgt.render.camera import Camera
 
@@ -157,6 +183,7 @@ def evaluate_sample(rec, s: dict, regressor: np.ndarray, photo: bool, detector, 
             if isinstance(verdict, dict):
                 row[name]["verdict"] = verdict.get("verdict")
                 row[name]["reasons"] = list(verdict.get("reasons") or [])
+                row[name]["figures"] = judged_figures(out)
             return out, sil
         except ValueError as exc:
             if name != "photo":
@@ -171,8 +198,9 @@ def evaluate_sample(rec, s: dict, regressor: np.ndarray, photo: bool, detector, 
             row["seconds"][name] = time.perf_counter() - t0
 
     net_mask = mask if getattr(rec, "needs_mask", False) else None
-    stage("network", lambda: rec.reconstruct(s["image"], est, camera=cam, mask=net_mask, fit=False))
-    stage("fit", lambda: rec.reconstruct(s["image"], est, camera=cam, mask=mask, fit=True))
+    if given:
+        stage("network", lambda: rec.reconstruct(s["image"], est, camera=cam, mask=net_mask, fit=False))
+        stage("fit", lambda: rec.reconstruct(s["image"], est, camera=cam, mask=mask, fit=True))
     if photo:
         kwargs = {"camera": cam} if detector is None else {"camera": cam, "detector": detector}
         out, sil = stage("photo", lambda: photo_entry(rec)(s["image"], **kwargs))
@@ -185,6 +213,8 @@ def evaluate_sample(rec, s: dict, regressor: np.ndarray, photo: bool, detector, 
                 row["photo"]["figures_error"] = f"{type(exc).__name__}: {exc}"
     for name in ("network", "fit", "photo"):
         r = row.get(name)
+        if r is None:
+            continue
         if isinstance(r, dict) and "error" not in r:
             if name == "photo":
                 r["worse"] = bool(r.get("upside_down") or r.get("on_target") is False)
@@ -262,14 +292,19 @@ def main() -> None:
     ap.add_argument("--conditions", default="default", help="comma-separated conditions (mgt.data.conditions; "
                     "'+' combines)")
     ap.add_argument("--count", type=int, default=20, help="samples per condition")
+    ap.add_argument("--start", type=int, default=0, help="first sample index (samples start .. start + count - 1)")
+    ap.add_argument("--photo-only", action="store_true", help="only the photo chain (not the network and the fit "
+                    "of the given body estimate)")
     ap.add_argument("--estimator", default="default", help="EstimatorErrorConfig preset: default, accurate")
     ap.add_argument("--out", default=None, help="JSON of the summaries and every sample's row")
     ap.add_argument("--no-photo", action="store_true", help="skip the photo chain")
     ap.add_argument("--threads", type=int, default=1, help="torch threads")
     ap.add_argument("--points", type=int, default=3000, help="surface samples per distance")
     args = ap.parse_args()
-    if args.count < 1:
-        raise SystemExit("--count: expected >= 1")
+    if args.count < 1 or args.start < 0:
+        raise SystemExit("--count: expected >= 1, --start: expected >= 0")
+    if args.photo_only and args.no_photo:
+        raise SystemExit("--photo-only and --no-photo: nothing would run")
 
     from mgt.data.conditions import parse_condition
     from mgt.data.dataset import ShardDataset
@@ -297,12 +332,13 @@ def main() -> None:
     results = {}
     for cond in conditions:
         t0 = time.perf_counter()
-        folder = data_root(Path(args.root), cond, args.estimator, args.count)
+        folder = data_root(Path(args.root), cond, args.estimator, args.start + args.count)
         t_gen = time.perf_counter() - t0
         ds = ShardDataset(folder, "test")
         rows = []
-        for i in range(min(args.count, len(ds))):
-            row = evaluate_sample(rec, ds.raw(i), regressor, not args.no_photo, detector, args.points)
+        for i in range(args.start, min(args.start + args.count, len(ds))):
+            row = evaluate_sample(rec, ds.raw(i), regressor, not args.no_photo, detector, args.points,
+                                  given=not args.photo_only)
             rows.append(row)
             net, ph = row.get("network", {}), row.get("photo", {})
             print(f"{cond:16s} {i:3d} net chamfer {net.get('chamfer', float('nan')):6.2f} ICP "

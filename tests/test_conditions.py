@@ -165,6 +165,21 @@ def test_decoy_is_smaller_beside_the_person_and_the_metadata_names_the_main_one(
         assert (diff.sum(-1)[out] > 0).mean() > 0.2
 
 
+def test_crowd_stands_far_behind_the_person_across_the_image(shots):
+    for i in INDICES:
+        a, meta = shots[("crowd", i)]
+        c = meta["condition"]
+        main, *crowd = c["people"]
+        assert c["intended"] == "main" and main["intended"] is True and 5 <= len(crowd) <= 8
+        assert all(not p["intended"] and 2.5 <= p["depth_ratio"] <= 4.5 for p in crowd)
+        assert all(p["pixels"] < main["pixels"] for p in crowd)  # further away: smaller
+        centres = sorted(0.5 * (p["bbox"][0] + p["bbox"][2]) for p in crowd if p["bbox"])
+        assert centres[0] < 0.35 * 96 and centres[-1] > 0.65 * 96  # across the image, not in a heap
+        ref = shots[("default", i)][0]["mask"] > 0
+        np.testing.assert_array_equal(a["mask"] > 0, ref)  # behind the person: the mask is theirs, whole
+        assert sum(c["visible_pixels"][p["role"]] > 0 for p in crowd) >= 4
+
+
 def test_real_background_and_light_change_only_the_look(shots):
     for i in INDICES:
         ref = shots[("default", i)][0]
@@ -373,4 +388,6 @@ def test_eval_robust_runs_end_to_end(tmp_path):
             assert "error" not in row[stage], (cond, stage, row[stage])
             assert row[stage]["chamfer_icp"] <= row[stage]["chamfer"] + 0.5 and 0 < row[stage]["iou"] <= 1
         assert "photo" in row or "photo_failed" in row
+        if "photo" in row:  # what its verdict was judged from, for choosing the thresholds
+            assert {"detection_confidence", "iou_final", "lm.visibility_body"} <= set(row["photo"]["figures"])
     assert "== network" in proc.stdout and "occluder" in proc.stdout

@@ -270,7 +270,10 @@ def test_mirror_check_keeps_agreeing_reads_and_takes_a_surer_disagreeing_one():
     far = _person(swapped, mask, vis=0.95)
     got, switched = mirror_checked(direct, [far])
     assert switched and got.landmarks is far.landmarks and got.score == direct.score
-    assert mirror_checked(direct, [_person(swapped, mask, vis=0.7)]) == (direct, False)  # less sure: kept
+    assert got.mirror_gap == pytest.approx(float(np.median(np.abs(swapped[:, 0] - pts[:, 0]))) / 80.0, rel=0.05)
+    kept, switched = mirror_checked(direct, [_person(swapped, mask, vis=0.7)])  # less sure: kept
+    assert not switched and kept.landmarks is direct.landmarks and kept.mirror_gap == got.mirror_gap
+    assert direct.mirror_gap is None  # the input is left as it was
     other = np.zeros_like(mask)
     other[10:90, 45:60] = True  # somebody else
     assert mirror_checked(direct, [_person(swapped, other, vis=0.95)]) == (direct, False)
@@ -299,8 +302,8 @@ class _TurnedDetector:
     """A stand-in detector: one detection whose ROI is turned round; a turned ROI reads the person upside down, an
     unturned one (the whole-image read) reads them upright."""
 
-    def __init__(self, whole_image_finds: bool):
-        self.whole_image_finds = whole_image_finds
+    def __init__(self, whole_image_finds: bool, whole_presence: float = 1.0):
+        self.whole_image_finds, self.whole_presence = whole_image_finds, whole_presence
 
     def detections(self, image, min_score):
         return [(np.array([10.0, 10.0, 50.0, 90.0]), np.array([[30.0, 55.0], [30.0, 100.0]]), 0.9)]
@@ -315,7 +318,7 @@ class _TurnedDetector:
         p = _person(pts, np.ones(image.shape[:2], bool))
         from dataclasses import replace
 
-        return replace(p, roi=roi, presence=1.0 if turned or self.whole_image_finds else 0.0)
+        return replace(p, roi=roi, presence=1.0 if turned else self.whole_presence if self.whole_image_finds else 0.0)
 
 
 def test_an_upside_down_read_of_a_turned_roi_gives_way_to_an_upright_one():
@@ -328,6 +331,94 @@ def test_an_upside_down_read_of_a_turned_roi_gives_way_to_an_upright_one():
     assert len(people) == 1 and not upside_down(people[0]) and people[0].roi[2] == 0.0
     people = detect_people(image, _TurnedDetector(False), max_people=1, mirror_check=False)
     assert len(people) == 1 and upside_down(people[0])  # e.g. a photo turned upside down: still found
+
+
+class _SideViewDetector:
+    """A stand-in detector: on the whole image a large person seen from the side scores 0.55 and a small frontal one
+    0.8; on a crop of its own each scores 0.9 / 0.85 (the detection's hip where the read's hips are), and a crop
+    centred elsewhere finds a detection whose hip is off the read's."""
+
+    from mgt.detect.detector import PoseDetector
+
+    second_look = PoseDetector.second_look
+    people = {"big": (np.array([20.0, 50.0]), 60.0, 0.55, 0.9), "small": (np.array([70.0, 40.0]), 20.0, 0.8, 0.85)}
+
+    def __init__(self, big_score: float = 0.55):
+        self.people = {**self.people, "big": (*self.people["big"][:2], big_score, self.people["big"][3])}
+
+    def detections(self, image, min_score, roi=None):
+        if roi is None:
+            return [(np.zeros(4), np.array([hip, hip - [0.0, side / 2]]), score)
+                    for hip, side, score, _ in sorted(self.people.values(), key=lambda p: -p[2])
+                    if score >= min_score]
+        for hip, side, _, own in self.people.values():
+            if np.allclose(roi[0], hip):
+                return [(np.zeros(4), np.array([hip, hip - [0.0, side / 2]]), own)]
+        return [(np.zeros(4), np.array(roi[0]) + [0.3 * roi[1], 0.0], 0.99)]
+
+    def person(self, image, roi, score=1.0, box=None, min_presence=0.5):
+        from dataclasses import replace
+
+        whole = roi[1] >= max(image.shape[:2])  # the whole-image read finds the large person
+        for hip, side, _, _ in self.people.values():
+            if np.linalg.norm(np.asarray(roi[0]) - hip) < side / 4 or (whole and side == 60.0):
+                pts = np.tile(hip, (33, 1))
+                pts[0:13, 1] -= side / 2  # head and shoulders above the hips
+                mask = np.zeros(image.shape[:2], bool)
+                r0, c0 = int(hip[1] - side / 2), int(hip[0] - side / 4)
+                mask[max(r0, 0):int(hip[1] + side / 2), max(c0, 0):int(hip[0] + side / 4)] = True
+                return replace(_person(pts, mask), score=score, roi=(hip, side, 0.0))
+        return replace(_person(np.zeros((33, 2)), np.zeros(image.shape[:2], bool)), presence=0.0)
+
+
+def test_a_second_look_ranks_a_large_person_seen_from_the_side_before_a_small_frontal_one():
+    """On the whole image the large person scores below SURE_CONFIDENCE and the small one above; a look at crops of
+    their own confirms both as sure, so the larger comes first. Without the second look the small one does; a crop
+    whose detection lies off the read's hips does not confirm it."""
+    from mgt.detect.detector import confidence, detect_people
+
+    image = np.zeros((100, 100, 3), np.uint8)
+    det = _SideViewDetector()
+    people = detect_people(image, det, mirror_check=False, pad_retries=())
+    assert [round(p.second_look, 2) for p in people] == [0.9, 0.85]
+    assert people[0].area() > people[1].area() and confidence(people[0]) == pytest.approx(0.9)
+    plain = detect_people(image, det, mirror_check=False, pad_retries=(), second_look=False)
+    assert plain[0].area() < plain[1].area() and plain[0].second_look == 0.0
+    from dataclasses import replace
+
+    off = replace(people[0], roi=(np.array([50.0, 50.0]), 60.0, 0.0))  # the crop's detection is 48 px off its hips
+    assert det.second_look(image, off) == 0.0
+
+
+def test_a_person_the_detector_misses_beside_a_bystander_comes_in_as_a_candidate():
+    """The detector scores the large person below CANDIDATE_SCORE (only the small one is found); the whole-image
+    read finds them, a second look confirms them, and they come first. Without candidates only the small one is
+    found."""
+    from mgt.detect.detector import detect_people
+
+    image = np.zeros((100, 100, 3), np.uint8)
+    det = _SideViewDetector(big_score=0.1)
+    people = detect_people(image, det, mirror_check=False, pad_retries=())
+    assert len(people) == 2 and people[0].score == 0.0 and people[0].second_look == pytest.approx(0.9)
+    assert people[0].area() > people[1].area()
+    alone = detect_people(image, det, mirror_check=False, pad_retries=(), candidates=False)
+    assert len(alone) == 1 and alone[0].score == pytest.approx(0.8)
+
+
+def test_an_unsure_upright_read_is_taken_before_an_upside_down_one():
+    """A chest-up view from behind: the turned ROI reads the person upside down, the whole image upright but below
+    the pose-presence threshold: the upright read is taken (its confidence saying how unsure), never the turned one;
+    an upright read below WEAK_PRESENCE is not."""
+    from mgt.detect.detector import WEAK_PRESENCE, confidence, detect_people, upside_down
+
+    image = np.zeros((100, 60, 3), np.uint8)
+    people = detect_people(image, _TurnedDetector(True, whole_presence=0.3), max_people=1, mirror_check=False,
+                           pad_retries=())
+    assert len(people) == 1 and not upside_down(people[0]) and people[0].presence == 0.3
+    assert confidence(people[0]) < 0.3  # reported as unsure (the verdict fails it), but upright
+    people = detect_people(image, _TurnedDetector(True, whole_presence=WEAK_PRESENCE - 0.05), max_people=1,
+                           mirror_check=False, pad_retries=())
+    assert len(people) == 1 and upside_down(people[0])
 
 
 def test_a_photo_turned_upside_down_still_gives_its_person(astronaut, detector):
@@ -657,11 +748,11 @@ def test_unseen_legs_stand_under_a_leaning_photographer(detector, body):
 
 def test_people_are_ranked_by_confidence_not_mask_area():
     """A large unsure read (a false positive in a crowd: score 0.51) comes after a smaller sure person; sure people
-    go largest first (a decoy read surer than the photo's subject does not win); reads below MIN_CONFIDENCE are
-    dropped, but a lone unsure read is kept."""
+    go largest first (a decoy read surer than the photo's subject does not win), and so does a person a second look
+    confirmed; reads below MIN_CONFIDENCE are dropped, but a lone unsure read is kept."""
     from dataclasses import replace
 
-    from mgt.detect.detector import MIN_CONFIDENCE, SURE_CONFIDENCE, confidence, rank_people
+    from mgt.detect.detector import MIN_CONFIDENCE, SURE_CONFIDENCE, confidence, credible, rank_people
 
     def blob(rows, cols):
         m = np.zeros((100, 100), np.float32)
@@ -681,6 +772,13 @@ def test_people_are_ranked_by_confidence_not_mask_area():
     assert rank_people([big_unsure, unsure_small]) == [unsure_small, big_unsure]  # unsure: surest first
     whole_image = replace(base, score=0.0, presence=0.9)  # the landmark model's read when the detector found nobody
     assert confidence(whole_image) == pytest.approx(0.45)
+    # the photo's subject seen from the side: unsure on the whole image, confirmed by a crop of their own; larger
+    side_view = replace(big_unsure, score=0.55, presence=1.0, second_look=0.9)
+    assert credible(side_view) and not credible(big_unsure) and not credible(replace(side_view, second_look=0.0))
+    assert rank_people([decoy, side_view]) == [side_view, decoy]
+    assert rank_people([decoy, replace(side_view, second_look=0.0)])[0] is decoy  # not confirmed: after the sure
+    weak_look = replace(side_view, score=0.3, second_look=0.4)  # confirmed, but too unsure: by confidence
+    assert not credible(weak_look) and rank_people([weak_look, decoy]) == [decoy, weak_look]
 
 
 class _FrameShyDetector:

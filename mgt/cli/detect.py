@@ -35,7 +35,8 @@ def _cmd_detect(args: argparse.Namespace) -> int:
           "(sure reads first, largest first among them; --person-index picks one downstream)")
     for k, p in enumerate(people):
         cut = missing_parts(p)
-        print(f"  person {k}: confidence {confidence(p):.2f} (detection score {p.score:.2f}, pose presence "
+        look = f", on a crop of their own {p.second_look:.2f}" if p.second_look > 0 else ""
+        print(f"  person {k}: confidence {confidence(p):.2f} (detection score {p.score:.2f}{look}, pose presence "
               f"{p.presence:.2f}), {p.area()} mask pixels"
               + (f"; cut off or not visible: {', '.join(cut)}" if cut else ""))
     for kind, path in files.items():

@@ -20,6 +20,8 @@ moving the camera):
 * ``decoy``: a second, smaller person (another body of the generator, 1.3-2.2 x further away, up to 3.6 x where a
   nearer one would not fit beside the first) beside the first, overlapping it by under 10 % of its pixels as far as
   the frame allows, partly out of the image at times; the metadata names the first one the intended person;
+* ``crowd``: five to eight other people of the generator side by side across the image, 2.5-4.5 x further away
+  than the first (neighbours overlapping), as behind a press photo's subject; the first is the intended person;
 * ``real_background``: the background is a crop of a real photograph without people (``skimage.data``);
 * ``light``: hard side light, back light, dim light or strongly coloured light (``mgt.render.lighting.varied_sh``).
 
@@ -359,6 +361,33 @@ def _decoy(rng, subject: Subject, camera: Camera):
     return [SceneObject(placed, subject.faces, colors, "decoy")], info
 
 
+def _crowd(rng, subject: Subject, camera: Camera):
+    """Five to eight other people of the generator in a band 2.5-4.5 x further away than the first, side by side
+    across the whole image (neighbours overlapping), all on one floor: the background of a press photo, where a
+    detector may read a "person" out of several."""
+    if subject.make_person is None:
+        raise ValueError("crowd: the subject has no make_person (other people of the generator)")
+    count = int(rng.integers(5, 9))
+    centre_cam = camera.to_camera(0.5 * (subject.vertices.min(0) + subject.vertices.max(0)))[0]
+    ground = float(subject.vertices[:, 2].min())
+    v = camera.K[1, 2] + camera.K[1, 1] * centre_cam[1] / centre_cam[2]
+    main = _person_mask(subject.vertices, subject.faces, camera)
+    objects, people = [], [{"role": "main", "intended": True, "bbox": _bbox(main), "pixels": int(main.sum())}]
+    slots = (np.arange(count) + rng.uniform(0.2, 0.8, count)) / count  # across the image, one person a slot
+    for k, x in enumerate(rng.permutation(slots)):
+        verts, colors, desc = subject.make_person(rng)
+        ratio = float(rng.uniform(2.5, 4.5))
+        target = _back_project(camera, np.array([[x * camera.width, v]]), centre_cam[2] * ratio)[0]
+        own = 0.5 * (verts.min(0) + verts.max(0))
+        shift = np.array([target[0] - own[0], target[1] - own[1], ground - float(verts[:, 2].min())])
+        placed = verts + shift
+        mask = _person_mask(placed, subject.faces, camera)
+        objects.append(SceneObject(placed, subject.faces, colors, f"crowd_{k}"))
+        people.append({"role": f"crowd_{k}", "intended": False, "bbox": _bbox(mask), "pixels": int(mask.sum()),
+                       "depth_ratio": ratio, **desc})
+    return objects, {"intended": "main", "people": people}
+
+
 # ---------------------------------------------------------------------------- registry and plan
 
 CONDITIONS: dict[str, Condition] = {c.name: c for c in (
@@ -379,6 +408,8 @@ CONDITIONS: dict[str, Condition] = {c.name: c for c in (
     Condition("occluder", "a flat box or ellipse in front hides 10-30 % of the person's pixels", scene=_occluder),
     Condition("decoy", "a second, smaller person beside the first (under 10 % overlap); the first is the intended",
               scene=_decoy),
+    Condition("crowd", "five to eight smaller people side by side far behind the first (a press photo's "
+              "background); the first is the intended", scene=_crowd),
     Condition("real_background", "a crop of a real photograph without people (skimage.data) as background",
               look=_real_background),
     Condition("light", "hard side light, back light, dim light or strongly coloured light", look=_light),

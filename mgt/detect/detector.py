@@ -3,9 +3,12 @@
 ``PoseDetector`` holds the two LiteRT interpreters (built once, ~0.1 s); ``detect_people`` finds several people
 with a single-person-per-pass loop: detect on the letter-boxed image, run the landmark model on each new
 detection's ROI, paint the found people out (their masks, dilated, filled with grey) and detect again, until
-nothing new appears or ``max_people`` are found. People come out sure ones first (``rank_people``: detection score
-times pose presence at least ``SURE_CONFIDENCE``, largest first among them), then the unsure ones: a large false
-positive in a crowd (score 0.51) must not outrank the person the photo is of; reads below ``MIN_CONFIDENCE`` are
+nothing new appears or ``max_people`` are found; the landmark model's read of the whole image and the weaker
+detections (down to ``CANDIDATE_SCORE``) join as candidates. With several, each is looked at again on a crop of its
+own (``PoseDetector.second_look``). People come out credible ones first (``rank_people``, ``credible``: a sure
+detection score, or one a second look confirmed), largest first among them, then the others surest first: a large
+false positive in a crowd (score 0.51, never confirmed) must not outrank the person the photo is of, and a
+frontal bystander must not outrank the photo's subject seen from the side; reads below ``MIN_CONFIDENCE`` are
 dropped.
 """
 
@@ -29,11 +32,27 @@ log = logging.getLogger(__name__)
 MIN_DETECTION_SCORE = 0.5
 MIN_PRESENCE = 0.5  # the landmark model's "a pose is in this ROI" probability
 MASK_THRESHOLD = 0.5
+# an upright whole-image read this sure of a pose (below MIN_PRESENCE) is taken where the only other reads are
+# upside down (a chest-up view from behind: upright read at 0.31, the turned ROI's read upside down at 0.58)
+WEAK_PRESENCE = 0.25
 MIN_CONFIDENCE = 0.3  # score x presence below this: dropped (unless it is the only read, see ``rank_people``)
 # sure reads (score x presence at least this) come first, largest first among them: the photo is of its largest
 # sure person. Measured: real people read 0.62-0.97 (the detector's score varies more than their size does: a
 # decoy 0.96 at half the size of the main person's 0.86), the press photo's crowd false positive 0.51
 SURE_CONFIDENCE = 0.75
+# a read ranks among the people by size when its confidence is at least this and its detector score is sure or a
+# second look confirmed it (``credible``); and detections down to CANDIDATE_SCORE are kept as candidates beside the
+# people found. Chosen on the decoy and crowd scenes (docs/experiments.md): the intended person first on 40 / 40
+# decoy, 40 / 40 crowd scenes (37 and 34 before) and every default one
+CREDIBLE_CONFIDENCE = 0.5
+CANDIDATE_SCORE = 0.25
+# the second look (``PoseDetector.second_look``) when several people are found: the detector again on crops centred on
+# each read, their ROI side times these; a detection confirms the read when its hip centre lies within this
+# fraction of the ROI side. Measured on the decoy scenes (docs/experiments.md): the main person seen from the side
+# read 0.53 / 0.55 on the whole image (below SURE_CONFIDENCE, behind a frontal decoy at a quarter of the size) and
+# 0.91 / 0.88 on crops of their own
+SECOND_LOOK_SCALES = (1.0, 1.5)
+SECOND_LOOK_HIP = 0.1
 COVER_THRESHOLD = 0.3  # a pixel this likely a found person's is theirs when looking for the next person
 # The mirror check: the landmarks read from the mirrored image (mapped back) disagree with the direct ones when the
 # median landmark lies further apart than this fraction of the person's landmark-box height (agreeing reads differ
@@ -76,6 +95,10 @@ class Person:
         world: (33, 3) metres, origin between the hips, axes as the image (x right, y down, z away).
         mask: (H, W) float32 person probability in [0, 1] (zero outside the ROI).
         score: detector score; presence: the landmark model's pose-presence probability.
+        second_look: the detector's best score on crops centred on this person that confirms this read (0: not
+            looked, or not confirmed; see ``PoseDetector.second_look``).
+        mirror_gap: how far the mirrored image's read of this person lay from this one (median landmark distance
+            over the taller read's height; None: no mirror check, or nobody there in the mirrored image).
         box: detector box [u_min, v_min, u_max, v_max] in pixels.
         roi: (centre (2,), side, rotation) the landmarks were read from.
     """
@@ -88,6 +111,8 @@ class Person:
     box: np.ndarray
     roi: tuple
     aux: np.ndarray = field(default=None, repr=False)  # (6, 5) auxiliary landmarks (33, 34: next ROI)
+    second_look: float = 0.0  # the detector's score on crops centred on this read (``PoseDetector.second_look``)
+    mirror_gap: float | None = None  # median landmark gap to the mirrored image's read / the read's height
 
     def binary_mask(self, threshold: float = MASK_THRESHOLD) -> np.ndarray:
         """(H, W) bool."""
@@ -165,14 +190,14 @@ class PoseDetector:
         return cv2.warpAffine(image, m, (n, n), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP, borderMode=border,
                               borderValue=(0, 0, 0))
 
-    def detections(self, image: np.ndarray, min_score: float = MIN_DETECTION_SCORE):
-        """Person detections on the whole (letter-boxed) image.
+    def detections(self, image: np.ndarray, min_score: float = MIN_DETECTION_SCORE, roi=None):
+        """Person detections on the whole (letter-boxed) image, or on the square ``roi`` (centre, side, rotation).
 
         Returns:
-            [(box (4,) pixels, keypoints (4, 2) pixels, score)], best first.
+            [(box (4,) pixels, keypoints (4, 2) pixels (hip centre, full-body circle point, ...), score)], best first.
         """
         h, w = image.shape[:2]
-        roi = bp.letterbox_roi(w, h)
+        roi = bp.letterbox_roi(w, h) if roi is None else roi
         crop = self.crop(image, roi, bp.DETECTOR_SIZE)
         x = (crop.astype(np.float32) / 127.5 - 1.0)[None]
         self._det.set_tensor(self._det_in, x)
@@ -205,6 +230,21 @@ class PoseDetector:
         mask = cv2.warpAffine(seg, bp.roi_affine(*roi, n), (w, h), flags=cv2.INTER_LINEAR,
                               borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         return lms, world, mask, presence
+
+    def second_look(self, image: np.ndarray, person: Person, scales=SECOND_LOOK_SCALES) -> float:
+        """The detector's best score on upright square crops centred on ``person``'s ROI (its side times each of
+        ``scales``) among the detections that confirm this read: their hip centre within ``SECOND_LOOK_HIP`` of the
+        ROI side from the read's hips. A person seen from the side or far off in a wide shot scores low on the whole
+        image and high on a crop of their own; a read that no detection on its own crop confirms gets 0."""
+        centre, side, _ = person.roi
+        hips = person.landmarks[23:25, :2].mean(0)
+        best = 0.0
+        for scale in scales:
+            for _box, kps, score in self.detections(image, 0.1, roi=(np.asarray(centre, np.float64),
+                                                                     float(side) * float(scale), 0.0)):
+                if float(np.linalg.norm(kps[0] - hips)) <= SECOND_LOOK_HIP * float(side):
+                    best = max(best, float(score))
+        return best
 
     def person(self, image: np.ndarray, roi, score: float = 1.0, box=None,
                min_presence: float = MIN_PRESENCE) -> Person:
@@ -292,11 +332,12 @@ def mirror_checked(person: Person, mirrored: list[Person]) -> tuple[Person, bool
         return person, False  # nobody there in the mirrored read
     height = max(float(np.ptp(person.landmarks[:, 1])), float(np.ptp(q.landmarks[:, 1])), 1.0)
     gap = float(np.median(np.linalg.norm(q.landmarks[:, :2] - person.landmarks[:, :2], axis=1)))
+    rel = gap / height
     if gap <= MIRROR_DISAGREE * height:
-        return fuse(person, q), False
+        return replace(fuse(person, q), mirror_gap=rel), False
     if float(q.landmarks[:, 3].mean()) <= float(person.landmarks[:, 3].mean()):
-        return person, False
-    return replace(q, score=person.score), True
+        return replace(person, mirror_gap=rel), False
+    return replace(q, score=person.score, mirror_gap=rel), True
 
 
 def shifted(person: Person, offset: int, height: int, width: int) -> Person:
@@ -366,7 +407,8 @@ def pick_person(people: list, index: int | None, name: str = "image", hint: str 
 def detect_people(image, detector: PoseDetector | None = None, max_people: int = 4,
                   min_score: float = MIN_DETECTION_SCORE, min_presence: float = MIN_PRESENCE,
                   whole_image: bool = True, name: str = "image", mirror_check: bool = True,
-                  pad_retries: tuple = PAD_RETRIES) -> list[Person]:
+                  pad_retries: tuple = PAD_RETRIES, second_look: bool = True,
+                  candidates: bool = True) -> list[Person]:
     """Every person in ``image``, surest first (``rank_people``).
 
     Args:
@@ -374,15 +416,21 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
         detector: a loaded ``PoseDetector`` (default: a new one).
         max_people: stop after this many.
         min_score: detector score threshold; min_presence: landmark pose-presence threshold.
-        whole_image: when the detector finds nobody, try the landmark model on the whole image (score 0).
+        whole_image: when the detector finds nobody, read the landmark model on the whole image (score 0); with
+            ``candidates``, that read is also one more candidate beside the people found.
         name: how errors refer to the image (e.g. its path).
         mirror_check: detect again in the mirrored image and check every person against it
             (``mirror_checked``; the detection work runs twice): fixes left-right confusions, and averages the two
             reads where they agree.
         pad_retries: when nobody is found, look again in the image inside a black border of each of these
             fractions of its longer side, in turn, until someone is found (``PAD_RETRIES``: people cut by the frame).
+        second_look: when several people are found, look at each again on a crop of their own
+            (``PoseDetector.second_look``; two detector runs a person): their confidence takes the better score.
+        candidates: beside the people found, keep the whole-image read and the detections down to
+            ``CANDIDATE_SCORE`` (with the found painted out) as candidates; they rank last unless a second look
+            confirms them. The mirrored image's pass looks for candidates only where one was kept.
     Returns:
-        list of ``Person`` (possibly empty).
+        list of ``Person``, at most ``max_people`` (possibly empty).
     """
     image = as_rgb_image(image, name)
     if int(max_people) < 1:
@@ -390,6 +438,7 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
     detector = detector or PoseDetector()
     people: list[Person] = []
     turned: list[Person] = []  # upside-down reads of turned ROIs: used only where nothing else finds the person
+    weak = None  # an upright whole-image read below min_presence: taken before a turned one
     work = image
     for _ in range(int(max_people)):
         added = False
@@ -413,19 +462,37 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
             break
         work = _paint_out(image, people)
     h, w = image.shape[:2]
-    if not people and whole_image:
+    if whole_image and (candidates or not people):
         # the detector keys on the face: a person seen from behind, crouched or with the head down can be missed;
         # the landmark model on the whole image (its second pass re-crops on the person) finds them when the
-        # photo holds one person (9 of the 10 misses of 200 test renders; docs/experiments.md)
+        # photo holds one person (9 of the 10 misses of 200 test renders; docs/experiments.md), and, beside people
+        # found, the photo's subject seen from the side behind a frontal bystander (a decoy or crowd scene)
         person = detector.person(image, bp.letterbox_roi(w, h), score=0.0, min_presence=min_presence)
-        if person.presence >= min_presence and person.area() > 0:
+        new = person.area() > 0 and not _is_known(person.landmarks[23:25, :2].mean(0), people)
+        if new and person.presence >= min_presence and (not people or not upside_down(person)):
             people.append(person)
+        elif new and not people and person.presence >= WEAK_PRESENCE and not upside_down(person):
+            weak = person
+    if people and candidates:
+        # detections below min_score, once the people found are painted out: kept as candidates, ranked last
+        # unless a look at a crop of their own confirms them (``rank_people``)
+        work = _paint_out(image, people)
+        for box, kps, score in detector.detections(work, CANDIDATE_SCORE):
+            if len(people) >= 2 * max_people:
+                break
+            if score >= min_score or _is_known(kps[0], people):
+                continue
+            person = detector.person(image, bp.roi_from_points(kps[0], kps[1]), score=score, box=box,
+                                     min_presence=min_presence)
+            if (person.presence >= min_presence and person.area() > 0 and not upside_down(person)
+                    and not _is_known(person.landmarks[23:25, :2].mean(0), people)):
+                people.append(person)
     for frac in pad_retries if not people else ():
         pad = max(int(round(float(frac) * max(h, w))), 1)
         framed = np.ascontiguousarray(np.pad(image, ((pad, pad), (pad, pad), (0, 0))))
         found = detect_people(framed, detector, max_people=max_people, min_score=min_score,
                               min_presence=min_presence, whole_image=whole_image, name=name, mirror_check=False,
-                              pad_retries=())
+                              pad_retries=(), second_look=False)
         for q in (shifted(q, pad, h, w) for q in found):
             if q.area() == 0:
                 continue
@@ -435,6 +502,11 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
         if people:
             log.debug("found %d person(s) inside a %d px border", len(people), pad)
             break
+    if not people and turned and weak is not None:
+        # an upright whole-image read the model is unsure of beats an upside-down one (a chest-up back view came
+        # out turned 151 deg); its confidence says how unsure it is
+        log.debug("an unsure upright read (presence %.2f) taken before an upside-down one", weak.presence)
+        people, turned = [weak], []
     for person in turned:  # e.g. a photo turned upside down, or a handstand: nothing but the turned read sees them
         if len(people) < max_people and not _is_known(person.landmarks[23:25, :2].mean(0), people):
             people.append(person)
@@ -442,27 +514,41 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
         w = image.shape[1]
         mirrored = detect_people(np.ascontiguousarray(image[:, ::-1]), detector, max_people=max_people,
                                  min_score=min_score, min_presence=min_presence, whole_image=whole_image, name=name,
-                                 mirror_check=False, pad_retries=pad_retries)
+                                 mirror_check=False, pad_retries=pad_retries, second_look=False,
+                                 candidates=candidates and any(p.score < min_score for p in people))
         people = [mirror_checked(p, [unmirror(m, w) for m in mirrored])[0] for p in people]
-    return rank_people(people)
+    if second_look and len(people) > 1:  # who comes first matters only among several
+        people = [replace(p, second_look=detector.second_look(image, p)) for p in people]
+    return rank_people(people)[:max_people]
 
 
 def confidence(person: Person) -> float:
-    """How sure the detection is, in [0, 1]: detector score times pose presence. The whole-image read (score 0:
-    the detector found nobody, the landmark model found a pose) counts half its presence."""
-    return float((person.score if person.score > 0 else 0.5) * person.presence)
+    """How sure the detection is, in [0, 1]: detector score (the better of the whole image's and, where it was
+    taken, the second look's) times pose presence. The whole-image read (score 0: the detector found nobody, the
+    landmark model found a pose) counts half its presence unless a second look confirms it."""
+    score = max(float(person.score), float(person.second_look))
+    return float((score if score > 0 else 0.5) * person.presence)
+
+
+def credible(person: Person, sure: float = SURE_CONFIDENCE, level: float = CREDIBLE_CONFIDENCE) -> bool:
+    """Whether a read counts as a person in its own right when people are ranked: confidence at least ``level``,
+    and either a sure detector score on the whole image or a second look that confirmed it. (Reads from several
+    people or from a background blob - large masks at scores 0.3-0.6 on the decoy and crowd scenes, a press photo's
+    crowd at 0.51 - were never confirmed by a crop of their own.)"""
+    return confidence(person) >= level and (person.score >= sure or person.second_look > 0)
 
 
 def rank_people(people: list[Person], min_confidence: float = MIN_CONFIDENCE,
                 sure: float = SURE_CONFIDENCE) -> list[Person]:
-    """``people`` in the order a photo's subject is looked for: the sure reads (``confidence`` >= ``sure``)
-    largest first, then the unsure ones surest first (a large false positive in a crowd never outranks a sure
-    person; of two sure people the larger is the photo's subject). Reads below ``min_confidence`` are dropped,
-    except that the first always stays (a lone unsure read is reported as such, not hidden)."""
+    """``people`` in the order a photo's subject is looked for: the credible reads (``credible``: a sure detector
+    score, or a second look that confirmed them) largest first, then the others surest first (a large false
+    positive in a crowd never outranks a person; of two people the larger is the photo's subject, however frontal
+    the smaller one stands). Reads below ``min_confidence`` are dropped, except that the first always stays (a lone
+    unsure read is reported as such, not hidden)."""
     if not people:
         return []
     conf = [confidence(p) for p in people]
-    keys = [(0, -p.area()) if c >= sure else (1, -c) for p, c in zip(people, conf, strict=True)]
+    keys = [(0, -p.area()) if credible(p, sure) else (1, -c) for p, c in zip(people, conf, strict=True)]
     order = sorted(range(len(people)), key=lambda k: keys[k])
     return [people[order[0]]] + [people[k] for k in order[1:] if conf[k] >= min_confidence]
 

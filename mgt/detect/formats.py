@@ -155,7 +155,8 @@ def people_json(people: list, width: int, height: int, mask_names: list[str] | N
         landmarks.append([{"x": _r((u + 0.5) / width), "y": _r((v + 0.5) / height), "z": _r(z / width),
                            "visibility": _r(c, 4), "model_visibility": _r(vis, 4), "presence": _r(pres, 4)}
                           for (u, v, z, vis, pres), c in zip(lm, conf, strict=True)])
-        meta.append({"score": _r(p.score, 4), "presence": _r(p.presence, 4), "confidence": _r(confidence(p), 4),
+        meta.append({"score": _r(p.score, 4), "second_look": _r(p.second_look, 4), "presence": _r(p.presence, 4),
+                     "confidence": _r(confidence(p), 4),
                      "box": [_r(b, 1) for b in p.box], "mask_area_px": p.area(),
                      "cut_off": missing_parts(p),
                      "world_landmarks": [[_r(c, 4) for c in xyz] for xyz in p.world],

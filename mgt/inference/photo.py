@@ -162,7 +162,8 @@ def photo_body(body_model, image: np.ndarray, people: list, camera=None, person_
     t_fit_body = time.perf_counter() - t0
     report = {
         "people_found": len(people), "person_index": k, "detection_score": person.score,
-        "pose_presence": person.presence, "detection_confidence": confidence(person),
+        "second_look": person.second_look, "mirror_gap": person.mirror_gap, "pose_presence": person.presence,
+        "detection_confidence": confidence(person),
         "cut_off": missing_parts(person), "mask_area_px": int(m.sum()), "person_size_px": _person_size(kp, m),
         "mask_source": "given" if mask is not None else "detected",
         "keypoint_source": "given" if keypoints is not None else "detected",
