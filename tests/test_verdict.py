@@ -62,3 +62,19 @@ def test_torso_direction_by_hand():
     waist_up[0] = [100, 60, 1.0]
     np.testing.assert_allclose(torso_direction(waist_up), [0.0, -1.0])
     assert torso_direction(np.zeros((17, 3))) is None and turn_deg(None, [0, 1]) is None
+
+
+def test_landmarks_off_the_mask_by_hand():
+    """The share of the body's landmarks in view (11-32) that lie off the person's mask; those outside the image
+    are not counted, and with none in view there is no figure."""
+    from mgt.inference.photo import landmarks_off_mask
+
+    mask = np.zeros((10, 10), bool)
+    mask[2:8, 2:8] = True
+    lm = np.full((33, 2), 5.0)
+    lm[11:15] = 0.0  # four in view, off the mask (hidden behind something)
+    lm[15] = 20.0  # out of the image: not counted
+    lm[0:11] = 0.0  # the face is not counted
+    assert landmarks_off_mask(lm, mask) == pytest.approx(4 / 21)
+    assert landmarks_off_mask(np.full((33, 2), 5.0), mask) == 0.0
+    assert landmarks_off_mask(np.full((33, 2), -3.0), mask) is None

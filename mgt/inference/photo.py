@@ -165,6 +165,7 @@ def photo_body(body_model, image: np.ndarray, people: list, camera=None, person_
         "second_look": person.second_look, "mirror_gap": person.mirror_gap, "pose_presence": person.presence,
         "detection_confidence": confidence(person),
         "cut_off": missing_parts(person), "mask_area_px": int(m.sum()), "person_size_px": _person_size(kp, m),
+        "landmarks_off_mask": landmarks_off_mask(person.landmarks, m),
         "mask_source": "given" if mask is not None else "detected",
         "keypoint_source": "given" if keypoints is not None else "detected",
         "body_fit": {"keypoints_used": info.get("keypoints_used"), "reprojection_px": info.get("reprojection_px"),
@@ -226,6 +227,19 @@ def _person_size(keypoints: np.ndarray, mask: np.ndarray) -> float:
     if len(rows):
         sizes.append(float(np.hypot(np.ptp(rows), np.ptp(cols))))
     return max(max(sizes), 1.0)
+
+
+def landmarks_off_mask(landmarks: np.ndarray, mask: np.ndarray) -> float | None:
+    """The share of the body's landmarks (BlazePose 11-32: shoulders to feet) inside the image that lie off the
+    person's mask: the landmark model puts joints where the body is, the mask shows what is seen, so a share well
+    above zero means something hides the person (an occluder: 0.14-0.23 on the occluded renders that came out
+    badly, 0-0.09 on the others). ``landmarks`` (33, >= 2) pixels, ``mask`` (H, W) bool; None when none is in view."""
+    h, w = mask.shape
+    uv = np.round(np.asarray(landmarks, np.float64)[11:33, :2]).astype(np.int64)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+    if not inside.any():
+        return None
+    return float(np.mean(~mask[uv[inside, 1], uv[inside, 0]]))
 
 
 def photo_fit_config():
