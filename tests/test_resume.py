@@ -215,7 +215,8 @@ def test_stopped_at_three_frames_then_resumed_equals_uninterrupted(sig, mode, cl
     assert main(_args(clip, out, mode == "photo")) == 0
     assert f"{FRAMES} frames ({FRAMES} from an earlier run)" in capsys.readouterr().out
     assert any(warm), "no warm-start state was saved: the fit was never accepted"
-    assert json.loads((out / "report.json").read_text())["fit"]["frames"] == FRAMES  # the stopped runs' counted too
+    fit = json.loads((out / "report.json").read_text())["fit"]
+    assert fit["frames"] == FRAMES and sum(fit["verdicts"].values()) == FRAMES  # the stopped runs' counted too
     _assert_same(_outputs(out), baselines)
     assert mode != "photo" or _detect_files(out) == detect
     assert not (out / ".partial").exists() and not _leftovers(out)

@@ -215,6 +215,9 @@ def test_video_frames_are_fitted_to_their_masks_with_warm_start(recon, clip, tin
     cfg = ImageFitConfig(translation_iters=10, shape_iters=(10, 10))
     rep = _run(recon, clip, tmp_path / "o", overlay=False, masks=masks, fit_cfg=cfg)
     assert rep["fit"]["frames"] == FRAMES and rep["fit"]["iou_after_mean"] >= rep["fit"]["iou_before_mean"]
+    counts, flagged = rep["fit"]["verdicts"], rep["fit"]["flagged_frames"]  # every frame judged, as an image is
+    assert sum(counts.values()) == FRAMES and len(flagged) == counts["doubtful"] + counts["failed"]
+    assert all(f["verdict"] in ("doubtful", "failed") and f["reasons"] for f in flagged)
     plain = np.load(tmp_path / "o" / "vertices.npz")["vertices"]
     assert plain.shape == (FRAMES, recon.body_model.n_vertices, 3) and np.isfinite(plain).all()
     (masks / "m004.png").unlink()
@@ -263,3 +266,24 @@ def test_texture_writes_one_textured_sequence_of_the_same_frames(recon, clip, tm
     d, _ = cKDTree(data["vertices"][2]).query(got["frames"][2])
     assert d.max() < 1e-5
     assert rep["files"]["textured_glb"].endswith("sequence_textured.glb") and rep["texture"] is not None
+
+
+def test_each_fitted_frame_gets_a_verdict_and_the_flagged_ones_are_named(capsys):
+    """A frame whose fitted mesh misses its mask is failed, one that matches is ok; the CLI warns with the first
+    flagged frame's reasons."""
+    from mgt.cli.infer import _warn_frames
+    from mgt.inference.video import _judge_frame, _new_fit_report
+
+    rep = _new_fit_report()
+    _judge_frame(rep, 0, {"accepted": True, "iou_before": 0.8, "iou_after": 0.95, "checks": {}})
+    _judge_frame(rep, 1, {"accepted": True, "iou_before": 0.3, "iou_after": 0.2, "checks": {}})
+    older = {"frames": 0}  # a progress file of an older version: no verdicts yet
+    _judge_frame(older, 7, {"accepted": True, "iou_before": 0.8, "iou_after": 0.6, "checks": {}})
+    assert rep["verdicts"] == {"ok": 1, "doubtful": 0, "failed": 1} and older["verdicts"]["doubtful"] == 1
+    assert rep["flagged"][0][:2] == [1, "failed"] and "IoU 0.20" in rep["flagged"][0][2][0]
+    _warn_frames({"verdicts": rep["verdicts"], "flagged_frames": [{"frame": 1, "verdict": "failed",
+                                                                   "reasons": rep["flagged"][0][2]}]})
+    err = capsys.readouterr().err
+    assert "1 frame(s) FAILED and 0 DOUBTFUL of 2 fitted" in err and "frame 1: the mesh's outline" in err
+    _warn_frames({"verdicts": {"ok": 2, "doubtful": 0, "failed": 0}, "flagged_frames": []})
+    assert capsys.readouterr().err == ""

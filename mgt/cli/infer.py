@@ -260,7 +260,19 @@ def _video(args: argparse.Namespace, smooth, recon=None) -> dict:
           f"{rep['frames_per_s']:.2f} frames/s; outputs written in {rep['write_seconds']:.1f} s")
     for kind, path in rep["files"].items():
         print(f"wrote {kind:4s} {path}")
+    _warn_frames(rep.get("fit") or {})
     return rep
+
+
+def _warn_frames(fit: dict) -> None:
+    """A warning naming the video's doubtful and failed frames (their verdicts are in report.json)."""
+    counts, flagged = fit.get("verdicts") or {}, fit.get("flagged_frames") or []
+    if not flagged:
+        return
+    first = flagged[0]
+    print(f"warning: {counts.get('failed', 0)} frame(s) FAILED and {counts.get('doubtful', 0)} DOUBTFUL of "
+          f"{sum(counts.values())} fitted (report.json, fit.flagged_frames); e.g. frame {first['frame']}: "
+          + "; ".join(first["reasons"]), file=sys.stderr)
 
 
 def add_parsers(sub) -> None:

@@ -333,7 +333,24 @@ def _read_progress(state_path: Path, job: dict) -> dict:
 
 
 def _new_fit_report() -> dict:
-    return {"frames": 0, "accepted": 0, "iou_before": [], "iou_after": []}
+    return {"frames": 0, "accepted": 0, "iou_before": [], "iou_after": [], "verdicts": _verdict_counts(),
+            "flagged": []}
+
+
+def _verdict_counts() -> dict:
+    return {"ok": 0, "doubtful": 0, "failed": 0}
+
+
+def _judge_frame(fit_report: dict, frame: int, info: dict) -> None:
+    """Count frame ``frame``'s verdict (``mgt.inference.verdict``, from its fit report ``info``) into
+    ``fit_report``; a doubtful or failed one is listed with its reasons ([frame, verdict, reasons])."""
+    from mgt.inference.verdict import figures_of, judge
+
+    v = judge(figures_of(None, info))
+    counts = fit_report.setdefault("verdicts", _verdict_counts())  # a progress file of an older version has none
+    counts[v["verdict"]] += 1
+    if v["verdict"] != "ok":
+        fit_report.setdefault("flagged", []).append([int(frame), v["verdict"], v["reasons"]])
 
 
 def _run_video(recon, video: Path, bodies: Path, out_dir: Path, camera, batch: int, ply: bool, smooth, overlay: bool,
@@ -442,6 +459,7 @@ def _run_video(recon, video: Path, bodies: Path, out_dir: Path, camera, batch: i
                         fit_report["accepted"] += int(bool(info.get("accepted")))
                         fit_report["iou_before"].append(info.get("iou_before"))
                         fit_report["iou_after"].append(info.get("iou_after"))
+                        _judge_frame(fit_report, k + j, info)
                 timing["fit"] += time.perf_counter() - t2
             else:
                 per_frame["fit"] += [0.0] * len(results)
@@ -486,7 +504,11 @@ def _run_video(recon, video: Path, bodies: Path, out_dir: Path, camera, batch: i
                     if a is not None and b is not None]
             report["fit"] = {"frames": fit_report["frames"], "accepted": fit_report["accepted"],
                              "iou_before_mean": float(np.mean([a for a, _ in ious])) if ious else None,
-                             "iou_after_mean": float(np.mean([b for _, b in ious])) if ious else None}
+                             "iou_after_mean": float(np.mean([b for _, b in ious])) if ious else None,
+                             # frames judged in an older version's run before a resume are not counted
+                             "verdicts": fit_report.get("verdicts"),
+                             "flagged_frames": [{"frame": f, "verdict": v, "reasons": r}
+                                                for f, v, r in fit_report.get("flagged", [])]}
         report.update({"frames": n_frames, "resumed_from": done, "fps_video": fps,
                        "reconstruct_seconds": t_frames, "frames_per_s": (n_frames - done) / max(t_frames, 1e-9),
                        "seconds_per_frame": {k: v / max(1, n_frames - done) for k, v in timing.items()},
