@@ -42,8 +42,8 @@ MIN_CONFIDENCE = 0.3  # score x presence below this: dropped (unless it is the o
 SURE_CONFIDENCE = 0.75
 # a read ranks among the people by size when its confidence is at least this and its detector score is sure or a
 # second look confirmed it (``credible``); and detections down to CANDIDATE_SCORE are kept as candidates beside the
-# people found. Chosen on the decoy and crowd scenes (docs/experiments.md): the intended person first on 40 / 40
-# decoy, 40 / 40 crowd scenes (37 and 34 before) and every default one
+# people found. Chosen on the decoy and crowd scenes (docs/experiments.md): the photo chain reconstructs the intended
+# person on 40 / 40 decoy and 40 / 40 crowd scenes (37 and, read by the detector alone, 34 before)
 CREDIBLE_CONFIDENCE = 0.5
 CANDIDATE_SCORE = 0.25
 # the second look (``PoseDetector.second_look``) when several people are found: the detector again on crops centred on
