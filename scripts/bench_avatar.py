@@ -1,7 +1,7 @@
 """Benchmark of the rigged avatar (prints figures; not a test): rig quality on generated pairs, and time per image.
 
 Usage: python scripts/bench_avatar.py [--pairs 50] [--seed 0] [--repeats 3] [--no-timing] [--clip]
-       [--weights JSON]
+       [--weights JSON] [--rig JSON]
 
 Rig quality: each pair is one generated person (``sample_phenotype``) and outfit (``sample_outfit``, garments from
 ``mgt.data.clothing``) in two poses (``sample_pose``). The avatar is rigged from the ground-truth clothed mesh of
@@ -68,7 +68,7 @@ def _gap(v: np.ndarray, seam: np.ndarray) -> float:
     return float(np.linalg.norm(v[seam[:, 0]] - v[seam[:, 1]], axis=1).max()) if len(seam) else 0.0
 
 
-def rig_quality(body, pairs: int, seed: int, weight_cfg: dict | None = None) -> None:
+def rig_quality(body, pairs: int, seed: int, weight_cfg: dict | None = None, rig_cfg: dict | None = None) -> None:
     from mgt.data.clothing import outfit_offsets, sample_outfit
     from mgt.data.phenotypes import sample_phenotype
     from mgt.data.poses import sample_pose
@@ -89,7 +89,7 @@ def rig_quality(body, pairs: int, seed: int, weight_cfg: dict | None = None) -> 
                 meshes.append((body.pose(p, rest_offsets=torch.as_tensor(offsets))[0].numpy(),
                                body.pose(p)[0].numpy()))
         p.bone_rotations = torch.as_tensor(poses[0][None])
-        av = build_avatar(body, p, meshes[0][0], body_vertices=meshes[0][1], weight_cfg=weight_cfg)
+        av = build_avatar(body, p, meshes[0][0], body_vertices=meshes[0][1], weight_cfg=weight_cfg, rig_cfg=rig_cfg)
         rest, posed2 = bone_poses(body, ph, poses[1])
         s2 = posed2 @ rigid_inverse(rest)
         ours = skin(av.rest_vertices, av.joints, av.weights, s2)
@@ -117,7 +117,7 @@ def rig_quality(body, pairs: int, seed: int, weight_cfg: dict | None = None) -> 
               f"({100 * a[skirts, 7].mean():.1f} cm)")
 
 
-def timing(body, repeats: int) -> None:
+def timing(body, repeats: int, rig_cfg: dict | None = None) -> None:
     from mgt.render.camera import Camera
 
     p = body.default_params()
@@ -125,12 +125,12 @@ def timing(body, repeats: int) -> None:
         v = body.pose(p)[0].numpy()
     cam = Camera.look_at(eye=[0.0, -3.0, 0.0], target=[0.0, 0.0, 0.0], fov_deg=40, width=768, height=1024)
     img = np.random.default_rng(0).integers(0, 255, (1024, 768, 3), dtype=np.uint8)
-    build_avatar(body, p, v, camera=cam, image=img)  # first call: the UV layout and caches
+    build_avatar(body, p, v, camera=cam, image=img, rig_cfg=rig_cfg)  # first call: the UV layout and caches
     best = None
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(repeats):
             t0 = time.perf_counter()
-            av = build_avatar(body, p, v, camera=cam, image=img)
+            av = build_avatar(body, p, v, camera=cam, image=img, rig_cfg=rig_cfg)
             t1 = time.perf_counter()
             save_avatar(av, tmp)
             t2 = time.perf_counter()
@@ -193,18 +193,21 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--weights", default=None, help='clothing_weights settings as JSON, e.g. \'{"radius_m": 0.05}\'')
+    ap.add_argument("--rig", default=None, help='build_avatar rig_cfg as JSON (over mgt.avatar.build.RIG_CFG), e.g. '
+                    '\'{"merge": false, "seam_floor": 0}\' for session 20\'s weights')
     ap.add_argument("--no-timing", action="store_true")
     ap.add_argument("--clip", action="store_true", help="also time one texture for a clip (mgt.avatar.clip_texture)")
     args = ap.parse_args()
-    body = get_body_model("anny")
-    if not args.no_timing:
-        timing(body, args.repeats)
-    if args.clip:
-        clip_timing(body)
     import json
 
+    body = get_body_model("anny")
+    rig_cfg = json.loads(args.rig) if args.rig else None
+    if not args.no_timing:
+        timing(body, args.repeats, rig_cfg)
+    if args.clip:
+        clip_timing(body)
     if args.pairs > 0:
-        rig_quality(body, args.pairs, args.seed, json.loads(args.weights) if args.weights else None)
+        rig_quality(body, args.pairs, args.seed, json.loads(args.weights) if args.weights else None, rig_cfg)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 """Acceptance figures of the avatar from the network's reconstructions (prints figures; not a test).
 
 Usage: python scripts/eval_avatar.py [--pairs 50] [--samples 20] [--start 0] [--seed 0] [--no-rig] [--no-texture]
-       [--shading MODE[:ORDER[:LO:HI]] ...] [--front-back] [--fill-facing C ...]
+       [--shading MODE[:ORDER[:LO:HI]] ...] [--front-back] [--fill-facing C ...] [--rig JSON]
 
 Rig accuracy (``--pairs``): pair ``k`` is sample ``k`` of the generator's split ``avatar_pairs``
 (``mgt.data.generate.synthesize``, default settings: a person, outfit, pose, camera, body estimate and render) and
@@ -141,7 +141,7 @@ def _p2s(pred: np.ndarray, gt: np.ndarray, faces: np.ndarray, seed: int) -> floa
     return surface_distances(pred, gt, faces, count=10_000, seed=seed)[0]
 
 
-def rig_accuracy(body, rec, cfg: GenerateConfig, pairs: int, seed: int) -> None:
+def rig_accuracy(body, rec, cfg: GenerateConfig, pairs: int, seed: int, rig_cfg: dict | None = None) -> None:
     rows, centred = [], []
     t_start = time.perf_counter()
     for k in range(pairs):
@@ -155,7 +155,7 @@ def rig_accuracy(body, rec, cfg: GenerateConfig, pairs: int, seed: int) -> None:
                                fit=False)
         av = build_avatar(body, _params(arrays, "est_"), out1.vertices,
                           body_vertices=arrays["est_body_vertices"].astype(np.float64), camera=cam1,
-                          image=arrays["image"], mask=arrays["mask"].astype(bool))
+                          image=arrays["image"], mask=arrays["mask"].astype(bool), rig_cfg=rig_cfg)
         gt2 = second["clothed"]
         net = _p2s(out2.vertices, gt2, body.faces, seed + k)
         a_gt = _p2s(_pose_avatar(body, av, second["gt"]), gt2, body.faces, seed + k)
@@ -401,6 +401,8 @@ def main() -> None:
                     "each MODE[:K[:LO:HI]] (MODE delight or relight) and compare")
     ap.add_argument("--start", type=int, default=0, help="first test sample of the texture figures")
     ap.add_argument("--no-texture", action="store_true")
+    ap.add_argument("--rig", default=None, help="the rig figures with build_avatar(rig_cfg=JSON), e.g. "
+                    "'{\"merge\": false, \"seam_floor\": 0}' for session 20's weights")
     args = ap.parse_args()
     from mgt.inference.api import Reconstructor
 
@@ -424,7 +426,9 @@ def main() -> None:
             variants[spec] = kw
         texture_quality(body, rec, cfg, args.samples, args.seed, variants, args.start)
     if not args.no_rig and args.pairs > 0:
-        rig_accuracy(body, rec, cfg, args.pairs, args.seed)
+        import json
+
+        rig_accuracy(body, rec, cfg, args.pairs, args.seed, json.loads(args.rig) if args.rig else None)
 
 
 if __name__ == "__main__":

@@ -6,10 +6,17 @@ import torch
 
 from mgt.avatar.rig import Rig, body_rig, rigid_inverse
 from mgt.avatar.rigged import Animation, Skin, read_rigged_glb, write_rigged_glb
-from mgt.avatar.skinning import blend, skin, unskin
+from mgt.avatar.skinning import blend, skin, unskin, unskin_dense
 from mgt.avatar.texture import push_pull, sample_texture, texel_surface
 from mgt.avatar.uv import split_seams, template_corner_uvs
-from mgt.avatar.weights import clothing_weights, dense_weights, mobility, top_influences
+from mgt.avatar.weights import (
+    clothing_weights,
+    dense_weights,
+    merge_influences,
+    mobility,
+    seam_vertices,
+    top_influences,
+)
 
 
 def _rot_z(deg):
@@ -42,6 +49,7 @@ def test_two_bone_chain_by_hand():
     np.testing.assert_allclose(out, [[-1.0, 1.0, 0.0], [-0.5, 1.5, 0.0], [0.0, 0.5, 0.0]], atol=1e-12)
     np.testing.assert_allclose(unskin(out, joints, weights, s), v, atol=1e-12)
     np.testing.assert_allclose(blend(joints, weights, s)[0], s[1])
+    np.testing.assert_allclose(unskin_dense(out, dense_weights(joints, weights, 2), s), v, atol=1e-12)
 
 
 def test_unskin_rejects_singular_blends():
@@ -135,6 +143,88 @@ def test_min_mobility_smooths_skin_tight_weights():
         clothing_weights(w, v, v, f, min_mobility=1.5)
 
 
+def test_clothing_weights_per_vertex_floor_matches_the_full_solve():
+    """A per-vertex floor: the rows without mobility keep their weights exactly; the others equal a dense solve of
+    the whole system ``(I + tau diag(a) (I - D^-1 A)) W = W0`` (the function solves the mobile rows only)."""
+    from mesh_ops.topology import unique_edges
+
+    v, f, _ = _two_tubes(gap=0.01)
+    left = v[:, 0] < 0
+    v, f = v[left], f[(f < left.sum()).all(1)]
+    w = np.where(v[:, 2:3] < 0.2, [[1.0, 0.0]], [[0.0, 1.0]])
+    floor = np.where(np.abs(v[:, 2] - 0.2) < 0.05, 0.3, 0.0)  # a band across the step only
+    out = clothing_weights(w, v, v, f, min_mobility=floor)
+    np.testing.assert_array_equal(out[floor == 0], w[floor == 0])
+    assert np.abs(out[floor > 0] - w[floor > 0]).max() > 0.1  # the band is smoothed
+    e = unique_edges(f)
+    length = np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1)
+    adj = np.zeros((len(v), len(v)))
+    adj[e[:, 0], e[:, 1]] = adj[e[:, 1], e[:, 0]] = np.exp(-(length / (2.0 * length.mean())) ** 2)
+    lap = np.eye(len(v)) - adj / adj.sum(1, keepdims=True)
+    want = np.linalg.solve(np.eye(len(v)) + 50.0 * np.diag(floor) @ lap, w)
+    np.testing.assert_allclose(out, want, atol=1e-12)
+    with pytest.raises(ValueError, match="min_mobility"):
+        clothing_weights(w, v, v, f, min_mobility=np.zeros(3))
+
+
+def test_merge_influences_by_hand():
+    """Five bones on one vertex: bone 3 moves exactly like bone 0 (a pelvis and the spine), bone 2 like bone 1 (a
+    twist bone and its limb). Merging keeps the skinned vertex exactly in every pose where they move alike, where
+    the 4 largest, renormalised, move it; a vertex with at most 4 influences keeps them exactly."""
+    poses = []
+    for p in range(4):  # the stress poses, and a pose (the last) the merge is not judged in
+        still = np.eye(4)
+        limb = _translate(0.0, 0.5, 0.0) @ _rot_z(25.0 * (p + 1)) @ _translate(0.0, -0.5, 0.0)
+        other = _translate(0.05 * (p + 1), 0.0, 0.1 * p)
+        poses.append(np.stack([still, limb, limb, still, other]))
+    poses = np.stack(poses)  # (4, 5, 4, 4)
+    w = np.array([[0.3, 0.25, 0.2, 0.1, 0.15], [0.5, 0.5, 0.0, 0.0, 0.0]])
+    rest = np.array([[0.2, 1.0, 0.1], [0.0, 0.3, 0.0]])
+    j, k = merge_influences(w, rest, poses[:3])
+    assert j.shape == (2, 4) and np.all((k > 0).sum(1) <= 4) and np.allclose(k.sum(1), 1.0) and np.all(k >= 0)
+    dense = dense_weights(j, k, 5)
+    assert np.isclose(dense[0, 0] + dense[0, 3], 0.4) and np.isclose(dense[0, 1] + dense[0, 2], 0.45)
+    np.testing.assert_allclose(dense[0, 4], 0.15)  # the bone that moves on its own keeps its weight
+    np.testing.assert_allclose(dense[1], w[1])
+    jt, kt = top_influences(w)
+    all_j = np.tile(np.arange(5), (2, 1))
+    for s in poses:
+        want = skin(rest, all_j, w, s)
+        np.testing.assert_allclose(skin(rest, j, k, s), want, atol=1e-12)
+    assert np.linalg.norm(skin(rest, jt, kt, poses[3]) - skin(rest, all_j, w, poses[3]), axis=1)[0] > 0.01
+    with pytest.raises(ValueError, match="transforms"):
+        merge_influences(w, rest, poses[:, :3])
+    with pytest.raises(ValueError, match="rest_vertices"):
+        merge_influences(w, rest[:1], poses)
+
+
+def test_seam_vertices_find_where_skinning_stretches():
+    """A strip whose weights step from bone 0 to bone 1 at mid-height, bone 1 folding 150 degrees about an axis
+    off the strip (a joint inside the body): the faces across the step stretch, the ends do not; a rigid motion of
+    both bones marks nothing; the rings grow the set."""
+    from scipy.spatial.transform import Rotation
+
+    v, f, _ = _two_tubes(gap=0.01)
+    left = v[:, 0] < 0
+    v, f = v[left], f[(f < left.sum()).all(1)]
+    on_one = v[:, 2] >= 0.2
+    joints = np.stack([on_one.astype(np.int64), np.zeros(len(v), np.int64)], axis=1)
+    weights = np.stack([np.ones(len(v)), np.zeros(len(v))], axis=1)
+    fold = np.eye(4)
+    fold[:3, :3] = Rotation.from_rotvec([np.radians(150.0), 0.0, 0.0]).as_matrix()
+    pivot = np.array([0.0, 0.06, 0.2])
+    fold[:3, 3] = pivot - fold[:3, :3] @ pivot
+    poses = np.stack([np.stack([np.eye(4), fold])])
+    marked = seam_vertices(v, f, v, joints, weights, poses, ratio=2.0, rings=0)
+    assert marked.any() and np.all(np.abs(v[marked, 2] - 0.2) < 0.03)
+    grown = seam_vertices(v, f, v, joints, weights, poses, ratio=2.0, rings=2)
+    assert grown.sum() > marked.sum() and np.all(grown[marked])
+    rigid = np.stack([np.stack([fold, fold])])
+    assert not seam_vertices(v, f, v, joints, weights, rigid).any()
+    with pytest.raises(ValueError, match="ratio"):
+        seam_vertices(v, f, v, joints, weights, poses, ratio=1.0)
+
+
 # ---------------------------------------------------------------------------------------------------- the body
 
 
@@ -166,6 +256,20 @@ def scene(body):
     image = (np.where(shot.mask[..., None], alb, 0.0) * 255 + 0.5).astype(np.uint8)
     return {"params": p, "naked": naked, "clothed": clothed, "camera": cam, "image": image, "mask": shot.mask,
             "face_id": shot.face_id, "bary": shot.bary}
+
+
+def test_limit_poses_stay_within_the_joint_limits(body):
+    from mgt.avatar.rig import limit_poses
+    from mgt.body.skeleton import within_limits
+
+    poses = limit_poses(body, 8, seed=0)
+    assert poses.shape == (8, len(body.bone_labels), 3)
+    assert np.all(within_limits(body, poses))
+    np.testing.assert_array_equal(poses, limit_poses(body, 8, seed=0))  # the same poses every call
+    i = body.bone_labels.index
+    assert np.abs(poses[:, i("upperleg01.L")] - poses[:, i("upperleg01.R")]).max() > 0.5  # the sides apart
+    with pytest.raises(ValueError, match="count"):
+        limit_poses(body, 0)
 
 
 def test_rig_reproduces_the_body_models_posing(body, scene):
@@ -249,6 +353,37 @@ def test_reposing_a_skirt_does_not_tear_it(avatar, body, scene):
     _, plain_gap = figures(skin(plain_rest, j, wj, s))
     assert ours <= 0.005
     assert gap < 0.05 and plain_gap > 0.2  # measured: 2 cm against 58 cm
+
+
+def test_sitting_with_the_arms_raised_stretches_few_faces(avatar, body, scene):
+    """Pose the skirted avatar into a deep sit with the arms raised forward (far from its stride). With session
+    20's weights (the 4 largest influences, no seam smoothing) 0.58 % of the faces stretch over 3x (the body's own
+    skinning in the generator: 0.54 %); with the merged influences and the smoothed seams 0.21 % (measured;
+    the merge alone 0.30 %, the seams alone 0.47 %): this fails if either lever is removed."""
+    from mgt.avatar.build import build_avatar
+    from mgt.avatar.rig import bone_poses, global_transform
+
+    p = scene["params"]
+    rot = p.bone_rotations[0].numpy().copy()
+    i = body.bone_labels.index
+    for side in "LR":
+        rot[i(f"upperleg01.{side}")] = [-1.8, 0.0, 0.0]
+        rot[i(f"lowerleg01.{side}")] = [1.5, 0.0, 0.0]
+        rot[i(f"upperarm01.{side}")] = [-2.0, 0.0, 0.0]
+    rest, posed = bone_poses(body, p.phenotype[0].numpy(), rot)
+    s = (global_transform(p.global_orient[0].numpy(), p.translation[0].numpy()) @ posed) @ rigid_inverse(rest)
+    f = body.faces
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    base = np.linalg.norm(scene["clothed"][e[:, 0]] - scene["clothed"][e[:, 1]], axis=1)
+
+    def stretched(av):
+        v = skin(av.rest_vertices, av.joints, av.weights, s)
+        return (np.linalg.norm(v[e[:, 0]] - v[e[:, 1]], axis=1) > 3 * base).reshape(3, -1).any(0).mean()
+
+    old = build_avatar(body, p, scene["clothed"], body_vertices=scene["naked"],
+                       rig_cfg={"merge": False, "seam_floor": 0.0})
+    assert avatar.report["seam_vertices"] > 0
+    assert stretched(avatar) < 0.0025 and stretched(old) > 0.005
 
 
 # ---------------------------------------------------------------------------------------------------- glTF
@@ -635,6 +770,8 @@ def test_bad_avatar_inputs(body, scene):
         clothing_weights(np.ones((3, 2)) / 2, np.zeros((3, 3)), np.zeros((4, 3)), np.array([[0, 1, 2]]))
     with pytest.raises(ValueError, match="camera"):
         build_avatar(body, scene["params"], scene["clothed"], image=scene["image"])
+    with pytest.raises(ValueError, match="rig_cfg"):
+        build_avatar(body, scene["params"], scene["clothed"], rig_cfg={"seam_flor": 0.1})
     with pytest.raises(ValueError, match="image"):
         bake_texture(scene["clothed"], body.faces, template_corner_uvs(body), scene["camera"],
                      np.zeros((10, 10, 3), np.uint8))

@@ -5,7 +5,8 @@ Modules, one job each (pure functions on arrays; shapes in the docstrings):
 
 * ``rig``: the skeleton as rigid bone poses at rest and in the fitted pose (Anny's forward kinematics);
 * ``skinning``: linear blend skinning with sparse influences, forward and inverse;
-* ``weights``: skinning weights per vertex (the body's; diffused over loose clothing; at most 4 influences);
+* ``weights``: skinning weights per vertex (the body's; diffused over loose clothing and smoothed on the seams a
+  stress test finds; at most 4 influences, merged where bones move alike);
 * ``uv``: the body model's own UV layout on the template, seams split for glTF;
 * ``texture``: the texture image baked from the photo (seen, mirrored, diffused, push-pull gutter);
 * ``clip_texture``: one texture for a video clip (baked from several frames) and the textured sequence GLB;

@@ -5,7 +5,9 @@ parameters: the skeleton and the fitted pose) and optionally the photo, and retu
 
 * ``rig``: Anny's bones at rest and in the fitted pose (``mgt.avatar.rig.body_rig``);
 * ``joints`` / ``weights``: at most 4 influences per vertex, the body's weights where skin-tight and diffused where
-  the clothing is loose (``mgt.avatar.weights.clothing_weights``);
+  the clothing is loose (``mgt.avatar.weights.clothing_weights``), smoothed on the seams where the body's own
+  skinning stretches the mesh in stress poses within the joint limits (``seam_vertices``), and cut to 4 by merging
+  bones that move alike in those poses (``merge_influences``; ``RIG_CFG``);
 * ``rest_vertices``: the avatar unposed into Anny's rest pose by inverse linear blend skinning with exactly these
   weights and the fitted pose (``mgt.avatar.skinning.unskin``), the clothing kept: skinning them again gives the
   reconstructed vertices back (to round-off);
@@ -28,19 +30,27 @@ from pathlib import Path
 
 import numpy as np
 
-from mgt.avatar.rig import Rig, body_rig, rigid_inverse
+from mgt.avatar.rig import Rig, body_rig, bone_poses, limit_poses, rigid_inverse
 
 RIG_VERSION = 1  # of the extras["mgt"] record
-# clothing_weights settings of the avatar (docs/avatar.md, "Measured"): the function's defaults (tau 50, no floor).
-# SMOOTH_WEIGHTS (weight_cfg=SMOOTH_WEIGHTS): a longer diffusion and a light smoothing of the body's own weights
-# everywhere; every pair of the rig benchmark <= 0.5 % faces stretched over 3x (3 of 50 above with the default),
-# the whole avatar 0.59 s against 0.53 s (6 test samples, quiet machine), but the skin-tight vertices' weights move
-# off the body's (total variation 0.089 mean, 0.27 at the 95th percentile, against 0.004 / 0.024; main bone kept on
-# 94.6 % against 100 %: tests/test_avatar.py's scene) and P2S against the generator's skinned ground truth 0.47 cm
-# (0.31): not the default
+# clothing_weights settings of the avatar (docs/avatar.md, "Measured"): the function's defaults (tau 50, no floor
+# but on the seams, RIG_CFG). SMOOTH_WEIGHTS (weight_cfg=SMOOTH_WEIGHTS, session 20): a longer diffusion and a light
+# smoothing of the body's own weights everywhere; measured with top_influences (before RIG_CFG's merge): every pair
+# of the rig benchmark <= 0.5 % faces stretched over 3x, but the skin-tight vertices' weights move off the body's
+# (main bone kept on 94.6 %: tests/test_avatar.py's scene), P2S against the generator's skinned ground truth 0.47 cm
+# (0.31 then) and about 0.5 s more: not the default
 SMOOTH_WEIGHTS = {"tau": 150.0, "min_mobility": 0.1}
 PLAIN_WEIGHTS = {"tau": 50.0, "min_mobility": 0.0}
 AVATAR_WEIGHTS: dict = {}
+# the influence choice and the seam smoothing (docs/avatar.md, "Rig"): ``stress_poses`` poses drawn within
+# the joint limits (``mgt.avatar.rig.limit_poses``, seed ``stress_seed``); ``merge``: at most 4 influences by
+# ``merge_influences`` judged in those poses (its ``candidates`` / ``min_weight``: ``merge_candidates`` /
+# ``merge_min_weight``; False: ``top_influences``, the largest renormalised); the stress test
+# ``seam_vertices`` (the body's weights stretching an edge over ``seam_ratio`` against the input pose, grown by
+# ``seam_rings``) floors the mobility there at ``seam_floor`` (0: off), so the body's weights are smoothed on those
+# seams only and kept exactly elsewhere
+RIG_CFG = {"stress_poses": 8, "stress_seed": 0, "merge": True, "merge_candidates": 8, "merge_min_weight": 0.01,
+           "seam_ratio": 2.0, "seam_rings": 1, "seam_floor": 0.1}
 OPENCV_TO_GLTF = np.diag([1.0, -1.0, -1.0])  # camera axes (x right, y down, z forward) -> glTF's (y up, z back)
 
 
@@ -74,7 +84,8 @@ class Avatar:
 
 
 def build_avatar(body, params, vertices, faces=None, body_vertices=None, extra_translation=None, camera=None,
-                 image=None, mask=None, texture_size: int = 1024, weight_cfg: dict | None = None) -> Avatar:
+                 image=None, mask=None, texture_size: int = 1024, weight_cfg: dict | None = None,
+                 rig_cfg: dict | None = None) -> Avatar:
     """Rig (and texture) one reconstructed mesh.
 
     Args:
@@ -87,13 +98,20 @@ def build_avatar(body, params, vertices, faces=None, body_vertices=None, extra_t
         camera / image / mask: the photo (``Camera``, (H, W, 3) uint8, optional (H, W) bool) to bake the
             texture from; without an image there is no texture (the UVs are still set).
         texture_size: atlas side in texels; weight_cfg: keyword arguments of ``clothing_weights`` (over
-            ``AVATAR_WEIGHTS``).
+            ``AVATAR_WEIGHTS``; a ``min_mobility`` there is a floor everywhere, the seams' floor on top);
+            rig_cfg: the influence choice and the seam smoothing (over ``RIG_CFG``).
     """
     import torch
 
-    from mgt.avatar.skinning import skin, unskin
+    from mgt.avatar.skinning import skin, unskin, unskin_dense
     from mgt.avatar.uv import template_corner_uvs
-    from mgt.avatar.weights import clothing_weights, top_influences
+    from mgt.avatar.weights import (
+        MAX_INFLUENCES,
+        clothing_weights,
+        merge_influences,
+        seam_vertices,
+        top_influences,
+    )
 
     t0 = time.perf_counter()
     v = np.asarray(vertices, dtype=np.float64)
@@ -112,25 +130,59 @@ def build_avatar(body, params, vertices, faces=None, body_vertices=None, extra_t
         b = np.asarray(body_vertices, dtype=np.float64)
         if b.shape != v.shape:
             raise ValueError(f"body_vertices: expected {v.shape}, got {b.shape}")
+    cfg = {**RIG_CFG, **(rig_cfg or {})}
+    unknown = sorted(set(cfg) - set(RIG_CFG))
+    if unknown:
+        raise ValueError(f"rig_cfg: unknown keys {unknown}; expected some of {sorted(RIG_CFG)}")
     transforms = rig.skinning_transforms()
-    body_joints, body_weights = top_influences(body.skinning_weights())
+    body_w = body.skinning_weights()
+    body_top = getattr(body, "_mgt_top_influences", None)
+    if body_top is None:
+        body_top = body._mgt_top_influences = top_influences(body_w)
+    body_joints, body_weights = body_top
     # where clothing links across limbs: in the mesh unposed with the body's weights (limbs touching only in
     # this pose stay apart); vertices whose blend cannot be inverted stay where they are
     try:
         unposed = unskin(v, body_joints, body_weights, transforms)
+        invertible = True
     except ValueError:
-        unposed = v
+        unposed, invertible = v, False
+    wcfg = {**AVATAR_WEIGHTS, **(weight_cfg or {})}
+    stress = None
+    if int(cfg["stress_poses"]) > 0 and (cfg["merge"] or cfg["seam_floor"] > 0):
+        _, stress_posed = bone_poses(body, params.phenotype[0].detach().numpy(),
+                                     limit_poses(body, int(cfg["stress_poses"]), int(cfg["stress_seed"])))
+        stress = stress_posed @ rigid_inverse(rig.rest)  # (P, J, 4, 4) rest -> each stress pose (model space)
+    n_seam = n_merged = 0
+    if stress is not None and cfg["seam_floor"] > 0 and invertible:
+        seams = seam_vertices(v, f, unposed, body_joints, body_weights, stress, float(cfg["seam_ratio"]),
+                              int(cfg["seam_rings"]))
+        n_seam = int(seams.sum())
+        wcfg["min_mobility"] = np.maximum(wcfg.get("min_mobility", 0.0), float(cfg["seam_floor"]) * seams)
     regions = body.regions()
     lower = regions["pelvis"] | regions["upper_leg"] | regions["lower_leg"]  # where garments span two limbs
-    dense = clothing_weights(body.skinning_weights(), v, b, f, link_vertices=unposed, link_mask=lower,
-                             **{**AVATAR_WEIGHTS, **(weight_cfg or {})})
-    joints, weights = top_influences(dense)
+    dense = clothing_weights(body_w, v, b, f, link_vertices=unposed, link_mask=lower, **wcfg)
+    if stress is not None and cfg["merge"]:
+        # the rest positions the merge is judged at: unposed with these weights where a merge is needed
+        dense_rest = unposed.copy()
+        min_weight = float(cfg["merge_min_weight"])
+        many = np.flatnonzero((dense >= min_weight).sum(1) > MAX_INFLUENCES)
+        try:
+            dense_rest[many] = unskin_dense(v[many], dense[many], transforms)
+        except ValueError:
+            pass  # a blend that cannot be inverted: judged at the body's unposing
+        joints, weights = merge_influences(dense, dense_rest, stress, candidates=int(cfg["merge_candidates"]),
+                                           min_weight=min_weight)
+        n_merged = len(many)
+    else:
+        joints, weights = top_influences(dense)
     rest = unskin(v, joints, weights, transforms)
     roundtrip = float(np.abs(skin(rest, joints, weights, transforms) - v).max())
     t_rig = time.perf_counter() - t0
     offsets = np.linalg.norm(v - b, axis=1)
     report = {"rig_s": t_rig, "roundtrip_max_m": roundtrip, "influences_max": int((weights > 0).sum(1).max()),
-              "clothing_vertices": int((offsets > 0.03).sum())}
+              "clothing_vertices": int((offsets > 0.03).sum()), "seam_vertices": n_seam,
+              "merged_vertices": n_merged}
     one = {k: np.asarray(val)[0].tolist() for k, val in params.to_dict().items()}
     corner_uv = template_corner_uvs(body)
     texture = None
@@ -208,5 +260,5 @@ def save_avatar(avatar: Avatar, out_dir: str | os.PathLike, stem: str = "avatar"
     return files
 
 
-__all__ = ["AVATAR_WEIGHTS", "PLAIN_WEIGHTS", "SMOOTH_WEIGHTS", "Avatar", "avatar_extras", "avatar_skin",
+__all__ = ["AVATAR_WEIGHTS", "PLAIN_WEIGHTS", "RIG_CFG", "SMOOTH_WEIGHTS", "Avatar", "avatar_extras", "avatar_skin",
            "build_avatar", "png_bytes", "save_avatar"]

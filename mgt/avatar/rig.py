@@ -128,9 +128,22 @@ def body_rig(body, params, extra_translation=None) -> Rig:
     return Rig(tuple(str(b) for b in body.bone_labels), parents, rest, g @ posed)
 
 
+def limit_poses(body, count: int = 8, seed: int = 0) -> np.ndarray:
+    """Stress poses: ``count`` poses with every joint's anatomical angles drawn uniformly within its joint limits
+    (``mgt.body.skeleton.joint_limits``; a fixed seed, so the same poses every call), as (count, J, 3) local
+    rotation vectors. Left and right are drawn apart, so the two sides' bones move differently."""
+    from mgt.body.skeleton import _skeleton
+
+    if count < 1:
+        raise ValueError(f"count: expected >= 1, got {count}")
+    sk = _skeleton(_anny(body))
+    rng = np.random.default_rng(seed)
+    return sk.to_local(rng.uniform(sk.lo, sk.hi, size=(int(count),) + sk.lo.shape))
+
+
 def joint_weights(body) -> np.ndarray:
     """The body model's dense skinning weights (n, J) float64 over the template vertices (rows sum to 1)."""
     return np.asarray(body.skinning_weights(), dtype=np.float64)
 
 
-__all__ = ["Rig", "body_rig", "bone_poses", "global_transform", "joint_weights", "rigid_inverse"]
+__all__ = ["Rig", "body_rig", "bone_poses", "global_transform", "joint_weights", "limit_poses", "rigid_inverse"]

@@ -68,4 +68,26 @@ def unskin(vertices, joints, weights, transforms) -> np.ndarray:
     return np.linalg.solve(a, (v - m[:, :3, 3])[..., None])[..., 0]
 
 
-__all__ = ["MIN_DETERMINANT", "blend", "skin", "unskin"]
+def unskin_dense(vertices, weights, transforms) -> np.ndarray:
+    """``unskin`` with dense weights (n, J) (a sparse product, no (n, J, 4, 4) array): positions (n, 3).
+
+    Raises:
+        ValueError: shapes, or a (nearly) singular blended 3x3 part (as ``unskin``).
+    """
+    import scipy.sparse as sp
+
+    v = np.asarray(vertices, dtype=np.float64)
+    w = np.asarray(weights, dtype=np.float64)
+    t = np.asarray(transforms, dtype=np.float64)
+    if t.ndim != 3 or t.shape[1:] != (4, 4) or w.ndim != 2 or w.shape[1] != len(t) or v.shape != (len(w), 3):
+        raise ValueError(f"vertices / weights / transforms: expected (n, 3), (n, J), (J, 4, 4); got {v.shape}, "
+                         f"{w.shape}, {t.shape}")
+    m = np.asarray(sp.csr_matrix(w) @ t.reshape(len(t), 16)).reshape(-1, 4, 4)
+    bad = np.flatnonzero(np.abs(np.linalg.det(m[:, :3, :3])) < MIN_DETERMINANT)
+    if len(bad):
+        raise ValueError(f"unskin: {len(bad)} vertices (e.g. {bad[0]}) have a singular blended transform "
+                         "(their bones turn against each other)")
+    return np.linalg.solve(m[:, :3, :3], (v - m[:, :3, 3])[..., None])[..., 0]
+
+
+__all__ = ["MIN_DETERMINANT", "blend", "skin", "unskin", "unskin_dense"]
