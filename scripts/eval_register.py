@@ -15,6 +15,9 @@ distortion the registration added), ``seconds``; summarised over all scans and s
     python scripts/eval_register.py --data data/synth/test --start 0 --count 20 --out runs/register/eval.jsonl
     python scripts/eval_register.py --bench  # time only, 3 scans
 
+``--diag`` adds where the fitted body's error is (per part, and placement / pose / phenotype by putting GT
+parameters in; needs the split's GT body arrays); ``--set body_fit.w_inside=1.0 ...`` overrides ``RegisterConfig``.
+
 Tuning was done on ``--start 150`` (samples 150-199 of the test split); report figures from ``--start 0``.
 """
 
@@ -33,8 +36,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 LOOSE = ("skirt", "dress")
 
 
-def load_samples(data: Path, start: int, count: int):
-    """Yield (index, gt_vertices (n, 3), garments list) of samples start .. start + count - 1 of a split."""
+_GT_BODY = ("gt_body_vertices", "gt_bone_rotations", "gt_phenotype", "gt_global_orient", "gt_translation")
+
+
+def load_samples(data: Path, start: int, count: int, body: bool = False):
+    """Yield (index, gt_vertices (n, 3), garments list[, gt body dict]) of samples start .. start + count - 1 of a
+    split; with ``body`` also the GT body (``_GT_BODY`` arrays of that sample)."""
     shards = sorted(p for p in data.iterdir() if p.name.startswith("shard_") and ".tmp-" not in p.name)
     k = 0
     for sh in shards:
@@ -46,7 +53,11 @@ def load_samples(data: Path, start: int, count: int):
         gt = np.load(sh / "gt_vertices.npy", mmap_mode="r")
         for j in range(n):
             if start <= k + j < start + count:
-                yield k + j, np.asarray(gt[j], dtype=np.float64), list(meta["samples"][j]["outfit"]["garments"])
+                row = (k + j, np.asarray(gt[j], dtype=np.float64), list(meta["samples"][j]["outfit"]["garments"]))
+                if body:
+                    row += ({key: np.asarray(np.load(sh / f"{key}.npy", mmap_mode="r")[j], dtype=np.float64)
+                             for key in _GT_BODY},)
+                yield row
         k += n
         if k >= start + count:
             return
@@ -90,7 +101,72 @@ def undo(points: np.ndarray, tf: dict) -> np.ndarray:
     return (points / tf["scale"] - tf["t"]) @ tf["M"]
 
 
-def evaluate_one(index, gt, garments, faces, rng, cfg, tmp: Path) -> dict:
+_PARTS = {"head": ("head", "neck"), "hands": ("hand",), "feet": ("foot",), "arms": ("upper_arm", "lower_arm"),
+          "legs": ("upper_leg", "lower_leg"), "torso": ("torso", "pelvis")}
+
+
+def _procrustes(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a`` (n, 3) moved by the rotation + translation that best fits it onto ``b`` (n, 3)."""
+    ca, cb = a.mean(0), b.mean(0)
+    u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
+    d = np.sign(np.linalg.det(u @ vt))
+    R = u @ np.diag([1.0, 1.0, d]) @ vt
+    return (a - ca) @ R + cb
+
+
+def body_diagnosis(res, tf: dict, gt_body: dict, reg: np.ndarray, gt: np.ndarray) -> dict:
+    """Where the fitted body's error is (cm): per part of the registration and the body, and the body's error split
+    into placement / pose / phenotype by swapping in GT parameters (each swap rigidly aligned to the GT body).
+
+    Args: res: RegistrationResult; tf: make_scan's transform; gt_body: ``_GT_BODY`` arrays; reg, gt: (n, 3) the
+    registration and the GT clothed mesh (GT frame)."""
+    import torch
+
+    from mgt.body import BodyParams, get_body_model
+
+    body = get_body_model("anny")
+    regions = body.regions()
+    gb = gt_body["gt_body_vertices"]
+    fit = undo(res.scan.to_file_frame(res.body_vertices), tf)
+
+    def t(x):
+        return torch.from_numpy(np.asarray(x, dtype=np.float64)[None])
+
+    def posed(pheno, rot):
+        p = BodyParams(phenotype=t(pheno), bone_rotations=t(rot), global_orient=t(gt_body["gt_global_orient"]),
+                       translation=t(gt_body["gt_translation"]))
+        with torch.no_grad():
+            return body.pose(p)[0].numpy()
+
+    fp, fr = res.params.phenotype[0].numpy(), res.params.bone_rotations[0].numpy()
+    gp, gr = gt_body["gt_phenotype"], gt_body["gt_bone_rotations"]
+
+    def err(a, b):
+        return float(100 * np.linalg.norm(a - b, axis=1).mean())
+
+    out = {"body_cm": err(fit, gb), "body_aligned_cm": err(_procrustes(fit, gb), gb),
+           "body_pose_only_cm": err(_procrustes(posed(gp, fr), gb), gb),  # GT phenotype, fitted pose
+           "body_pheno_only_cm": err(_procrustes(posed(fp, gr), gb), gb)}  # GT pose, fitted phenotype
+    parts_reg, parts_body = {}, {}
+    for name, keys in _PARTS.items():
+        m = np.zeros(len(gb), bool)
+        for k in keys:
+            m |= regions[k]
+        parts_reg[name] = float(100 * np.linalg.norm(reg[m] - gt[m], axis=1).mean())
+        parts_body[name] = float(100 * np.linalg.norm(fit[m] - gb[m], axis=1).mean())
+    torso = regions["torso"] | regions["pelvis"]
+    a, b = fit[torso] - fit[torso].mean(0), gb[torso] - gb[torso].mean(0)
+    u, _, vt = np.linalg.svd(a.T @ b)
+    R = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
+    out["torso_turn_deg"] = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+    out["parts_cm"] = parts_reg
+    out["parts_body_cm"] = parts_body
+    out["parts_share"] = {name: float(np.linalg.norm(reg - gt, axis=1)[np.any([regions[k] for k in keys], 0)].sum()
+                                      / np.linalg.norm(reg - gt, axis=1).sum()) for name, keys in _PARTS.items()}
+    return out
+
+
+def evaluate_one(index, gt, garments, faces, rng, cfg, tmp: Path, gt_body: dict | None = None) -> dict:
     import trimesh
 
     from mgt.fitting.quality import stretched_face_share
@@ -109,7 +185,8 @@ def evaluate_one(index, gt, garments, faces, rng, cfg, tmp: Path) -> dict:
     samples = trimesh.sample.sample_surface(mesh, 20000, seed=index)[0]
     d_scan = _mesh_distance(samples, reg, faces)
     per_vertex = np.linalg.norm(reg - gt, axis=1)
-    return {
+    diag = {} if gt_body is None else body_diagnosis(res, tf, gt_body, reg, gt)
+    return {**diag,
         "index": index, "garments": garments, "loose": any(g in LOOSE for g in garments),
         "vertex_cm": float(100 * per_vertex.mean()), "vertex_median_cm": float(100 * np.median(per_vertex)),
         "reached": float((d_scan <= 0.015).mean()),
@@ -138,8 +215,40 @@ def summarise(rows: list[dict]) -> dict:
                 "seconds_mean": a["seconds"].mean(), "seconds_max": a["seconds"].max(),
                 "cpu_seconds_mean": a["cpu_seconds"].mean()}
 
+    def diag(rs):
+        rs = [r for r in rs if "body_cm" in r]
+        if not rs:
+            return {}
+        out = {k: float(np.mean([r[k] for r in rs])) for k in ("body_cm", "body_aligned_cm", "body_pose_only_cm",
+                                                              "body_pheno_only_cm")}
+        for key in ("parts_cm", "parts_body_cm", "parts_share"):
+            out[key] = {p: float(np.mean([r[key][p] for r in rs])) for p in _PARTS}
+        return out
+
+    if any("body_cm" in r for r in rows):
+        return {"all": block(rows), "diag": diag(rows), "loose": block([r for r in rows if r["loose"]]),
+                "fitted": block([r for r in rows if not r["loose"]])}
     return {"all": block(rows), "loose": block([r for r in rows if r["loose"]]),
             "fitted": block([r for r in rows if not r["loose"]])}
+
+
+def set_option(cfg, item: str) -> None:
+    """Apply one ``key=value`` override (dotted keys into nested dataclasses; the value parsed as a Python literal
+    where it is one) to ``cfg`` in place."""
+    import ast
+
+    key, _, value = item.partition("=")
+    obj = cfg
+    parts = key.split(".")
+    for p in parts[:-1]:
+        obj = getattr(obj, p)
+    if not hasattr(obj, parts[-1]):
+        raise SystemExit(f"--set {item}: no option {key!r}")
+    try:
+        val = ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        val = value
+    setattr(obj, parts[-1], val)
 
 
 def main(argv=None) -> int:
@@ -151,6 +260,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=37)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--bench", action="store_true", help="time 3 scans only")
+    ap.add_argument("--diag", action="store_true", help="also where the fitted body's error is (needs the GT body)")
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="RegisterConfig overrides, e.g. body_fit.full_rounds=5 nonrigid.iters_per_level=4")
     args = ap.parse_args(argv)
     import tempfile
 
@@ -174,13 +286,15 @@ def main(argv=None) -> int:
                 rows.append(r)
                 done.add(r["index"])
     cfg = RegisterConfig()
+    for item in args.set:
+        set_option(cfg, item)
     with tempfile.TemporaryDirectory() as tmp:
-        for index, gt, garments in load_samples(Path(args.data), args.start, args.count):
+        for index, gt, garments, *gt_body in load_samples(Path(args.data), args.start, args.count, body=args.diag):
             if index in done:
                 continue
             rng = np.random.default_rng([args.seed, index])
             try:
-                row = evaluate_one(index, gt, garments, faces, rng, cfg, Path(tmp))
+                row = evaluate_one(index, gt, garments, faces, rng, cfg, Path(tmp), gt_body[0] if gt_body else None)
             except Exception as exc:  # noqa: BLE001 - a failed scan is a figure too
                 row = {"index": index, "garments": garments, "loose": any(g in LOOSE for g in garments),
                        "error": f"{type(exc).__name__}: {exc}", "vertex_cm": float("nan"), "reached": 0.0,

@@ -385,8 +385,9 @@ def test_hand_curl_is_fitted_when_asked(body):
     hand = body.regions()["hand"]
     errs = {}
     for fit_hands in (False, True):
+        # w_inside=1: with the inside weight (re-evaluated at every step, piecewise) the curl angles stay at 0 here
         cfg = BodyFitConfig(fit_hands=fit_hands, shape_rounds=1, shape_iters=3, pose_rounds=1, pose_iters=5,
-                            rigid_rounds=1, rigid_iters=4)
+                            rigid_rounds=1, rigid_iters=4, w_inside=1.0)
         params, info = fit_body_to_scan(np.asarray(pts), np.asarray(mesh.face_normals)[fid], body, cfg, init=[p0],
                                         use_starts=False)
         with torch.no_grad():
@@ -398,3 +399,108 @@ def test_hand_curl_is_fitted_when_asked(body):
         else:
             assert info["hand_curl_deg"] is None
     assert errs[True] < 0.8 * errs[False], errs
+
+
+# ------------------------------------------------------------------------------------------------ body-fit options
+
+
+def test_normal_gate_matches_the_agreeing_surface_not_the_nearest(body):
+    """A body vertex facing +X between two scan sheets: the nearer sheet faces -X (the other side of a gap, e.g. the
+    torso beside an arm), the farther one +X. Without the gate the nearer one is matched; with it the agreeing one,
+    and a vertex with no agreeing candidate weighs 0."""
+    from mgt.registration.body_fit import BodyFitConfig, _Fitter, _Scan
+
+    pts = np.array([[0.01, 0.0, 0.0], [-0.03, 0.0, 0.0]] + [[5.0 + i, 5.0, 5.0] for i in range(98)])
+    nrm = np.zeros_like(pts)
+    nrm[0] = [-1.0, 0, 0]
+    nrm[1] = [1.0, 0, 0]
+    nrm[2:] = [0, 0, 1.0]
+    scan = _Scan(pts, nrm, 100, np.random.default_rng(0))
+    verts = np.array([[0.0, 0, 0], [0.0, 0.02, 0]])
+    normals = np.array([[1.0, 0, 0], [0, -1.0, 0]])  # the second agrees with nothing near it
+    plain = _Fitter(body, scan, BodyFitConfig(normal_gate_deg=None)).correspondences(verts, normals)
+    assert len(plain) == 3 and np.allclose(plain[0][0].numpy(), pts[0])
+    gated = _Fitter(body, scan, BodyFitConfig(normal_gate_deg=60.0, normal_candidates=4)).correspondences(verts,
+                                                                                                        normals)
+    assert np.allclose(gated[0][0].numpy(), pts[1])
+    wf, wb = gated[3]
+    assert wf.tolist() == [1.0, 0.0]
+    # the scan -> body side: scan point 1 (facing +X) is matched to vertex 0 (facing +X), point 0 to none
+    back = gated[2].numpy()
+    order = scan.sub.numpy()
+    i1 = int(np.argmin(np.linalg.norm(order - pts[1], axis=1)))
+    i0 = int(np.argmin(np.linalg.norm(order - pts[0], axis=1)))
+    assert back[i1] == 0 and wb[i1] == 1.0 and wb[i0] == 0.0
+
+
+def test_final_candidates_rank_after_the_last_stage(body, person):
+    """With two final candidates, both get the last stages and the returned fit is the better of them by the
+    two-way score; the face keypoints join the keypoint term when asked (17 targets, not 12)."""
+    from mgt.body import BodyParams
+    from mgt.registration.body_fit import BodyFitConfig, _Fitter, _Scan, fit_body_to_scan
+
+    v, f = person
+    mesh = trimesh.Trimesh(v, f, process=False)
+    pts, fid = trimesh.sample.sample_surface(mesh, 4000, seed=0)
+    nrm = np.asarray(mesh.face_normals)[fid]
+    good = body.default_params()
+    rot = good.bone_rotations.clone()
+    labels = [str(b) for b in body.bone_labels]
+    for s in "LR":
+        rot[0, labels.index(f"upperarm01.{s}"), 1] = math.radians(70.0)
+    bad = BodyParams(phenotype=good.phenotype, bone_rotations=rot, global_orient=good.global_orient,
+                     translation=good.translation)
+    cfg = BodyFitConfig(body_vertices=1200, scan_points=1500, rigid_rounds=1, rigid_iters=6, shape_rounds=1,
+                        shape_iters=3, pose_rounds=1, pose_iters=5, full_rounds=1, full_iters=5, pose_starts=2,
+                        final_candidates=2, normal_gate_deg=60.0)
+    params, info = fit_body_to_scan(np.asarray(pts), nrm, body, cfg, init=[bad, good], use_starts=False)
+    assert len(info["final_scores"]) == 2 and info["score_m"] == pytest.approx(min(info["final_scores"]))
+    with torch.no_grad():
+        fitted = body.pose(params)[0].numpy()
+    assert np.linalg.norm(fitted - v, axis=1).mean() < 0.02
+    kp = np.asarray(body.keypoint_regressor()) @ v  # (17, 3)
+    for face, n in ((0.0, 12), (0.5, 17)):
+        fitter = _Fitter(body, _Scan(np.asarray(pts), nrm, 500, np.random.default_rng(0)),
+                         BodyFitConfig(keypoint_face=face))
+        fitter.set_keypoints(kp, np.ones(17))
+        assert fitter.kp[2].shape == (n, 3)
+        assert float(fitter.kp[3][-12:].sum()) == pytest.approx(1.0)  # the body joints' weights are unchanged
+
+
+def test_inside_weight_and_hand_foot_landmarks(body):
+    """``w_inside`` < 1: a body 2 cm inside a flat scan costs less than one 2 cm outside (the clothing lies outside
+    the body); equal at 1. The hand and foot landmarks join the keypoint term only when weighted, and their vertex
+    sets sit on the hands and feet (a heel behind the foot tip)."""
+    from mgt.registration.body_fit import BodyFitConfig, _Fitter, _Scan, extra_regressor
+
+    g = np.linspace(-0.2, 0.2, 20)
+    pts = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    pts = np.concatenate([pts, np.zeros((len(pts), 1))], 1)  # the plane z = 0, outward normal +Z
+    nrm = np.tile([0.0, 0, 1], (len(pts), 1))
+    scan = _Scan(pts, nrm, 400, np.random.default_rng(0))
+    losses = {}
+    for wi in (1.0, 0.3):
+        fitter = _Fitter(body, scan, BodyFitConfig(w_inside=wi))
+        for dz in (0.02, -0.02):
+            verts = pts + [0, 0, dz]
+            corr = fitter.correspondences(verts)
+            losses[wi, dz] = float(fitter.loss(torch.from_numpy(verts), corr, 0.03))
+    assert losses[1.0, 0.02] == pytest.approx(losses[1.0, -0.02])
+    assert losses[0.3, -0.02] < 0.6 * losses[0.3, 0.02]
+    sets = extra_regressor(body)
+    regions = body.regions()
+    assert len(sets) == 10
+    for k, side in enumerate("LRLRLR"):
+        assert regions[f"hand.{side}"][sets[k]].all()
+    with torch.no_grad():
+        v = body.pose(body.default_params())[0].numpy()
+    for k, side in zip(range(6, 10), "LRLR", strict=True):
+        assert regions[f"foot.{side}"][sets[k]].all()
+    assert v[sets[6]].mean(0)[1] > v[sets[8]].mean(0)[1] + 0.15  # the heel lies behind the foot tip (faces -Y)
+    kp = np.concatenate([np.asarray(body.keypoint_regressor()) @ v, np.stack([v[s].mean(0) for s in sets])])
+    for hands, feet, n in ((0.0, 0.0, 12), (0.5, 0.0, 18), (0.5, 0.5, 22)):
+        fitter = _Fitter(body, scan, BodyFitConfig(keypoint_hands=hands, keypoint_feet=feet, keypoint_face=0.0))
+        fitter.set_keypoints(kp, np.ones(27))
+        assert fitter.kp[2].shape == (n, 3)
+        verts = body.pose_vertices(body.default_params(), fitter.index)[0]
+        assert float(fitter.keypoint_loss(verts)) < 1e-3  # the rest body sits on its own landmarks

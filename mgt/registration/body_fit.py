@@ -54,14 +54,29 @@ class BodyFitConfig:
     w_pose: float = 1e-3  # L2 of the local bone rotations (rad^2)
     w_phenotype: float = 1e-2  # L2 of the phenotype change from 0.5
     w_plane: float = 0.7  # share of point-to-plane in the body -> scan term
+    w_inside: float = 0.3  # weight of the pairs where the body lies inside the scan (clothing is outside the body:
+    #                        below 1 the fit is pulled less toward the cloth than out of it); 1: symmetric
+    inside_per_refresh: bool = False  # which side a pair is on: fixed at each correspondence refresh (a smooth loss
+    #                                   inside a solve) instead of re-read at every step (the measured default)
     w_wide: float = 0.0  # weight of a second, wide Geman-McClure kernel (scale sigma_wide) in both directions
     sigma_wide: float = 0.15
     w_keypoints: float = 0.5  # 3D keypoints triangulated from renders (when given), Geman-McClure of scale below
     keypoint_sigma: float = 0.05
     keypoint_support: int = 40  # template vertices per keypoint in the (sparsified) regressor
+    keypoint_hands: float = 0.5  # weight of the hand landmarks (pinky / index / thumb knuckles: the hand's turn)
+    keypoint_feet: float = 0.5  # weight of the heels and foot tips (the foot's turn); both need (27, 3) keypoints
+    #                             (COCO-17 + ``mgt.registration.views.EXTRA_NAMES``)
+    keypoint_face: float = 0.5  # weight of the face keypoints (nose, eyes, ears: the head's turn) against the
+    #                             body joints' 1 in that term; 0: the body joints (shoulders .. ankles) only
     fit_hands: bool = False  # the last stage fits finger flexion: per hand, 3 angles (knuckle, middle, tip joint)
     #                         shared by fingers 2-5 (a relaxed hand curls them together); the thumb stays at rest
     w_curl: float = 1e-3  # L2 of those angles (rad^2)
+    normal_gate_deg: float | None = 60.0  # correspondences only between body and scan points whose normals agree
+    #                                       within this angle (the nearest such of ``normal_candidates``); None: off
+    normal_candidates: int = 8
+    normal_from_stage: str = "pose"  # where the gate starts: "rigid" (every stage) or "pose" (the pose stages)
+    final_candidates: int = 1  # pose-stage results that get the last stages; the best two-way score after them wins
+    full_sigmas: tuple = ()  # Geman-McClure scales (m) of the last stage's rounds (default: sigma_end for each)
 
 
 _CURL_SCALE = 10.0  # the curl variables are radians / this: steps the size of the bone rotations' for L-BFGS
@@ -82,6 +97,45 @@ def _yaw_flip(yaw: float, flip: bool) -> np.ndarray:
     return r.as_rotvec()
 
 
+_EXTRA_CACHE: dict = {}
+
+
+def extra_regressor(body: BodyModel, support: int = 12) -> list[np.ndarray]:
+    """Template vertex sets (one per ``mgt.registration.views.EXTRA_NAMES`` landmark) whose mean is that landmark:
+    the ``support`` surface vertices nearest the pinky / index first knuckles and the thumb's second knuckle (bone
+    heads of ``finger5-1``, ``finger2-1``, ``finger1-2``), and around the heel (the rearmost of the foot's lowest
+    vertices) and the foot tip (its foremost vertex); the rest template faces -Y."""
+    key = id(body)
+    if key in _EXTRA_CACHE:
+        return _EXTRA_CACHE[key]
+    from scipy.spatial import cKDTree
+
+    labels = [str(b) for b in body.bone_labels]
+    with torch.no_grad():
+        v, joints = body.pose_with_joints(body.default_params())
+    v, joints = v[0].numpy(), joints[0].numpy()
+    regions = body.regions()
+    out = []
+    for bone in ("finger5-1", "finger2-1", "finger1-2"):
+        for side in "LR":
+            hand = np.flatnonzero(regions[f"hand.{side}"])
+            _, nn = cKDTree(v[hand]).query(joints[labels.index(f"{bone}.{side}")], k=support)
+            out.append(hand[nn])
+    for what in ("heel", "tip"):
+        for side in "LR":
+            foot = np.flatnonzero(regions[f"foot.{side}"])
+            fv = v[foot]
+            if what == "heel":
+                low = np.flatnonzero(fv[:, 2] < fv[:, 2].min() + 0.02)
+                p = fv[low[np.argmax(fv[low, 1])]]
+            else:
+                p = fv[np.argmin(fv[:, 1])]
+            _, nn = cKDTree(fv).query(p, k=support)
+            out.append(foot[nn])
+    _EXTRA_CACHE[key] = out
+    return out
+
+
 class _Scan:
     """Scan samples with a KD-tree (points (N, 3), normals (N, 3)) and a fixed subset for the scan -> body term."""
 
@@ -92,6 +146,7 @@ class _Scan:
         self.tree = cKDTree(points)
         sub = rng.choice(len(points), size=min(n_sub, len(points)), replace=False)
         self.sub = torch.from_numpy(points[sub])
+        self.sub_normals = normals[sub]
 
 
 class _Fitter:
@@ -110,6 +165,9 @@ class _Fitter:
         self.kp = None
         self._area = None
         self.curl = self._curl_basis(labels) if cfg.fit_hands else None
+        self._faces = np.asarray(body.faces, dtype=np.int64)
+        self.use_normals = False  # switched on by the stage that starts the normal gate
+        self._sub_normals = torch.from_numpy(scan.sub_normals)
 
     def _curl_basis(self, labels: list[str]):
         """(bones (k,), basis (6, k, 3)): the local rotation vector per unit of each hand-curl angle (L then R; knuckle,
@@ -150,27 +208,40 @@ class _Fitter:
         return (w[:, None] * verts).sum(0) / max(w.sum(), 1e-12)
 
     def set_keypoints(self, kp3d: np.ndarray, conf: np.ndarray) -> None:
-        """3D COCO-17 targets (17, 3) with confidences (17,); only the body joints (shoulders .. ankles) are used."""
-        W = np.asarray(self.body.keypoint_regressor())[5:17]  # (12, n)
-        top = np.argsort(-W, axis=1)[:, : self.cfg.keypoint_support]
-        index = np.unique(top)
-        Ws = np.zeros((len(W), len(index)))
-        for r in range(len(W)):
-            cols = np.searchsorted(index, top[r])
-            Ws[r, cols] = W[r, top[r]]
-        Ws /= Ws.sum(1, keepdims=True)
-        c = np.asarray(conf, dtype=np.float64)[5:17]
-        if (c > 0).sum() < 4:
+        """3D keypoint targets (J, 3) with confidences (J,): COCO-17 (J = 17), optionally followed by the 10 hand and
+        foot landmarks of ``mgt.registration.views.EXTRA_NAMES`` (J = 27). The body joints (shoulders .. ankles)
+        weigh 1 (their weights sum to 1), the face points ``cfg.keypoint_face``, the hand landmarks
+        ``cfg.keypoint_hands`` and the feet's ``cfg.keypoint_feet`` (0: not used)."""
+        cfg = self.cfg
+        kp3d = np.asarray(kp3d, dtype=np.float64)
+        conf = np.asarray(conf, dtype=np.float64)
+        W = np.asarray(self.body.keypoint_regressor())  # (17, n)
+        top = np.argsort(-W, axis=1)[:, : cfg.keypoint_support]
+        rows = [(top[r], W[r, top[r]]) for r in range(17)]
+        gain = np.array([cfg.keypoint_face] * 5 + [1.0] * 12)
+        if len(kp3d) >= 27 and (cfg.keypoint_hands > 0 or cfg.keypoint_feet > 0):
+            rows += [(ix, np.ones(len(ix))) for ix in extra_regressor(self.body)]
+            gain = np.concatenate([gain, [cfg.keypoint_hands] * 6 + [cfg.keypoint_feet] * 4])
+        c = conf[: len(gain)] * gain
+        if (conf[5:17] > 0).sum() < 4:
             return
+        use = np.flatnonzero(c > 0)
+        index = np.unique(np.concatenate([rows[r][0] for r in use]))
+        Ws = np.zeros((len(use), len(index)))
+        for i, r in enumerate(use):
+            cols = np.searchsorted(index, rows[r][0])
+            Ws[i, cols] = rows[r][1]
+        Ws /= Ws.sum(1, keepdims=True)
         # the keypoint vertices join the posed subset (one subset: the backend caches its set-up per subset)
         start = len(self.index)
         self.index = torch.cat([self.index, torch.from_numpy(index)])
-        self.kp = (start, torch.from_numpy(Ws), torch.from_numpy(np.asarray(kp3d)[5:17]), torch.from_numpy(c / c.sum()))
+        self.kp = (start, torch.from_numpy(Ws), torch.from_numpy(kp3d[use]),
+                   torch.from_numpy(c[use] / c[5:17].sum()))  # the body joints' weights sum to 1
 
     def keypoint_loss(self, verts: torch.Tensor) -> torch.Tensor:
         """The 3D keypoint term of the posed subset ``verts`` (k, 3)."""
         start, W, target, c = self.kp
-        joints = W @ verts[start:]  # (12, 3)
+        joints = W @ verts[start:]  # (used keypoints, 3)
         return self.cfg.w_keypoints * (c * _gm(((joints - target) ** 2).sum(-1), self.cfg.keypoint_sigma)).sum()
 
     def params(self, orient, trans, rot_free, bones, pheno, curl=None) -> BodyParams:
@@ -186,27 +257,83 @@ class _Fitter:
 
     def loss(self, verts: torch.Tensor, corr, sigma: float) -> torch.Tensor:
         """verts (k, 3); corr = (target points (k, 3), target normals (k, 3), scan->body vertex index (s,))."""
-        tgt, nrm, back = corr
+        tgt, nrm, back = corr[:3]
         d = verts - tgt
         plane = (d * nrm).sum(-1) ** 2
         point = (d * d).sum(-1)
         w = self.cfg.w_plane
-        fwd = _gm(w * plane + (1 - w) * point, sigma).mean()
-        back2 = ((self.scan.sub - verts[back]) ** 2).sum(-1)
-        bwd = _gm(back2, sigma).mean()
+        gap = self.scan.sub - verts[back]  # (s, 3)
+        back2 = (gap * gap).sum(-1)
+        if len(corr) > 4 and corr[4] is not None:  # sides fixed at the refresh
+            plane, point, back2 = plane * corr[4][0], point * corr[4][0], back2 * corr[4][1]
+        elif self.cfg.w_inside != 1.0:  # body inside the scan: the scan's outward normal points away from the body
+            wi = self.cfg.w_inside
+            with torch.no_grad():
+                side_f = torch.where((d * nrm).sum(-1) < 0, wi, 1.0)
+                side_b = torch.where((gap * self._sub_normals).sum(-1) > 0, wi, 1.0)
+            plane, point, back2 = plane * side_f, point * side_f, back2 * side_b
+        if len(corr) > 3 and corr[3] is not None:  # normal-gated pairs: the others weigh 0
+            wf, wb = corr[3]
+            fwd = (wf * _gm(w * plane + (1 - w) * point, sigma)).sum() / wf.sum().clamp_min(1.0)
+            bwd = (wb * _gm(back2, sigma)).sum() / wb.sum().clamp_min(1.0)
+        else:
+            fwd = _gm(w * plane + (1 - w) * point, sigma).mean()
+            bwd = _gm(back2, sigma).mean()
         if self.cfg.w_wide > 0:  # a wide kernel as well: parts missed by far (a head, a hand) keep pulling
             s = self.cfg.sigma_wide
             fwd = fwd + self.cfg.w_wide * _gm(point, s).mean()
             bwd = bwd + self.cfg.w_wide * _gm(back2, s).mean()
         return fwd + bwd
 
-    def correspondences(self, verts: np.ndarray):
-        _, nn = self.scan.tree.query(verts, k=1)
+    def correspondences(self, verts: np.ndarray, normals: np.ndarray | None = None):
+        """Nearest scan sample of each body vertex and nearest body vertex of each scan sample of the subset; with
+        ``normals`` (k, 3) of the body vertices and ``cfg.normal_gate_deg`` set, the nearest *agreeing* one of
+        ``cfg.normal_candidates`` (an arm vertex is not matched to the torso's side facing it), and pairs without
+        one get weight 0. Returns (target points (k, 3), target normals (k, 3), back index (s,)[, weights ((k,),
+        (s,))])."""
         from scipy.spatial import cKDTree
 
-        _, back = cKDTree(verts).query(self.scan.sub.numpy(), k=1)
+        gate = self.cfg.normal_gate_deg
+        if normals is None or gate is None:
+            _, nn = self.scan.tree.query(verts, k=1)
+            _, back = cKDTree(verts).query(self.scan.sub.numpy(), k=1)
+            corr = (torch.from_numpy(self.scan.points[nn]), torch.from_numpy(self.scan.normals[nn]),
+                    torch.from_numpy(back))
+            return corr + (None, self._sides(verts, nn, back)) if self.cfg.inside_per_refresh else corr
+        K = max(1, self.cfg.normal_candidates)
+        cos = math.cos(math.radians(gate))
+
+        def pick(idx, dots):  # idx, dots (q, K): the first agreeing candidate, else the nearest with weight 0
+            ok = dots > cos
+            first = np.argmax(ok, axis=1)
+            has = ok[np.arange(len(idx)), first]
+            return idx[np.arange(len(idx)), first], has.astype(np.float64)
+
+        _, nn = self.scan.tree.query(verts, k=min(K, len(self.scan.points)))
+        nn = nn.reshape(len(verts), -1)
+        nn, wf = pick(nn, np.einsum("qkc,qc->qk", self.scan.normals[nn], normals))
+        _, back = cKDTree(verts).query(self.scan.sub.numpy(), k=min(K, len(verts)))
+        back = back.reshape(len(self.scan.sub), -1)
+        back, wb = pick(back, np.einsum("qkc,qc->qk", normals[back], self.scan.sub_normals))
         return (torch.from_numpy(self.scan.points[nn]), torch.from_numpy(self.scan.normals[nn]),
-                torch.from_numpy(back))
+                torch.from_numpy(back), (torch.from_numpy(wf), torch.from_numpy(wb)),
+                self._sides(verts, nn, back) if self.cfg.inside_per_refresh else None)
+
+    def _sides(self, verts: np.ndarray, nn: np.ndarray, back: np.ndarray):
+        """((k,), (s,)) residual weights of the pairs at refresh time: ``cfg.w_inside`` where the body lies inside
+        the scan, else 1."""
+        wi = self.cfg.w_inside
+        f = ((verts - self.scan.points[nn]) * self.scan.normals[nn]).sum(-1) < 0
+        b = ((self.scan.sub.numpy() - verts[back]) * self.scan.sub_normals).sum(-1) > 0
+        return torch.from_numpy(np.where(f, wi, 1.0)), torch.from_numpy(np.where(b, wi, 1.0))
+
+    def subset_normals(self, p: BodyParams) -> np.ndarray:
+        """(k, 3) unit normals of the posed body at the subset vertices (from the whole posed mesh)."""
+        from mesh_ops.normals import vertex_normals
+
+        with torch.no_grad():
+            v = self.body.pose(p)[0].numpy()
+        return vertex_normals(v, self._faces)[self.index.numpy()]
 
     def run(self, state: dict, bones: list[int], fit_pheno: str, rounds: int, iters: int, sigmas,
             fit_curl: bool = False) -> float:
@@ -243,7 +370,7 @@ class _Fitter:
             with torch.no_grad():
                 p = self.params(orient, trans, rot, bones, (pheno0 + dph * mask).clamp(0, 1), use_curl)
                 verts = self.body.pose_vertices(p, self.index)[0].numpy()
-            corr = self.correspondences(verts)
+            corr = self.correspondences(verts, self.subset_normals(p) if self.use_normals else None)
 
             def closure(corr=corr, sigma=sigma):
                 for v in variables:
@@ -407,6 +534,8 @@ def fit_body_to_scan(points: np.ndarray, normals: np.ndarray, body: BodyModel, c
     keep = np.argsort(state_scores)[: max(1, cfg.pose_starts)]
     states = [states[i] for i in sorted(keep)]
     t_rigid = time.perf_counter()
+    if cfg.normal_gate_deg is not None and cfg.normal_from_stage == "pose":
+        fitter.use_normals = True
     results = []
     for st in states:
         # size first (the rest model is rebuilt at every evaluation: few of them)
@@ -414,20 +543,28 @@ def fit_body_to_scan(points: np.ndarray, normals: np.ndarray, body: BodyModel, c
         fitter.run(st, fitter.all_bones if st.get("init") else fitter.major, "none", cfg.pose_rounds, cfg.pose_iters,
                    anneal)
         results.append(fitter.score(st))
-    best = states[int(np.argmin(results))]
-    fitter.run(best, best["bones"], "all", cfg.shape_rounds, cfg.shape_iters, [s1])
-    fitter.run(best, fitter.all_bones, "none", cfg.full_rounds, cfg.full_iters, [s1], fit_curl=cfg.fit_hands)
     from mgt.body.skeleton import clip_to_limits
 
-    params = fitter.to_params(best)
-    clipped = torch.from_numpy(clip_to_limits(body, params.bone_rotations[0].numpy()))[None]
-    params = BodyParams(phenotype=params.phenotype, bone_rotations=clipped, global_orient=params.global_orient,
-                        translation=params.translation)
-    best["rot"] = clipped[0, best["bones"]]
+    # the last stages on the best few; the best two-way score after them wins
+    finals = []
+    full_sigmas = list(cfg.full_sigmas) or [s1]
+    for i in np.argsort(results)[: max(1, cfg.final_candidates)]:
+        st = states[int(i)]
+        fitter.run(st, st["bones"], "all", cfg.shape_rounds, cfg.shape_iters, [s1])
+        fitter.run(st, fitter.all_bones, "none", cfg.full_rounds, cfg.full_iters, full_sigmas, fit_curl=cfg.fit_hands)
+        params = fitter.to_params(st)
+        clipped = torch.from_numpy(clip_to_limits(body, params.bone_rotations[0].numpy()))[None]
+        st["rot"] = clipped[0, st["bones"]]
+        st["final"] = BodyParams(phenotype=params.phenotype, bone_rotations=clipped,
+                                 global_orient=params.global_orient, translation=params.translation)
+        finals.append((fitter.score(st), int(i)))
+    best = states[min(finals)[1]]
+    params = best["final"]
     info = {"score_m": fitter.score(best), "starts": [float(s) for s in starts],
             "flipped": bool(best.get("flip", False)), "seconds": time.perf_counter() - t0,
             "start": "keypoint fit of a render" if best.get("init") else "rigid start", "pose_scores": results,
             "rigid_seconds": t_rigid - t0, "start_best_m": float(min(state_scores)),
+            "final_scores": [f[0] for f in finals],
             "hand_curl_deg": None if best.get("curl") is None else
             [round(math.degrees(_CURL_SCALE * float(c)), 1) for c in best["curl"]]}
     return params, info

@@ -16,6 +16,11 @@ COCO_L = (5, 11)  # left shoulder, left hip (COCO-17)
 COCO_R = (6, 12)
 COCO_NOSE, COCO_HIPS = 0, (11, 12)
 _DETECTOR = None  # one detector per process (its models load once)
+# BlazePose landmarks beyond COCO-17 that are triangulated as well (the hands' and feet's turn):
+# pinky / index first knuckles, thumb second knuckle (L, R each), heels, foot tips (``EXTRA_NAMES``)
+EXTRA33 = (17, 18, 19, 20, 21, 22, 29, 30, 31, 32)
+EXTRA_NAMES = ("left_pinky", "right_pinky", "left_index", "right_index", "left_thumb", "right_thumb", "left_heel",
+               "right_heel", "left_foot_index", "right_foot_index")
 
 
 def look_camera(points: np.ndarray, azimuth: float, size: int = 256, fov_deg: float = 40.0):
@@ -43,10 +48,10 @@ def facing_from_renders(vertices: np.ndarray, faces: np.ndarray, n_views: int = 
         no view showed a person, ``upright`` (bool or None), ``confidence`` (the best view's mean keypoint
         confidence), ``views`` (per view: azimuth, spread, confidence), ``best`` (the best view: camera, mask,
         person), ``good`` (every view that showed a person facing it, best first, same keys + azimuth, spread),
-        ``keypoints3d`` / ``keypoint_conf`` (``triangulate``).
+        ``keypoints3d`` / ``keypoint_conf`` (``triangulate``: (27, 3) / (27,): COCO-17, then ``EXTRA_NAMES``).
     """
     from mgt.detect import PoseDetector, detect_people
-    from mgt.detect.formats import coco17
+    from mgt.detect.formats import coco17, keypoint_confidence
     from mgt.render.raycast import render
 
     global _DETECTOR
@@ -78,7 +83,9 @@ def facing_from_renders(vertices: np.ndarray, faces: np.ndarray, n_views: int = 
             views.append({"azimuth": az, "spread": 0.0, "confidence": 0.0, "upright": None})
             continue
         kp = coco17(people[0])  # (17, 3) u, v, confidence
-        shots[-1] = (cam, shot.mask, people[0], kp)
+        extra = np.concatenate([people[0].landmarks[list(EXTRA33), :2],
+                                keypoint_confidence(people[0])[list(EXTRA33), None]], axis=1)  # (10, 3)
+        shots[-1] = (cam, shot.mask, people[0], np.concatenate([kp, extra]))
         conf = float(kp[list(COCO_L + COCO_R), 2].mean())
         spread = float(np.mean([kp[i, 0] - kp[j, 0] for i, j in zip(COCO_L, COCO_R, strict=True)])) / size
         head_v = kp[COCO_NOSE, 1]
@@ -109,17 +116,18 @@ def facing_from_renders(vertices: np.ndarray, faces: np.ndarray, n_views: int = 
 
 def triangulate(cameras: list, keypoints: list, size: int, min_conf: float = 0.5,
                 max_err: float = 0.04) -> tuple[np.ndarray, np.ndarray]:
-    """COCO-17 keypoints in 3D from several views: confidence-weighted DLT, then again without the views whose
-    reprojection error exceeds ``max_err`` x the image side (a left / right swap, a wrong limb).
+    """Keypoints (COCO-17, and any more rows) in 3D from several views: confidence-weighted DLT, then again without
+    the views whose reprojection error exceeds ``max_err`` x the image side (a left / right swap, a wrong limb).
 
     Args:
-        cameras: k ``Camera``; keypoints: k (17, 3) arrays (u, v, confidence); size: the image side (pixels).
+        cameras: k ``Camera``; keypoints: k (J, 3) arrays (u, v, confidence), J >= 17; size: the image side (pixels).
     Returns:
-        ((17, 3) world points, (17,) confidence: the mean detector confidence of the views kept times the share of
+        ((J, 3) world points, (J,) confidence: the mean detector confidence of the views kept times the share of
         views kept; 0 where fewer than two views agree).
     """
-    out = np.zeros((17, 3))
-    conf = np.zeros(17)
+    J = len(keypoints[0]) if keypoints else 17
+    out = np.zeros((J, 3))
+    conf = np.zeros(J)
     if len(cameras) < 2:
         return out, conf
     P = [c.K @ np.concatenate([c.R, c.t[:, None]], axis=1) for c in cameras]  # (3, 4) each
@@ -132,7 +140,7 @@ def triangulate(cameras: list, keypoints: list, size: int, min_conf: float = 0.5
         x = np.linalg.svd(np.asarray(rows))[2][-1]
         return x[:3] / x[3] if abs(x[3]) > 1e-12 else None
 
-    for j in range(17):
+    for j in range(J):
         use = [k for k in range(len(cameras)) if keypoints[k][j, 2] >= min_conf]
         X = None
         while len(use) >= 2:
