@@ -279,11 +279,10 @@ def test_orientation_candidates_are_rotations_taking_their_axis_up():
             assert np.allclose(D @ e, [0, 0, 1]), label
 
 
-def test_body_fit_keeps_the_better_of_several_starts(body, person):
-    """Two starts compete: the body's own pose and a wrong one (upper arms swung 70 degrees); the fit keeps the
-    start with the better two-way score and lands on the body."""
+def _scan_and_two_starts(body, person):
+    """4000 points and normals sampled on ``person``, its body's own pose and a wrong one (upper arms swung 70
+    degrees)."""
     from mgt.body import BodyParams
-    from mgt.registration.body_fit import BodyFitConfig, fit_body_to_scan
 
     v, f = person
     mesh = trimesh.Trimesh(v, f, process=False)
@@ -296,6 +295,16 @@ def test_body_fit_keeps_the_better_of_several_starts(body, person):
         rot[0, labels.index(f"upperarm01.{s}"), 1] = math.radians(70.0)
     bad = BodyParams(phenotype=good.phenotype, bone_rotations=rot, global_orient=good.global_orient,
                      translation=good.translation)
+    return np.asarray(pts), nrm, good, bad
+
+
+def test_body_fit_keeps_the_better_of_several_starts(body, person):
+    """Two starts compete: the body's own pose and a wrong one (upper arms swung 70 degrees); the fit keeps the
+    start with the better two-way score and lands on the body."""
+    from mgt.registration.body_fit import BodyFitConfig, fit_body_to_scan
+
+    v = person[0]
+    pts, nrm, good, bad = _scan_and_two_starts(body, person)
     cfg = BodyFitConfig(body_vertices=1200, scan_points=1500, rigid_rounds=1, rigid_iters=6, shape_rounds=1,
                         shape_iters=3, pose_rounds=1, pose_iters=5, full_rounds=1, full_iters=5, pose_starts=2)
     params, info = fit_body_to_scan(np.asarray(pts), nrm, body, cfg, init=[bad, good], use_starts=False)
@@ -436,20 +445,10 @@ def test_normal_gate_matches_the_agreeing_surface_not_the_nearest(body):
 def test_final_candidates_rank_after_the_last_stage(body, person):
     """With two final candidates, both get the last stages and the returned fit is the better of them by the
     two-way score; the face keypoints join the keypoint term when asked (17 targets, not 12)."""
-    from mgt.body import BodyParams
     from mgt.registration.body_fit import BodyFitConfig, _Fitter, _Scan, fit_body_to_scan
 
-    v, f = person
-    mesh = trimesh.Trimesh(v, f, process=False)
-    pts, fid = trimesh.sample.sample_surface(mesh, 4000, seed=0)
-    nrm = np.asarray(mesh.face_normals)[fid]
-    good = body.default_params()
-    rot = good.bone_rotations.clone()
-    labels = [str(b) for b in body.bone_labels]
-    for s in "LR":
-        rot[0, labels.index(f"upperarm01.{s}"), 1] = math.radians(70.0)
-    bad = BodyParams(phenotype=good.phenotype, bone_rotations=rot, global_orient=good.global_orient,
-                     translation=good.translation)
+    v = person[0]
+    pts, nrm, good, bad = _scan_and_two_starts(body, person)
     cfg = BodyFitConfig(body_vertices=1200, scan_points=1500, rigid_rounds=1, rigid_iters=6, shape_rounds=1,
                         shape_iters=3, pose_rounds=1, pose_iters=5, full_rounds=1, full_iters=5, pose_starts=2,
                         final_candidates=2, normal_gate_deg=60.0)
