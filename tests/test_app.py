@@ -112,6 +112,34 @@ def test_a_photo_goes_through_every_stage(live, done_job):
     assert s["id"] in [j["id"] for j in listing["jobs"]] and "input" not in listing["jobs"][0]
 
 
+def test_the_refinement_the_rest_pose_and_a_known_phenotype_reach_the_pipeline(live, astronaut_png):
+    """The page's options: ``refine`` adds the normal-map stage, ``rest_pose`` writes the unposed avatar beside the
+    posed one, ``phenotype`` is kept by the body fit (here an age of 30 years and a male body)."""
+    from mgt.data.phenotypes import age_value
+
+    status, body = live.submit(astronaut_png, "a.png", refine="1", rest_pose="1", phenotype="age=30y gender=0")
+    assert status == 202, body
+    s = live.wait(body["id"])
+    assert s["state"] == "done", s["error"]
+    assert list(s["stages"]) == ["detect", "body fit", "network", "fit", "refine", "texture", "files"]
+    assert {"avatar", "avatar_rest"} <= set(s["result"]["files"])
+    _, fitted = live.json("GET", f"/api/jobs/{s['id']}/files/body")
+    from mgt.body import get_body_model
+
+    pheno = dict(zip(get_body_model("anny").phenotype_labels, fitted["phenotype"], strict=True))
+    assert pheno["age"] == pytest.approx(float(age_value(30)), abs=1e-6) and pheno["gender"] == pytest.approx(0.0)
+    import trimesh
+
+    meshes = []
+    for kind in ("avatar", "avatar_rest"):
+        got, glb, _ = live.request("GET", f"/api/jobs/{s['id']}/files/{kind}?download=1")
+        assert got == 200
+        meshes.append(trimesh.load(trimesh.util.wrap_as_stream(glb), file_type="glb", process=False, force="mesh"))
+    # the same texture-seam-split vertices in both (the template's, some twice), unposed: not the photo's pose
+    assert len(meshes[0].vertices) == len(meshes[1].vertices) >= N_TEMPLATE
+    assert np.abs(meshes[0].vertices - meshes[1].vertices).max() > 0.05
+
+
 def _refused(live, data: bytes, name: str, status: int = 400, **fields) -> str:
     before = _job_dirs(live.data)
     got, body = live.submit(data, name, **fields)
@@ -370,6 +398,7 @@ def test_a_video_runs_the_photo_only_video_path(live, tmp_path):
     assert s["kind"] == "video" and list(s["stages"]) == ["detect and body fit", "network, fit and files"]
     r = s["result"]
     assert r["frames"] == 3 and r["missing"] == [] and r["viewer"] == "sequence"
+    assert sum(r["frame_verdicts"].values()) == 3  # every frame judged; a flagged one would be among the warnings
     assert {"sequence", "vertices", "overlay_video", "report"} <= set(r["files"])
     status, npz, _ = live.request("GET", f"/api/jobs/{s['id']}/files/vertices")
     import io
