@@ -343,8 +343,9 @@ class _SideViewDetector:
     second_look = PoseDetector.second_look
     people = {"big": (np.array([20.0, 50.0]), 60.0, 0.55, 0.9), "small": (np.array([70.0, 40.0]), 20.0, 0.8, 0.85)}
 
-    def __init__(self, big_score: float = 0.55):
+    def __init__(self, big_score: float = 0.55, blob: bool = False):
         self.people = {**self.people, "big": (*self.people["big"][:2], big_score, self.people["big"][3])}
+        self.blob = blob  # the whole-image read is a background blob (at the bottom right), no person
 
     def detections(self, image, min_score, roi=None):
         if roi is None:
@@ -360,6 +361,13 @@ class _SideViewDetector:
         from dataclasses import replace
 
         whole = roi[1] >= max(image.shape[:2])  # the whole-image read finds the large person
+        if whole and self.blob:
+            hip = np.array([75.0, 85.0])
+            pts = np.tile(hip, (33, 1))
+            pts[0:13, 1] -= 10.0
+            mask = np.zeros(image.shape[:2], bool)
+            mask[60:100, 55:100] = True
+            return replace(_person(pts, mask), score=score, roi=(hip, 40.0, 0.0))
         for hip, side, _, _ in self.people.values():
             if np.linalg.norm(np.asarray(roi[0]) - hip) < side / 4 or (whole and side == 60.0):
                 pts = np.tile(hip, (33, 1))
@@ -403,6 +411,19 @@ def test_a_person_the_detector_misses_beside_a_bystander_comes_in_as_a_candidate
     assert people[0].area() > people[1].area()
     alone = detect_people(image, det, mirror_check=False, pad_retries=(), candidates=False)
     assert len(alone) == 1 and alone[0].score == pytest.approx(0.8)
+
+
+def test_a_candidate_no_crop_confirms_is_dropped_and_a_second_read_of_someone_found_is_not_kept():
+    """The whole-image read is a background blob beside the two people found: its own crop finds nobody at its hips,
+    so it is dropped; a read whose mask lies on a found person's is that person again (not a second person)."""
+    from mgt.detect.detector import _overlaps_known, detect_people
+
+    image = np.zeros((100, 100, 3), np.uint8)
+    people = detect_people(image, _SideViewDetector(blob=True), mirror_check=False, pad_retries=())
+    assert len(people) == 2 and all(p.second_look > 0 for p in people)
+    kept = detect_people(image, _SideViewDetector(blob=True), mirror_check=False, pad_retries=(), second_look=False)
+    assert len(kept) == 3 and kept[-1].score == 0.0  # not looked at again: kept, last (unsure: half its presence)
+    assert _overlaps_known(people[0], [people[0]]) and not _overlaps_known(people[0], [people[1]])
 
 
 def test_an_unsure_upright_read_is_taken_before_an_upside_down_one():

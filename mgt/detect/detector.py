@@ -276,6 +276,17 @@ def _paint_out(image: np.ndarray, people: list[Person]) -> np.ndarray:
     return out
 
 
+def _overlaps_known(person: Person, people: list[Person]) -> bool:
+    """Whether ``person``'s mask lies mostly on one of ``people``'s (``MIRROR_SAME_PERSON`` of the smaller mask): a
+    second read of someone found (the hip centre can fall between the legs, off both masks)."""
+    own = person.binary_mask()
+    for p in people:
+        other = p.binary_mask()
+        if float((own & other).sum()) > MIRROR_SAME_PERSON * max(float(min(own.sum(), other.sum())), 1.0):
+            return True
+    return False
+
+
 def _is_known(hip: np.ndarray, people: list[Person]) -> bool:
     """Whether a detection's hip centre falls on a person already found."""
     u, v = int(round(hip[0])), int(round(hip[1]))
@@ -449,7 +460,8 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
                 continue
             person = detector.person(image, bp.roi_from_points(kps[0], kps[1]), score=score, box=box,
                                      min_presence=min_presence)
-            if person.presence < min_presence or _is_known(person.landmarks[23:25, :2].mean(0), people):
+            if (person.presence < min_presence or _is_known(person.landmarks[23:25, :2].mean(0), people)
+                    or _overlaps_known(person, people)):
                 continue
             if abs(math.degrees(person.roi[2])) > TURNED_ROI_DEG and upside_down(person):
                 log.debug("set aside an upside-down read from a turned detection ROI (%.0f deg)",
@@ -462,13 +474,15 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
             break
         work = _paint_out(image, people)
     h, w = image.shape[:2]
+    found = len(people)  # reads after these, up to ``extra_end``, are candidates (when someone was found)
     if whole_image and (candidates or not people):
         # the detector keys on the face: a person seen from behind, crouched or with the head down can be missed;
         # the landmark model on the whole image (its second pass re-crops on the person) finds them when the
         # photo holds one person (9 of the 10 misses of 200 test renders; docs/experiments.md), and, beside people
         # found, the photo's subject seen from the side behind a frontal bystander (a decoy or crowd scene)
         person = detector.person(image, bp.letterbox_roi(w, h), score=0.0, min_presence=min_presence)
-        new = person.area() > 0 and not _is_known(person.landmarks[23:25, :2].mean(0), people)
+        new = (person.area() > 0 and not _is_known(person.landmarks[23:25, :2].mean(0), people)
+               and not _overlaps_known(person, people))
         if new and person.presence >= min_presence and (not people or not upside_down(person)):
             people.append(person)
         elif new and not people and person.presence >= WEAK_PRESENCE and not upside_down(person):
@@ -485,7 +499,8 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
             person = detector.person(image, bp.roi_from_points(kps[0], kps[1]), score=score, box=box,
                                      min_presence=min_presence)
             if (person.presence >= min_presence and person.area() > 0 and not upside_down(person)
-                    and not _is_known(person.landmarks[23:25, :2].mean(0), people)):
+                    and not _is_known(person.landmarks[23:25, :2].mean(0), people)
+                    and not _overlaps_known(person, people)):
                 people.append(person)
     for frac in pad_retries if not people else ():
         pad = max(int(round(float(frac) * max(h, w))), 1)
@@ -507,6 +522,7 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
         # out turned 151 deg); its confidence says how unsure it is
         log.debug("an unsure upright read (presence %.2f) taken before an upside-down one", weak.presence)
         people, turned = [weak], []
+    extra_end = len(people) if found else 0
     for person in turned:  # e.g. a photo turned upside down, or a handstand: nothing but the turned read sees them
         if len(people) < max_people and not _is_known(person.landmarks[23:25, :2].mean(0), people):
             people.append(person)
@@ -519,6 +535,9 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
         people = [mirror_checked(p, [unmirror(m, w) for m in mirrored])[0] for p in people]
     if second_look and len(people) > 1:  # who comes first matters only among several
         people = [replace(p, second_look=detector.second_look(image, p)) for p in people]
+        # a candidate no crop of its own confirmed is no detection (a background blob read as a person beside the
+        # people found): dropped
+        people = [p for k, p in enumerate(people) if not found <= k < extra_end or p.second_look > 0]
     return rank_people(people)[:max_people]
 
 
