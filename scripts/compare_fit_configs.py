@@ -5,11 +5,15 @@
 
 Each ``--config NAME:KEY=VALUE,...`` is an ``ImageFitConfig`` with those overrides (``new:`` = the defaults;
 ``legacy:`` alone is a shorthand for the fit before 2026-12-23: the silhouette moves the depth, only the IoU and the
-translation are checked, no stretch term, feet free, keypoint weight 0.5). Per sample the network's output from the
-body estimate is fitted to the render's GT mask with every configuration (``--keypoints``: also to the projected GT
-joints with 3 px noise), and per configuration the script prints the mean Chamfer without and after ICP (cm, 3000
-seeded surface samples), the share of samples whose Chamfer without ICP is worse than the network's, the after-ICP
-gain over the network, the accepted share and the share with over 0.1 % of faces stretched over 3x.
+translation are checked, no stretch term, feet free, keypoint weight 0.5, limb turns in 3D). Per sample the
+network's output from the body estimate is fitted to the render's GT mask with every configuration
+(``--keypoints``: also to the projected GT joints with 3 px noise), and per configuration the script prints the mean
+Chamfer without and after ICP (cm, 3000 seeded surface samples), the share of samples whose Chamfer without ICP is
+worse than the network's, the after-ICP gain over the network, the accepted share and the share with over 0.1 % of
+faces stretched over 3x. The rows of ``--out`` also hold, per configuration, the height mismatch at the start and
+its gate, the IoU before / after, the translation, and where the result's centroid lies against the GT's (``place``:
+cm along the optical axis, signed, and across it; ``network_place`` the same for the network's output): which of
+depth and lateral placement a fit changed.
 """
 
 from __future__ import annotations
@@ -22,7 +26,8 @@ import numpy as np
 import torch
 
 LEGACY = ("keep_depth=false,max_depth_change_rel=1000000000.0,scale_range=[0.000001,1000000.0],max_stretched_share=1.0,"
-          "max_keypoint_worsening_px=1000000000.0,stretch_weight=0.0,exclude=[face,hand],keypoint_weight=0.5")
+          "max_keypoint_worsening_px=1000000000.0,stretch_weight=0.0,exclude=[face,hand],keypoint_weight=0.5,"
+          "pose_in_plane=false")
 
 
 def _config(text: str):
@@ -53,6 +58,13 @@ def _figures(pred, gt, faces) -> tuple[float, float]:
     g, p = (100 * d for d in surface_distances(aligned, gt, faces, count=3000))
     g0, p0 = (100 * d for d in surface_distances(pred, gt, faces, count=3000))
     return 0.5 * (g0 + p0), 0.5 * (g + p)
+
+
+def _placement(pred, gt, axis) -> dict:
+    """Centroid offset of ``pred`` from ``gt`` (cm): along the optical ``axis`` (signed) and across it."""
+    d = 100 * (pred.mean(0) - gt.mean(0))
+    along = float(d @ axis)
+    return {"along_cm": along, "across_cm": float(np.linalg.norm(d - along * axis))}
 
 
 def main() -> None:
@@ -94,7 +106,8 @@ def main() -> None:
         if args.keypoints:
             uv, _ = project(regressor @ s["gt_body_vertices"].astype(np.float64), cam.K, cam.R, cam.t)
             kp = np.c_[uv + np.random.default_rng(i).normal(0, 3.0, uv.shape), np.ones(17)]
-        row = {"index": i, "network": _figures(pred, gt, faces)}
+        axis = np.asarray(cam.R, dtype=np.float64)[2]  # the optical axis, world coordinates
+        row = {"index": i, "network": _figures(pred, gt, faces), "network_place": _placement(pred, gt, axis)}
         for k, c in configs.items():
             fitted, rep = fit_to_image(pred, faces, cam, s["mask"] > 0, ops[k], cfg=c, keypoints=kp,
                                        regressor=regressor if kp is not None else None)
@@ -102,7 +115,10 @@ def main() -> None:
             row[k] = {"chamfer": (f := _figures(fitted, gt, faces))[0], "chamfer_icp": f[1],
                       "accepted": rep["accepted"], "reason": rep.get("reason"),
                       "stretched_share": checks.get("stretched_share", 0.0),
-                      "depth_change_m": checks.get("depth_change_m")}
+                      "depth_change_m": checks.get("depth_change_m"),
+                      "height_start": checks.get("height_ratio_start"), "height_gate": checks.get("height_gate"),
+                      "iou": [rep.get("iou_before"), rep.get("iou_fitted")],
+                      "translation_m": rep.get("translation_m"), "place": _placement(fitted, gt, axis)}
         rows.append(row)
         print(json.dumps(row), flush=True)
     net = np.array([r["network"] for r in rows])

@@ -7,9 +7,11 @@ Unknowns, coarse to fine (each stage L-BFGS, ``mgt.fitting.lbfgs``):
 2. with ``pose_iters`` and limb segments in the operators (``mgt.body.groups.limb_segments``): a rotation of each
    limb segment (upper arm, forearm + hand, thigh, shin + foot, each side) about its joint, children following
    their parents, blended by the body model's skinning weights (``articulate``): wrong limb angles of the body
-   estimate are turned, not smeared by offsets; the joints are where a segment's vertices share weight with
-   its parent's (``segment_pivots``), the prior is the squared angles (``pose_weight``); the rotations stay free in
-   the later stages;
+   estimate are turned, not smeared by offsets; by default (``pose_in_plane``) only in the image plane, about axes
+   parallel to the optical axis: such a turn moves no vertex in depth, and a turn out of that plane changes only a
+   limb's foreshortening, whose sign the silhouette cannot tell; the joints are where a segment's vertices share
+   weight with its parent's (``segment_pivots``), the prior is the squared angles (``pose_weight``); the rotations
+   stay free in the later stages;
 3. smooth vertex offsets, defined on a coarse level of the mesh hierarchy (``mesh_ops.sampling``) and
    interpolated to every vertex with the hierarchy's barycentric up-sampling (834 vertices, then 3337); along
    the edges of the face and hands the offsets must (nearly) agree, so those parts move but keep their shape.
@@ -135,6 +137,14 @@ class ImageFitConfig:
     # ICP 2.80 -> 2.72 cm, worse than the network on 40 -> 27 % of the samples, after ICP 6.8 -> 7.5 % better than
     # it; default test 0-39 5.42 -> 5.53, after ICP 9.4 -> 8.6 % (docs/experiments.md)
     height_gate_rel: tuple | None = (0.03, 0.05)
+    # the limb segments turn only in the image plane (about axes parallel to the optical axis): such a turn moves no
+    # vertex along the axis, and it is what a silhouette tells; a turn out of the plane changes only the limb's
+    # foreshortening, whose sign the silhouette cannot tell: with 3 angles the turns moved the mesh's centroid up to
+    # 2.8 cm along the axis with the height term gated off. Chosen on validation splits (seed 7); accurate preset
+    # test 200: the fit's un-aligned Chamfer at most the network's on 73.0 -> 85.0 % of the samples, after ICP
+    # 8.7 -> 10.4 % better than the network; default test 0-99: 5.58 -> 5.61 cm without ICP, 1.655 -> 1.672 after.
+    # False: the fit before 2026-12-24 (docs/experiments.md)
+    pose_in_plane: bool = True
     depth_weight: float = 1.0
     # "never worse" beyond the IoU (habit 9): the fit is refused, and the network's output kept, when it moves the
     # centroid along the ray by more than ``max_depth_change_rel`` of its distance, changes the size (RMS radius)
@@ -506,6 +516,7 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
     h2 = operators.mean_edge ** 2
 
     centre = -cam.R.T @ cam.t  # the camera centre, world coordinates
+    optical_axis = torch.from_numpy(np.asarray(cam.R, dtype=np.float64)[2].copy())  # the camera's z axis, world
     ray = depth_sigma = None
     if cfg.keep_depth:
         # "depth" is along the camera's optical axis: a pinhole image scales with 1 / z_camera, and a move across
@@ -534,7 +545,9 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
     if articulated:
         if operators.segment_weights.shape[0] != len(v0):
             raise ValueError("operators: the limb segments were built for another template")
-        rot = torch.zeros((len(operators.segment_parents) - 1, 3), dtype=torch.float64, requires_grad=True)
+        # in the image plane only (``pose_in_plane``): one angle per segment about the optical axis
+        rot = torch.zeros((len(operators.segment_parents) - 1, 1 if cfg.pose_in_plane else 3), dtype=torch.float64,
+                          requires_grad=True)
         pivots = torch.from_numpy(segment_pivots(v0, operators.segment_weights.numpy(), operators.segment_parents))
     if warm is not None:
         with torch.no_grad():
@@ -549,8 +562,10 @@ def fit_to_image(vertices, faces, camera: Camera, mask, operators: FitOperators,
         return sum(u @ c for u, c in zip(operators.up, coarse, strict=True))
 
     def current_posed() -> torch.Tensor:
-        return base if rot is None else articulate(base, rot, operators.segment_weights, pivots,
-                                                   operators.segment_parents)
+        if rot is None:
+            return base
+        rotvecs = rot * optical_axis if cfg.pose_in_plane else rot  # (S, 3)
+        return articulate(base, rotvecs, operators.segment_weights, pivots, operators.segment_parents)
 
     def current() -> torch.Tensor:
         return current_posed() + trans + offsets()
