@@ -78,3 +78,29 @@ def test_landmarks_off_the_mask_by_hand():
     assert landmarks_off_mask(lm, mask) == pytest.approx(4 / 21)
     assert landmarks_off_mask(np.full((33, 2), 5.0), mask) == 0.0
     assert landmarks_off_mask(np.full((33, 2), -3.0), mask) is None
+
+
+def test_eval_verdict_counts_recall_and_false_flags_by_hand(tmp_path):
+    """scripts/eval_verdict.py: bad = Chamfer after ICP over twice the median; each row judged again from its kept
+    figures (a failed IoU flags it), rows without figures by the verdict they carried."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "eval_verdict.py"
+    spec = importlib.util.spec_from_file_location("eval_verdict", path)
+    ev = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(ev)
+
+    def row(i, chamfer, iou, verdict=None):
+        figures = None if iou is None else {"iou_final": iou}
+        return {"index": i, "photo": {"chamfer_icp": chamfer, "verdict": verdict, "figures": figures}}
+
+    # median 2.0: bad are 9.0 (flagged by its IoU) and 8.0 (carried "ok": missed); 2.0 is wrongly flagged
+    rows = [row(0, 1.0, 0.9), row(1, 2.0, 0.3), row(2, 2.0, 0.95), row(3, 9.0, 0.2), row(4, 8.0, None, "ok"),
+            row(5, 1.5, 0.9), row(6, 2.5, None, "doubtful")]
+    (tmp_path / "r.json").write_text(json.dumps({"conditions": {"c": {"rows": rows}}}))
+    loaded = ev.load_rows([str(tmp_path / "r.json")], "photo")
+    s = ev.score(loaded, ev.judged(loaded), 2.0)
+    assert (s["bad"], s["caught"], s["good"], s["false_flags"]) == (2, 1, 5, 2)
+    assert s["recall"] == pytest.approx(0.5) and s["false_rate"] == pytest.approx(0.4)
