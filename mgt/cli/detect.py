@@ -32,7 +32,7 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     files = write_outputs(args.out, "detect", lambda stage: write_detections(stage, image, people,
                                                                              overlay=not args.no_overlay))
     print(f"{args.image}: {len(people)} {'person' if len(people) == 1 else 'people'} in {seconds:.2f} s "
-          "(sure reads first, largest first among them; --person-index picks one downstream)")
+          "(sure or confirmed reads first, largest first among them; --person-index picks one downstream)")
     for k, p in enumerate(people):
         cut = missing_parts(p)
         look = f", on a crop of their own {p.second_look:.2f}" if p.second_look > 0 else ""
