@@ -834,6 +834,46 @@ class _FrameShyDetector:
                        box=np.asarray(box, np.float64))
 
 
+class _TwoFrameShyDetector(_FrameShyDetector):
+    """Two people side by side that the detector finds only inside a border (each at its own place, a mask of its own
+    half of the original image); a crop of one's own confirms each."""
+
+    def detections(self, image, min_score, roi=None):
+        self.calls.append(image.shape[:2])
+        if image.shape[:2] == self.size:
+            return []
+        b = self._border(image)
+        return [(np.array([b + x - 10.0, b, b + x + 10.0, b + 60.0]),
+                 np.array([[b + x, b + 30.0], [b + x, b + 5.0]]), 0.9) for x in (15.0, 45.0)]
+
+    def person(self, image, roi, score=1.0, box=None, min_presence=0.5):
+        from dataclasses import replace
+
+        b = self._border(image)
+        if image.shape[:2] == self.size or roi[1] >= max(image.shape[:2]):  # nobody on the bare frame / whole image
+            return replace(_person(np.zeros((33, 2)), np.zeros(image.shape[:2], bool)), presence=0.0)
+        x = float(roi[0][0])
+        pts = np.tile([x, b + 30.0], (33, 1))
+        pts[0:13, 1] -= 20.0  # head and shoulders above the hips
+        mask = np.zeros(image.shape[:2], bool)
+        c0 = b if x - b < 30 else b + 30
+        mask[b:b + self.size[0], c0:c0 + 30] = True
+        return replace(_person(pts, mask), roi=(np.array([x, b + 30.0]), 50.0, 0.0), score=score,
+                       box=np.asarray(box, np.float64))
+
+    def second_look(self, image, person):
+        return 0.8
+
+
+def test_several_people_found_only_inside_a_border_get_their_second_look():
+    """The border retry's people are the photo's people, not candidates: both are looked at again and kept."""
+    from mgt.detect.detector import detect_people
+
+    people = detect_people(np.zeros((80, 60, 3), np.uint8), _TwoFrameShyDetector((80, 60)), mirror_check=False)
+    assert len(people) == 2 and all(p.second_look == 0.8 for p in people)
+    assert sorted(round(float(p.landmarks[23, 0])) for p in people) == [15, 45]  # mapped back out of the border
+
+
 def test_a_person_filling_the_frame_is_found_inside_a_border_and_mapped_back():
     from mgt.detect.detector import PAD_RETRIES, detect_people, shifted
 

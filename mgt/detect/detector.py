@@ -287,6 +287,11 @@ def _overlaps_known(person: Person, people: list[Person]) -> bool:
     return False
 
 
+def _read_known(person: Person, people: list[Person]) -> bool:
+    """Whether a read is of someone already found: its hip centre on their mask, or its mask mostly on theirs."""
+    return _is_known(person.landmarks[23:25, :2].mean(0), people) or _overlaps_known(person, people)
+
+
 def _is_known(hip: np.ndarray, people: list[Person]) -> bool:
     """Whether a detection's hip centre falls on a person already found."""
     u, v = int(round(hip[0])), int(round(hip[1]))
@@ -460,8 +465,7 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
                 continue
             person = detector.person(image, bp.roi_from_points(kps[0], kps[1]), score=score, box=box,
                                      min_presence=min_presence)
-            if (person.presence < min_presence or _is_known(person.landmarks[23:25, :2].mean(0), people)
-                    or _overlaps_known(person, people)):
+            if person.presence < min_presence or _read_known(person, people):
                 continue
             if abs(math.degrees(person.roi[2])) > TURNED_ROI_DEG and upside_down(person):
                 log.debug("set aside an upside-down read from a turned detection ROI (%.0f deg)",
@@ -474,15 +478,14 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
             break
         work = _paint_out(image, people)
     h, w = image.shape[:2]
-    found = len(people)  # reads after these, up to ``extra_end``, are candidates (when someone was found)
+    n_found = len(people)  # reads after these, up to ``extra_end``, are candidates (when someone was found)
     if whole_image and (candidates or not people):
         # the detector keys on the face: a person seen from behind, crouched or with the head down can be missed;
         # the landmark model on the whole image (its second pass re-crops on the person) finds them when the
         # photo holds one person (9 of the 10 misses of 200 test renders; docs/experiments.md), and, beside people
         # found, the photo's subject seen from the side behind a frontal bystander (a decoy or crowd scene)
         person = detector.person(image, bp.letterbox_roi(w, h), score=0.0, min_presence=min_presence)
-        new = (person.area() > 0 and not _is_known(person.landmarks[23:25, :2].mean(0), people)
-               and not _overlaps_known(person, people))
+        new = person.area() > 0 and not _read_known(person, people)
         if new and person.presence >= min_presence and (not people or not upside_down(person)):
             people.append(person)
         elif new and not people and person.presence >= WEAK_PRESENCE and not upside_down(person):
@@ -499,16 +502,15 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
             person = detector.person(image, bp.roi_from_points(kps[0], kps[1]), score=score, box=box,
                                      min_presence=min_presence)
             if (person.presence >= min_presence and person.area() > 0 and not upside_down(person)
-                    and not _is_known(person.landmarks[23:25, :2].mean(0), people)
-                    and not _overlaps_known(person, people)):
+                    and not _read_known(person, people)):
                 people.append(person)
     for frac in pad_retries if not people else ():
         pad = max(int(round(float(frac) * max(h, w))), 1)
         framed = np.ascontiguousarray(np.pad(image, ((pad, pad), (pad, pad), (0, 0))))
-        found = detect_people(framed, detector, max_people=max_people, min_score=min_score,
+        inside = detect_people(framed, detector, max_people=max_people, min_score=min_score,
                               min_presence=min_presence, whole_image=whole_image, name=name, mirror_check=False,
                               pad_retries=(), second_look=False)
-        for q in (shifted(q, pad, h, w) for q in found):
+        for q in (shifted(q, pad, h, w) for q in inside):
             if q.area() == 0:
                 continue
             # a turned ROI's upside-down read stays the last resort here too (a waist-up render read so inside a
@@ -522,7 +524,7 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
         # out turned 151 deg); its confidence says how unsure it is
         log.debug("an unsure upright read (presence %.2f) taken before an upside-down one", weak.presence)
         people, turned = [weak], []
-    extra_end = len(people) if found else 0
+    extra_end = len(people) if n_found else 0
     for person in turned:  # e.g. a photo turned upside down, or a handstand: nothing but the turned read sees them
         if len(people) < max_people and not _is_known(person.landmarks[23:25, :2].mean(0), people):
             people.append(person)
@@ -537,7 +539,7 @@ def detect_people(image, detector: PoseDetector | None = None, max_people: int =
         people = [replace(p, second_look=detector.second_look(image, p)) for p in people]
         # a candidate no crop of its own confirmed is no detection (a background blob read as a person beside the
         # people found): dropped
-        people = [p for k, p in enumerate(people) if not found <= k < extra_end or p.second_look > 0]
+        people = [p for k, p in enumerate(people) if not n_found <= k < extra_end or p.second_look > 0]
     return rank_people(people)[:max_people]
 
 
