@@ -212,7 +212,7 @@ class Runner:
     # ------------------------------------------------------------------ a video
     def _video(self, folder: Path, stages: _Stages) -> dict:
         from mgt.inference.photo import video_bodies
-        from mgt.inference.video import run_video
+        from mgt.inference.video import flagged_frames_text, run_video
 
         state = stages.state
         opts = state["options"]
@@ -225,16 +225,14 @@ class Runner:
         stages.begin("network, fit and files")
         rep = run_video(recon, video, front["bodies"], out_dir, masks=front["mask_files"], progress=False,
                         overlay=True, overlay_size=512)
-        warnings = [f"the person was not found in {len(front['missing'])} frame(s)"] if front.get("missing") else []
         fit = rep.get("fit") or {}
-        counts, flagged = fit.get("verdicts") or {}, fit.get("flagged_frames") or []
-        if flagged:  # each frame judged as a photo would be (report.json: fit.flagged_frames)
-            warnings.append(f"{counts.get('failed', 0)} frame(s) failed and {counts.get('doubtful', 0)} doubtful, e.g. "
-                            f"frame {flagged[0]['frame']}: " + "; ".join(flagged[0]["reasons"]))
+        flagged = flagged_frames_text(fit)  # each frame judged as a photo would be
+        warnings = ([f"the person was not found in {len(front['missing'])} frame(s)"] if front.get("missing") else []) \
+            + ([flagged] if flagged else [])
         return {"frames": int(rep["frames"]), "missing": list(front.get("missing") or []),
                 "frames_per_s": float(rep["frames_per_s"]), "person_index": int(opts.get("person_index") or 0),
                 "vertices": recon.body_model.n_vertices, "warnings": warnings,
-                "frame_verdicts": counts or None, "files": sorted(_present(out_dir)), "viewer": "sequence"}
+                "frame_verdicts": fit.get("verdicts"), "files": sorted(_present(out_dir)), "viewer": "sequence"}
 
 
 def _save_avatar(avatar, stage: Path, rest: bool) -> dict:

@@ -266,13 +266,11 @@ def _video(args: argparse.Namespace, smooth, recon=None) -> dict:
 
 def _warn_frames(fit: dict) -> None:
     """A warning naming the video's doubtful and failed frames (their verdicts are in report.json)."""
-    counts, flagged = fit.get("verdicts") or {}, fit.get("flagged_frames") or []
-    if not flagged:
-        return
-    first = flagged[0]
-    print(f"warning: {counts.get('failed', 0)} frame(s) FAILED and {counts.get('doubtful', 0)} DOUBTFUL of "
-          f"{sum(counts.values())} fitted (report.json, fit.flagged_frames); e.g. frame {first['frame']}: "
-          + "; ".join(first["reasons"]), file=sys.stderr)
+    from mgt.inference.video import flagged_frames_text
+
+    text = flagged_frames_text(fit)
+    if text:
+        print(f"warning: {text}", file=sys.stderr)
 
 
 def add_parsers(sub) -> None:

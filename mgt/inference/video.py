@@ -341,6 +341,17 @@ def _verdict_counts() -> dict:
     return {"ok": 0, "doubtful": 0, "failed": 0}
 
 
+def flagged_frames_text(fit: dict) -> str | None:
+    """One sentence on a video report's doubtful and failed frames (``report["fit"]``), or None when none is."""
+    counts, flagged = fit.get("verdicts") or {}, fit.get("flagged_frames") or []
+    if not flagged:
+        return None
+    first = flagged[0]
+    return (f"{counts.get('failed', 0)} frame(s) FAILED and {counts.get('doubtful', 0)} DOUBTFUL of "
+            f"{sum(counts.values())} fitted (report.json, fit.flagged_frames); e.g. frame {first['frame']}: "
+            + "; ".join(first["reasons"]))
+
+
 def _judge_frame(fit_report: dict, frame: int, info: dict) -> None:
     """Count frame ``frame``'s verdict (``mgt.inference.verdict``, from its fit report ``info``) into
     ``fit_report``; a doubtful or failed one is listed with its reasons ([frame, verdict, reasons])."""
