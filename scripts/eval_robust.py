@@ -213,8 +213,6 @@ def evaluate_sample(rec, s: dict, regressor: np.ndarray, photo: bool, detector, 
                 row["photo"]["figures_error"] = f"{type(exc).__name__}: {exc}"
     for name in ("network", "fit", "photo"):
         r = row.get(name)
-        if r is None:
-            continue
         if isinstance(r, dict) and "error" not in r:
             if name == "photo":
                 r["worse"] = bool(r.get("upside_down") or r.get("on_target") is False)
