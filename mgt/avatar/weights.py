@@ -80,23 +80,6 @@ def dense_weights(joints, weights, n_joints: int) -> np.ndarray:
     return out
 
 
-_EDGES: dict = {}  # faces bytes -> unique edges (the template's faces, the same every call)
-
-
-def _unique_edges(faces: np.ndarray) -> np.ndarray:
-    """``mesh_ops.topology.unique_edges`` of ``faces`` (m, 3) int64, cached for the last few face arrays."""
-    from mesh_ops.topology import unique_edges
-
-    key = (faces.shape, faces.tobytes())
-    edges = _EDGES.get(key)
-    if edges is None:
-        if len(_EDGES) >= 4:
-            _EDGES.pop(next(iter(_EDGES)))
-        edges = _EDGES[key] = unique_edges(faces)
-        edges.setflags(write=False)
-    return edges
-
-
 def mobility(offsets_m, start_m: float = 0.03, full_m: float = 0.08) -> np.ndarray:
     """(n,) in [0, 1]: smoothstep of the offset lengths ``offsets_m`` (n,) from ``start_m`` to ``full_m``."""
     d = np.asarray(offsets_m, dtype=np.float64)
@@ -147,7 +130,9 @@ def clothing_weights(weights, vertices, body_vertices, faces, tau: float = 50.0,
     if not (a > 0).any():
         return w0.copy()
     linkable = mobile if link_mask is None else mobile[np.asarray(link_mask, dtype=bool)[mobile]]
-    edges = _unique_edges(np.ascontiguousarray(faces, dtype=np.int64))
+    from mgt.fitting.quality import mesh_edges
+
+    edges = mesh_edges(faces)[0]  # cached per distinct faces (the template's, every call)
     length = np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=1)
     mean_edge = max(float(length.mean()), 1e-9)
     rows, cols, vals = [edges[:, 0]], [edges[:, 1]], [np.exp(-(length / (2.0 * mean_edge)) ** 2)]

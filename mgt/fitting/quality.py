@@ -16,7 +16,7 @@ import functools
 import numpy as np
 
 
-def _edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def mesh_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(E, 2) unique undirected edges of ``faces`` and (m, 3) the edge index of each face side (read-only arrays,
     computed once per distinct ``faces``: every video frame asks for the same template's)."""
     f = np.ascontiguousarray(faces, dtype=np.int64)
@@ -45,7 +45,7 @@ def edge_stretch(reference: np.ndarray, vertices: np.ndarray, faces: np.ndarray)
     v = np.asarray(vertices, dtype=np.float64)
     if ref.shape != v.shape or ref.ndim != 2 or ref.shape[1] != 3:
         raise ValueError(f"reference / vertices: expected two (n, 3) arrays of one shape, got {ref.shape}, {v.shape}")
-    edges, face_edges = _edges(faces)
+    edges, face_edges = mesh_edges(faces)
     a = np.linalg.norm(ref[edges[:, 0]] - ref[edges[:, 1]], axis=1)
     b = np.linalg.norm(v[edges[:, 0]] - v[edges[:, 1]], axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -82,4 +82,4 @@ def depth_and_scale(reference: np.ndarray, vertices: np.ndarray, camera_center: 
             "scale": rms_new / max(rms_ref, 1e-12)}
 
 
-__all__ = ["depth_and_scale", "edge_stretch", "stretched_face_share"]
+__all__ = ["depth_and_scale", "edge_stretch", "mesh_edges", "stretched_face_share"]
