@@ -59,9 +59,14 @@ def unskin(vertices, joints, weights, transforms) -> np.ndarray:
     m = blend(joints, weights, transforms)
     if v.shape != (len(m), 3):
         raise ValueError(f"vertices: expected ({len(m)}, 3), got {v.shape}")
+    return _unblend(m, v)
+
+
+def _unblend(m: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """The positions ``r`` (n, 3) with ``m r = v`` for blended transforms ``m`` (n, 4, 4) and positions ``v`` (n, 3);
+    ValueError where a blended 3x3 part is (nearly) singular."""
     a = m[:, :3, :3]
-    det = np.linalg.det(a)
-    bad = np.flatnonzero(np.abs(det) < MIN_DETERMINANT)
+    bad = np.flatnonzero(np.abs(np.linalg.det(a)) < MIN_DETERMINANT)
     if len(bad):
         raise ValueError(f"unskin: {len(bad)} vertices (e.g. {bad[0]}) have a singular blended transform "
                          "(their bones turn against each other)")
@@ -82,12 +87,7 @@ def unskin_dense(vertices, weights, transforms) -> np.ndarray:
     if t.ndim != 3 or t.shape[1:] != (4, 4) or w.ndim != 2 or w.shape[1] != len(t) or v.shape != (len(w), 3):
         raise ValueError(f"vertices / weights / transforms: expected (n, 3), (n, J), (J, 4, 4); got {v.shape}, "
                          f"{w.shape}, {t.shape}")
-    m = np.asarray(sp.csr_matrix(w) @ t.reshape(len(t), 16)).reshape(-1, 4, 4)
-    bad = np.flatnonzero(np.abs(np.linalg.det(m[:, :3, :3])) < MIN_DETERMINANT)
-    if len(bad):
-        raise ValueError(f"unskin: {len(bad)} vertices (e.g. {bad[0]}) have a singular blended transform "
-                         "(their bones turn against each other)")
-    return np.linalg.solve(m[:, :3, :3], (v - m[:, :3, 3])[..., None])[..., 0]
+    return _unblend(np.asarray(sp.csr_matrix(w) @ t.reshape(len(t), 16)).reshape(-1, 4, 4), v)
 
 
 __all__ = ["MIN_DETERMINANT", "blend", "skin", "unskin", "unskin_dense"]
